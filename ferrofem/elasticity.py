@@ -1,0 +1,124 @@
+"""The matrix: the nearly incompressible neo-Hookean energy of the paper's Eq. (1) in UFL.
+
+Hartmann & Neff (2003), as used by Cremer, Löwen & Menzel (2016), Eq. (1) with the typo in the
+first bracket corrected (DESIGN.md §2) so that the reference state is stress free:
+
+    ψ(F) = μ/2 (tr FᵀF − 3) − μ (J − 1) + (λ + μ)/2 (J − 1)²,     J = det F,
+
+with μ = E/(2(1+ν)) and λ = Eν/((1+ν)(1−2ν)). To second order in the displacement gradient
+ψ equals the linear elastic energy with Lamé constants λ and μ (tested). ψ stays finite at
+J → 0, so inverted cells are possible; `min_det_F` measures them.
+
+The residual and the Jacobian are derived by UFL (`ufl.derivative`), never by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem
+import numpy as np
+import ufl
+
+
+def psi(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
+    """Return the stored energy density ψ(F) of the paper's Eq. (1) (corrected).
+
+    Evaluated in terms of H = F − I without cancellation: with
+    tr FᵀF − 3 = 2 tr H + H:H and J − 1 = tr H + j₂, j₂ = ½[(tr H)² − tr H²] + det H
+    (exact), the linear terms of μ/2(tr FᵀF − 3) and −μ(J − 1) cancel symbolically and
+
+        ψ = μ/2 H:H − μ j₂ + (λ + μ)/2 (tr H + j₂)².
+
+    Written naively, ψ ~ |H|² is the difference of O(|H|) terms, so at small strains the
+    energy carries round-off of relative size 1e-16/|H| and an energy line search stalls.
+    """
+    d = F.ufl_shape[0]
+    H = F - ufl.Identity(d)
+    trH = ufl.tr(H)
+    j2 = 0.5 * (trH**2 - ufl.tr(H * H)) + ufl.det(H)
+    return mu / 2 * ufl.inner(H, H) - mu * j2 + (lam + mu) / 2 * (trH + j2) ** 2
+
+
+def first_piola(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
+    """Return P = ∂ψ/∂F = μ F − μ J F⁻ᵀ + (λ+μ)(J−1) J F⁻ᵀ."""
+    J = ufl.det(F)
+    FinvT = ufl.inv(F).T
+    return mu * F - mu * J * FinvT + (lam + mu) * (J - 1) * J * FinvT
+
+
+@dataclass
+class ElasticForms:
+    """Compiled forms of the matrix energy for one displacement function."""
+
+    u: dolfinx.fem.Function
+    mu: dolfinx.fem.Constant
+    lam: dolfinx.fem.Constant
+    energy: dolfinx.fem.Form
+    residual: dolfinx.fem.Form
+    jacobian: dolfinx.fem.Form
+    volume: float
+
+    def assemble_energy(self) -> float:
+        """Return the global elastic energy Π_e = ∫ψ dX (reduced over ranks)."""
+        comm = self.u.function_space.mesh.comm
+        return comm.allreduce(dolfinx.fem.assemble_scalar(self.energy), op=MPI.SUM)
+
+
+def quadrature_degree(degree: int) -> int:
+    """Quadrature degree for the energy with displacement degree `degree`.
+
+    The integrand is polynomial in ∇u of degree 4 (the (J − 1)² term); UFL's estimate
+    (6 for P2) over-integrates. P1: ∇u is constant per cell, so degree 1 is exact on affine
+    cells; P2: degree 4 changes the energy in the 6th digit only (NOTES-dolfinx-0.5.2.md).
+    """
+    return 2 if degree == 1 else 4
+
+
+def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int | None = None,
+               jit_params: dict | None = None) -> ElasticForms:
+    """Build energy, residual and Jacobian forms of Π_e on the displacement space V."""
+    mesh = V.mesh
+    u = dolfinx.fem.Function(V, name="displacement")
+    v = ufl.TestFunction(V)
+    du = ufl.TrialFunction(V)
+    mu = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E / (2 * (1 + nu))))
+    lam = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E * nu / ((1 + nu) * (1 - 2 * nu))))
+    deg = V.ufl_element().degree()
+    q = qdegree if qdegree is not None else quadrature_degree(deg)
+    # geometry of order 2 makes the Jacobian of the map non-constant: integrate a bit more
+    if mesh.geometry.cmap.degree > 1 and qdegree is None:
+        q += 2
+    dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
+    F = ufl.Identity(3) + ufl.grad(u)
+    Pi = psi(F, mu, lam) * dx
+    R = ufl.derivative(Pi, u, v)
+    K = ufl.derivative(R, u, du)
+    kw = {"jit_params": jit_params or {}}
+    vol = mesh.comm.allreduce(
+        dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * ufl.dx(domain=mesh))), op=MPI.SUM)
+    return ElasticForms(u=u, mu=mu, lam=lam, energy=dolfinx.fem.form(Pi, **kw),
+                        residual=dolfinx.fem.form(R, **kw), jacobian=dolfinx.fem.form(K, **kw),
+                        volume=vol)
+
+
+def min_det_F(u: dolfinx.fem.Function) -> float:
+    """Return the smallest det F over the matrix (global), sampled at cell midpoints and vertices.
+
+    For P1 on affine cells det F is constant per cell and this is exact; for P2 it samples the
+    cell's quadrature-free proxy points (vertices and midpoint).
+    """
+    mesh = u.function_space.mesh
+    F = ufl.Identity(3) + ufl.grad(u)
+    deg = max(u.function_space.ufl_element().degree() - 1, 0)
+    W = dolfinx.fem.FunctionSpace(mesh, ("DG", deg))
+    expr = dolfinx.fem.Expression(ufl.det(F), W.element.interpolation_points())
+    J = dolfinx.fem.Function(W)
+    J.interpolate(expr)
+    n_owned = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
+    local = float(np.min(J.x.array[:n_owned])) if n_owned else np.inf
+    return mesh.comm.allreduce(local, op=MPI.MIN)

@@ -1,0 +1,227 @@
+"""Rigid particles as multipoint constraints, and the linear constraints between particles.
+
+Each particle p has six physical unknowns q_p = (U_p, θ_p): translation and a rotation vector
+relative to a reference rotation R_ref,p (rebased between solves). Every displacement dof at
+reference point X on the surface of particle p is a slave of them (DESIGN.md §4):
+
+    u(X) = U_p + (exp([θ_p]×) R_ref,p − I)(X − X_p).
+
+Linear relations between the q of all particles — prescribed translations and rotations, the
+paper's clamps (Sec. II), the constraint against rigid rotation about x — are collected as
+rows C q = d and eliminated by an affine parametrisation q = q_d + T w, where T spans the
+null space of C. T is built block by block (components linked by a constraint row form a
+block; unconstrained components map to themselves), so w stays as local as the constraints.
+`w` is what the Newton system solves for.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import rotations
+
+log = logging.getLogger(__name__)
+
+
+class ConstraintError(ValueError):
+    """Inconsistent or impossible particle constraints."""
+
+
+@dataclass
+class ParticleConstraints:
+    """Linear constraints C q = d on the particle unknowns q ∈ R^{6N}.
+
+    Components are numbered 6p + j with j = 0, 1, 2 the translation and j = 3, 4, 5 the rotation
+    vector of particle p. Rows are added with `add`; `d` values may change later (load
+    continuation) through `set_rhs`, the structure may not.
+    """
+
+    n_particles: int
+    rows: list[dict[int, float]] = field(default_factory=list)
+    rhs: list[float] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
+
+    def add(self, coeffs: dict[int, float], value: float = 0.0, label: str = "") -> int:
+        """Add the row Σ coeffs[k] q_k = value; return its index."""
+        self.rows.append({int(k): float(c) for k, c in coeffs.items() if c != 0.0})
+        self.rhs.append(float(value))
+        self.labels.append(label)
+        return len(self.rows) - 1
+
+    def set_rhs(self, row: int, value: float) -> None:
+        """Change the right-hand side of one row (e.g. the clamp position)."""
+        self.rhs[row] = float(value)
+
+    def prescribe(self, p: int, translation=None, rotation=None) -> None:
+        """Prescribe the translation and/or rotation vector of particle p."""
+        for j0, vals, name in ((0, translation, "displacement"), (3, rotation, "rotation")):
+            if vals is None:
+                continue
+            for c in range(3):
+                self.add({6 * p + j0 + c: 1.0}, vals[c], f"particle {p} {name}[{c}]")
+
+    def add_clamps(self, centers: np.ndarray, clamps: dict[str, np.ndarray],
+                   x_rows: bool = True) -> dict[str, int]:
+        """Add the paper's clamp constraints (Sec. II; DESIGN.md §6).
+
+        Per clamp: all particles share one x translation; the mean y and z translations are
+        zero. Over both clamps: no rigid rotation about the x axis through each clamp's yz
+        centroid, Σ_p [(Y_p − Ȳ) U_z,p − (Z_p − Z̄) U_y,p] = 0. Clamp particles rotate freely.
+
+        Args:
+            centers: (N, 3) reference centres.
+            clamps: {"left": indices, "right": indices}.
+            x_rows: also add one row per clamp fixing its x translation (value set later by
+                `set_rhs`); if False, only the sum of the two clamp x translations is fixed
+                (the initial equilibration: clamps translate relative to each other).
+
+        Returns:
+            {"left": row, "right": row} of the x rows (or {"sum": row}).
+        """
+        xrow = {}
+        rot: dict[int, float] = {}
+        firsts = []
+        for side in ("left", "right"):
+            idx = np.asarray(clamps.get(side, []), dtype=int)
+            if idx.size == 0:
+                raise ConstraintError(f"clamp '{side}' has no particles")
+            p0 = int(idx[0])
+            firsts.append(p0)
+            for p in idx[1:]:
+                self.add({6 * int(p): 1.0, 6 * p0: -1.0}, 0.0, f"clamp {side}: x of {p} = x of {p0}")
+            for c in (1, 2):
+                self.add({6 * int(p) + c: 1.0 for p in idx}, 0.0, f"clamp {side}: mean u[{c}] = 0")
+            yc, zc = centers[idx, 1].mean(), centers[idx, 2].mean()
+            for p in idx:
+                rot[6 * int(p) + 2] = rot.get(6 * int(p) + 2, 0.0) + centers[p, 1] - yc
+                rot[6 * int(p) + 1] = rot.get(6 * int(p) + 1, 0.0) - (centers[p, 2] - zc)
+            if x_rows:
+                xrow[side] = self.add({6 * p0: 1.0}, 0.0, f"clamp {side}: x position")
+        if any(abs(v) > 1e-12 for v in rot.values()):
+            self.add(rot, 0.0, "no rigid rotation about x")
+        else:
+            log.info("clamps hold a single particle column each: the x-rotation is fixed by the"
+                     " particle rotations' stiffness only")
+        if not x_rows:
+            xrow["sum"] = self.add({6 * firsts[0]: 1.0, 6 * firsts[1]: 1.0}, 0.0,
+                                   "clamps: x_left + x_right = 0")
+        return xrow
+
+
+@dataclass
+class Parametrisation:
+    """q = q_d + T w: the affine null-space parametrisation of `ParticleConstraints`."""
+
+    T: np.ndarray  # (6N, n_w)
+    constraints: ParticleConstraints
+    _pinv_blocks: list  # (components, rows, pseudo-inverse of the block) for q_d
+
+    @property
+    def n_w(self) -> int:
+        """Number of reduced particle unknowns."""
+        return self.T.shape[1]
+
+    def q_d(self) -> np.ndarray:
+        """Return the particular solution q_d (minimum norm) of the current C q = d."""
+        q = np.zeros(self.T.shape[0])
+        d = np.asarray(self.constraints.rhs)
+        for comps, rows, pinv, C in self._pinv_blocks:
+            qb = pinv @ d[rows]
+            if np.linalg.norm(C @ qb - d[rows]) > 1e-10 * (1 + np.linalg.norm(d[rows])):
+                labels = [self.constraints.labels[r] for r in rows]
+                raise ConstraintError(f"inconsistent particle constraints: {labels}")
+            q[comps] = qb
+        return q
+
+    def q(self, w: np.ndarray) -> np.ndarray:
+        """Return q = q_d + T w."""
+        return self.q_d() + self.T @ w
+
+    def w_of(self, q: np.ndarray) -> np.ndarray:
+        """Return the w whose q is closest to the given q (T has orthonormal columns)."""
+        return self.T.T @ (q - self.q_d())
+
+
+def parametrise(cons: ParticleConstraints) -> Parametrisation:
+    """Build the block-structured null-space basis T of C and the blocks for q_d."""
+    n = 6 * cons.n_particles
+    # union-find over components linked by a row
+    parent = list(range(n))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for row in cons.rows:
+        ks = list(row)
+        for k in ks[1:]:
+            ra, rb = find(ks[0]), find(k)
+            if ra != rb:
+                parent[rb] = ra
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(find(i), []).append(i)
+    rows_of: dict[int, list[int]] = {}
+    for r, row in enumerate(cons.rows):
+        if row:
+            rows_of.setdefault(find(next(iter(row))), []).append(r)
+        elif abs(cons.rhs[r]) > 0:
+            raise ConstraintError(f"empty constraint row with non-zero value: {cons.labels[r]}")
+    cols = []  # list of (components, basis block (len(comps), k))
+    blocks = []
+    for root in sorted(groups):
+        comps = groups[root]
+        rows = rows_of.get(root, [])
+        if not rows:
+            cols.append((comps, np.eye(len(comps))))
+            continue
+        C = np.zeros((len(rows), len(comps)))
+        pos = {c: i for i, c in enumerate(comps)}
+        for i, r in enumerate(rows):
+            for k, v in cons.rows[r].items():
+                C[i, pos[k]] = v
+        U, s, Vt = np.linalg.svd(C)
+        tol = max(C.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0) * 10
+        rank = int(np.sum(s > tol))
+        null = Vt[rank:].T
+        if null.shape[1]:
+            cols.append((comps, null))
+        blocks.append((np.array(comps), np.array(rows), np.linalg.pinv(C, rcond=1e-12), C))
+    n_w = sum(b.shape[1] for _, b in cols)
+    T = np.zeros((n, n_w))
+    j = 0
+    # order w by the first component of each column block (particle-major ordering)
+    for comps, B in sorted(cols, key=lambda cb: cb[0][0]):
+        T[np.ix_(comps, range(j, j + B.shape[1]))] = B
+        j += B.shape[1]
+    return Parametrisation(T=T, constraints=cons, _pinv_blocks=blocks)
+
+
+@dataclass
+class SurfaceNodes:
+    """The owned displacement nodes on the surface of one particle."""
+
+    particle: int
+    nodes: np.ndarray  # local (owned) node indices in the displacement space
+    arms: np.ndarray  # (n, 3) reference arms X − X_p
+
+
+def slave_displacement(U: np.ndarray, theta: np.ndarray, R_ref: np.ndarray,
+                       arms: np.ndarray) -> np.ndarray:
+    """Return u = U + (exp([θ]×) R_ref − I) X̃ for the reference arms X̃ (n, 3)."""
+    R = rotations.expm(theta) @ R_ref
+    return U[None, :] + arms @ (R - np.eye(3)).T
+
+
+def slave_jacobian(theta: np.ndarray, R_ref: np.ndarray, arms: np.ndarray) -> np.ndarray:
+    """Return B (n, 3, 6) with δu_i = B_i δq_p: [I | ∂(exp([θ]×) R_ref X̃_i)/∂θ]."""
+    a = arms @ R_ref.T
+    B = np.zeros((arms.shape[0], 3, 6))
+    B[:, :, :3] = np.eye(3)[None]
+    B[:, :, 3:] = rotations.jacobian(theta, a)
+    return B

@@ -1,0 +1,74 @@
+"""The neo-Hookean energy (paper Eq. 1, corrected): small-strain limit and stress-free reference."""
+
+from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.fem.petsc
+import numpy as np
+import pytest
+
+from ferrofem import elasticity
+
+
+def _forms(nu, degree=1):
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 2, 2, 2)
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", degree))
+    return elasticity.make_forms(V, E=1.0, nu=nu)
+
+
+@pytest.mark.parametrize("nu", [0.3, 0.495])
+def test_small_strain_limit_is_linear_elasticity(nu):
+    """ψ(I + εH) / ε² → λ/2 (tr e)² + μ e:e with e = sym H; the remainder falls as O(ε)."""
+    f = _forms(nu)
+    mu, lam = 1 / (2 * (1 + nu)), nu / ((1 + nu) * (1 - 2 * nu))
+    H = np.random.default_rng(1).normal(size=(3, 3))
+    e = 0.5 * (H + H.T)
+    lin = lam / 2 * np.trace(e) ** 2 + mu * np.sum(e * e)
+    errs = []
+    for eps in (1e-2, 5e-3, 2.5e-3):
+        f.u.interpolate(lambda x, eps=eps: eps * H @ x)
+        psi = f.assemble_energy() / f.volume
+        errs.append(abs(psi / eps**2 - lin) / lin)
+    # first-order convergence of the remainder (cubic terms of ψ): ratio 2 per halving
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(rates > 0.9), (errs, rates)
+    assert errs[-1] < 0.05, errs
+
+
+def test_reference_state_is_stress_free():
+    """The residual vanishes identically at u = 0 (the corrected first bracket of Eq. 1)."""
+    f = _forms(0.495, degree=2)
+    b = dolfinx.fem.petsc.assemble_vector(f.residual)
+    b.ghostUpdate()
+    assert b.norm() < 1e-14
+
+
+def test_first_piola_matches_derivative_of_psi():
+    """The closed-form P = ∂ψ/∂F agrees with a finite difference of ψ at a finite strain."""
+    import ufl
+
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 1, 1, 1)
+    Fm = np.eye(3) + 0.3 * np.random.default_rng(2).normal(size=(3, 3))
+    mu, lam = 0.35, 12.0
+
+    def psi_num(Fn):
+        Fc = ufl.as_matrix(Fn.tolist())
+        val = dolfinx.fem.assemble_scalar(dolfinx.fem.form(
+            elasticity.psi(Fc, mu, lam) * ufl.dx(domain=mesh)))
+        return mesh.comm.allreduce(val, op=MPI.SUM)
+
+    P = np.zeros((3, 3))
+    Pc = ufl.as_matrix(Fm.tolist())
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(
+                elasticity.first_piola(Pc, mu, lam)[i, j] * ufl.dx(domain=mesh))), op=MPI.SUM)
+    h = 1e-6
+    Pfd = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E = np.zeros((3, 3))
+            E[i, j] = h
+            Pfd[i, j] = (psi_num(Fm + E) - psi_num(Fm - E)) / (2 * h)
+    assert np.allclose(P, Pfd, rtol=1e-6, atol=1e-7)
