@@ -69,14 +69,18 @@ class ElasticForms:
         return comm.allreduce(dolfinx.fem.assemble_scalar(self.energy), op=MPI.SUM)
 
 
-def quadrature_degree(degree: int) -> int:
+def quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
     """Quadrature degree for the energy with displacement degree `degree`.
 
-    The integrand is polynomial in ∇u of degree 4 (the (J − 1)² term); UFL's estimate
-    (6 for P2) over-integrates. P1: ∇u is constant per cell, so degree 1 is exact on affine
-    cells; P2: degree 4 changes the energy in the 6th digit only (NOTES-dolfinx-0.5.2.md).
+    P1 on affine cells: ∇u is constant per cell and ψ is exact with one point (degree 1).
+    P2: the integrand is polynomial of degree 4 in ∇u (the (J − 1)² term), so UFL's estimate
+    (6 and more) over-integrates; degree 4 changes the energy in the 6th digit only
+    (NOTES-dolfinx-0.5.2.md) and the analytic single-sphere tests pass with it. On curved
+    (order-2) cells the integrand is rational anyway; degree 2 (P1) and 4 (P2) are used.
     """
-    return 2 if degree == 1 else 4
+    if degree == 1:
+        return 1 if geometry_degree == 1 else 2
+    return 4
 
 
 def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int | None = None,
@@ -89,10 +93,7 @@ def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int |
     mu = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E / (2 * (1 + nu))))
     lam = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E * nu / ((1 + nu) * (1 - 2 * nu))))
     deg = V.ufl_element().degree()
-    q = qdegree if qdegree is not None else quadrature_degree(deg)
-    # geometry of order 2 makes the Jacobian of the map non-constant: integrate a bit more
-    if mesh.geometry.cmap.degree > 1 and qdegree is None:
-        q += 2
+    q = qdegree if qdegree is not None else quadrature_degree(deg, mesh.geometry.cmap.degree)
     dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
     F = ufl.Identity(3) + ufl.grad(u)
     Pi = psi(F, mu, lam) * dx

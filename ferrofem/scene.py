@@ -101,6 +101,18 @@ def _vec3(value: Any, key: str) -> tuple[float, float, float]:
     return tuple(_float(v, f"{key}[{i}]") for i, v in enumerate(value))
 
 
+def _bool(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(f"{key} = {_fmt(value)}: must be true or false")
+    return value
+
+
+def _pair(value: Any, key: str) -> tuple[float, float]:
+    if not isinstance(value, list | tuple | np.ndarray) or len(value) != 2:
+        raise SceneError(f"{key} = {_fmt(value)}: must be a list of 2 numbers")
+    return tuple(_float(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+
 def _choice(*options: Any) -> Callable[[Any, str], Any]:
     def convert(value: Any, key: str) -> Any:
         if all(isinstance(o, int) for o in options):
@@ -374,6 +386,11 @@ class Load:
         max_strain: Strain ΔL/L0 at the turning point of a stretch.
         step: Initial strain increment (adaptive afterwards).
         cycles: Number of loading + unloading cycles.
+        clamped: For "relax": apply the paper's clamp constraints (Sec. II) to the clamp
+            particles (always on for "stretch").
+        clamp_displacement: For "relax" with clamps: prescribed x displacements (left, right)
+            of the two clamps, in R; omitted: the clamps translate freely along x relative to
+            each other (their mean x is held).
     """
 
     kind: str = "relax"
@@ -382,6 +399,8 @@ class Load:
     max_strain: float = 1.5
     step: float = 0.01
     cycles: int = 1
+    clamped: bool = False
+    clamp_displacement: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         _coerce(self, "load")
@@ -394,6 +413,12 @@ class Load:
             f"must be <= load.max_strain = {self.max_strain:g}",
         )
         _check(self.cycles >= 1, "load.cycles", self.cycles, "must be >= 1")
+        _check(
+            self.clamp_displacement is None or self.clamped or self.kind == "stretch",
+            "load.clamp_displacement",
+            self.clamp_displacement,
+            "needs load.clamped = true",
+        )
         faces = [f.face for f in self.face]
         for name in set(faces):
             if faces.count(name) > 1:
@@ -458,7 +483,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     FaceLoad: {"face": _choice(*FACES), "ux": _optional(_float), "uy": _optional(_float),
                "uz": _optional(_float)},
     Load: {"kind": _choice("relax", "stretch"), "particle": _table_array(ParticleLoad),
-           "face": _table_array(FaceLoad), "max_strain": _float, "step": _float, "cycles": _int},
+           "face": _table_array(FaceLoad), "max_strain": _float, "step": _float, "cycles": _int,
+           "clamped": _bool, "clamp_displacement": _optional(_pair)},
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float},
 }
@@ -682,12 +708,21 @@ class Scene:
                 "particle prescribed twice",
             )
             seen.add(pl.index)
-        if self.load.kind == "stretch":
+        if self.load.kind == "stretch" or self.load.clamped:
             clamps = self.clamps
+            what = 'load.kind = "stretch"' if self.load.kind == "stretch" else "load.clamped"
             if not (clamps["left"].size and clamps["right"].size):
                 raise SceneError(
-                    'load.kind = "stretch": needs particles in both the left and the right clamp '
+                    f"{what}: needs particles in both the left and the right clamp "
                     "(set particle.clamp, or give a chain of >= 2 particles)"
+                )
+            clamped = set(clamps["left"].tolist()) | set(clamps["right"].tolist())
+            for pl in self.load.particle:
+                _check(
+                    pl.index not in clamped or (pl.displacement is None and pl.force is None),
+                    "load.particle.index",
+                    pl.index,
+                    "is a clamp particle: its translation is set by the clamps",
                 )
 
     # --- derived data -------------------------------------------------------------------------

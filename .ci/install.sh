@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Idempotent set-up on Debian 12 (as root or with sudo): the FEniCSx stack from Debian's
+# packages, OpenBLAS (MUMPS is ~10x slower with the reference BLAS), and a virtual environment
+# .venv (with the system site packages, where dolfinx lives) holding ferrofem in editable mode.
+set -euo pipefail
+top=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+pkgs="python3-dolfinx-real python3-dolfinx-mpc python3-gmsh python3-petsc4py python3-mpi4py
+      python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv
+      python3-setuptools libopenblas0-serial openmpi-bin"
+missing=""
+for p in $pkgs; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  echo "ferrofem set-up: installing Debian packages:$missing" >&2
+  sudo=""; [ "$(id -u)" -ne 0 ] && sudo=sudo
+  $sudo apt-get update -q
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends $missing
+fi
+if [ ! -x "$top/.venv/bin/python" ]; then
+  /usr/bin/python3 -m venv --system-site-packages "$top/.venv"
+fi
+if ! "$top/.venv/bin/python" -c "import ferrofem" 2>/dev/null; then
+  "$top/.venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$top"
+fi

@@ -1,0 +1,115 @@
+"""Command line: ``ferrofem run | mesh | check SCENE.toml``.
+
+PETSc options for ferrofem's solver can follow the other arguments, with the prefix, e.g.
+``ferrofem run scene.toml --out out -ferrofem_snes_monitor -ferrofem_ksp_type cg``; they
+override the scene's ``[solver.petsc]`` and ferrofem's defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from mpi4py import MPI
+
+
+def _configure_logging(quiet: bool, logfile: str | None) -> None:
+    comm = MPI.COMM_WORLD
+    root = logging.getLogger()
+    root.handlers.clear()
+    level = logging.WARNING if (quiet or comm.rank != 0) else logging.INFO
+    h = logging.StreamHandler(sys.stderr)
+    h.setLevel(level)
+    h.setFormatter(logging.Formatter("%(asctime)s %(name)s: %(message)s", "%H:%M:%S"))
+    root.addHandler(h)
+    if logfile and comm.rank == 0:
+        fh = logging.FileHandler(logfile)
+        fh.setLevel(logging.DEBUG)
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        root.addHandler(fh)
+    root.setLevel(logging.DEBUG if logfile else level)
+    for noisy in ("UFL", "FFCX", "root"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def _petsc_args(rest: list[str]) -> None:
+    from petsc4py import PETSc
+
+    bad = [a for a in rest if a.startswith("-") and not a.startswith("-ferrofem_")]
+    if rest and (not rest[0].startswith("-") or bad):
+        raise SystemExit(f"ferrofem: unrecognised arguments {rest} (PETSc options must start "
+                         "with -ferrofem_)")
+    if rest:
+        PETSc.Options().insertString(" ".join(rest))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ferrofem`` console script."""
+    ap = argparse.ArgumentParser(prog="ferrofem", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p_run = sub.add_parser("run", help="simulate a scene and write its outputs")
+    p_run.add_argument("scene", type=Path)
+    p_run.add_argument("--out", type=Path, required=True, help="output directory")
+    p_mesh = sub.add_parser("mesh", help="build (or find cached) the mesh of a scene")
+    p_mesh.add_argument("scene", type=Path)
+    p_mesh.add_argument("--force", action="store_true", help="rebuild even if cached")
+    p_chk = sub.add_parser("check", help="validate a scene and print it resolved")
+    p_chk.add_argument("scene", type=Path)
+    for p in (p_run, p_mesh, p_chk):
+        p.add_argument("--quiet", action="store_true", help="warnings and errors only")
+        p.add_argument("--log", metavar="FILE", help="also log (debug level) to FILE")
+    args, rest = ap.parse_known_args(argv)
+    _configure_logging(args.quiet, args.log)
+    _petsc_args(rest)
+
+    from .scene import SceneError, load_scene
+
+    try:
+        scene = load_scene(args.scene)
+    except (SceneError, OSError) as err:
+        if MPI.COMM_WORLD.rank == 0:
+            print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
+        return 2
+    comm = MPI.COMM_WORLD
+    if args.cmd == "check":
+        if comm.rank == 0:
+            print(scene.to_toml())
+        return 0
+    if args.cmd == "mesh":
+        from .meshing import MeshError, build_mesh, mesh_summary
+
+        if comm.rank == 0:
+            try:
+                info = build_mesh(scene, force=args.force)
+            except MeshError as err:
+                print(f"ferrofem: {err}", file=sys.stderr)
+                return 3
+            print(mesh_summary(info))
+        return 0
+    from .meshing import MeshError
+    from .run import run_relax
+    from .solver import SolveError
+
+    try:
+        if scene.load.kind == "relax":
+            s = run_relax(scene, args.out, comm)
+        else:
+            print(f"ferrofem: load.kind = {scene.load.kind!r} is not implemented yet",
+                  file=sys.stderr)
+            return 2
+    except (SolveError, MeshError) as err:
+        if comm.rank == 0:
+            print(f"ferrofem: {err}", file=sys.stderr)
+        return 1
+    if comm.rank == 0 and not args.quiet:
+        its = sum(c["iterations"] for c in s["convergence"])
+        print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['dofs']['reduced']} "
+              f"unknowns, {its} Newton iterations, {s['wall_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Run outputs (SCENES.md): scene.toml, particles.csv, summary.json and ParaView files.
+
+All writers are collective where they touch distributed data (the matrix XDMF file) and write
+small files on rank 0 only. Files are written to a temporary name and renamed, so an
+interrupted run never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.io
+import numpy as np
+
+PARTICLE_COLUMNS = ("index,x,y,z,ux,uy,uz,rx,ry,rz,mx,my,mz,fx,fy,fz,tx,ty,tz").split(",")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to path via a temporary file and an atomic rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def particle_table(centers, U, rot, moments, forces, torques) -> np.ndarray:
+    """Stack the per-particle columns of particles.csv into an (N, 19) array."""
+    n = len(centers)
+    cols = [np.arange(n)[:, None], centers, U, rot, moments, forces, torques]
+    return np.hstack([np.asarray(c, dtype=float).reshape(n, -1) for c in cols])
+
+
+def write_particles_csv(path: Path, table: np.ndarray) -> None:
+    """Write particles.csv (rank 0 only: call from rank 0)."""
+    lines = [",".join(PARTICLE_COLUMNS)]
+    for row in table:
+        lines.append(",".join([str(int(row[0]))] + [repr(float(v)) for v in row[1:]]))
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_particles_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read particles.csv into a dict of columns."""
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, i] for i, name in enumerate(PARTICLE_COLUMNS)}
+
+
+def write_json(path: Path, obj: dict) -> None:
+    """Write a JSON file atomically (rank 0 only)."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
+
+
+def _jsonable(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def write_particles_vtk(path: Path, centers, U, R, moments) -> None:
+    """Write the particles as a legacy-VTK point set with glyph vectors (rank 0 only).
+
+    Point data: displacement, moment, and the particle frame axes axis_x, axis_y, axis_z
+    (columns of the rotation matrix), for ParaView's Glyph filter; radius 1.
+    """
+    x = np.asarray(centers) + np.asarray(U)
+    n = len(x)
+    out = ["# vtk DataFile Version 3.0", "ferrofem particles", "ASCII", "DATASET POLYDATA",
+           f"POINTS {n} double"]
+    out += [" ".join(repr(float(v)) for v in p) for p in x]
+    out.append(f"VERTICES {n} {2 * n}")
+    out += [f"1 {i}" for i in range(n)]
+    out.append(f"POINT_DATA {n}")
+    out.append("SCALARS radius double 1")
+    out.append("LOOKUP_TABLE default")
+    out += ["1.0"] * n
+
+    def vec(name, arr):
+        out.append(f"VECTORS {name} double")
+        out.extend(" ".join(repr(float(v)) for v in a) for a in np.asarray(arr).reshape(n, 3))
+
+    vec("displacement", U)
+    vec("moment", moments)
+    R = np.asarray(R).reshape(n, 3, 3)
+    for k, name in enumerate(("axis_x", "axis_y", "axis_z")):
+        vec(name, R[:, :, k])
+    atomic_write_text(path, "\n".join(out) + "\n")
+
+
+class MatrixWriter:
+    """XDMF time series of the deformed matrix (displacement; warp by vector in ParaView)."""
+
+    def __init__(self, path: Path, u: dolfinx.fem.Function):
+        mesh = u.function_space.mesh
+        gdeg = mesh.geometry.cmap.degree
+        self.u = u
+        if u.function_space.ufl_element().degree() != gdeg:
+            # XDMF stores functions at the mesh geometry nodes: interpolate
+            W = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", gdeg))
+            self.out = dolfinx.fem.Function(W, name="displacement")
+        else:
+            self.out = None
+        self.file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
+        self.file.write_mesh(mesh)
+
+    def write(self, t: float) -> None:
+        """Append the current displacement at time t."""
+        if self.out is not None:
+            self.out.interpolate(self.u)
+            self.file.write_function(self.out, t)
+        else:
+            self.file.write_function(self.u, t)
+
+    def close(self) -> None:
+        """Close the file (collective)."""
+        self.file.close()
+
+
+def versions() -> dict[str, str]:
+    """Return the versions of ferrofem and its stack."""
+    from petsc4py import PETSc
+
+    import gmsh
+
+    from . import __version__
+
+    v = PETSc.Sys.getVersion()
+    return {"ferrofem": __version__, "dolfinx": dolfinx.__version__,
+            "petsc": ".".join(map(str, v)), "gmsh": gmsh.__version__,
+            "numpy": np.__version__, "mpi_size": MPI.COMM_WORLD.size}

@@ -1,0 +1,90 @@
+"""Drivers: run a scene and write its outputs (SCENES.md)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import io
+from .solver import Ferrogel, SolveError
+
+log = logging.getLogger(__name__)
+
+
+def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file: bool = True
+                ) -> dict:
+    """Write particles.csv, particles.vtk and (optionally) matrix.xdmf of the current state.
+
+    Returns:
+        A dict of per-state figures for summary.json.
+    """
+    comm = fg.comm
+    U, rot = fg.particle_state()
+    F, Tq = fg.particle_reactions()
+    R = np.array([fg.rotation(p) for p in range(fg.N)]).reshape(-1, 3, 3)
+    moments = np.zeros((fg.N, 3))
+    for t in fg.terms:
+        if hasattr(t, "moments"):
+            moments = t.moments(fg.q)
+    min_J = fg.min_det_F()
+    if comm.rank == 0:
+        io.write_particles_csv(out / "particles.csv",
+                               io.particle_table(fg.centers, U, rot, moments, F, Tq))
+        io.write_particles_vtk(out / "particles.vtk", fg.centers, U, R, moments)
+    if matrix_file:
+        w = io.MatrixWriter(out / "matrix.xdmf", fg.u)
+        w.write(0.0)
+        w.close()
+    state = {"energy_total": fg.energy(), "energy_elastic": fg.forms.assemble_energy(),
+             "min_J": min_J}
+    if extra:
+        state.update(extra)
+    return state
+
+
+def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
+    """Solve one equilibrium (load.kind = "relax") and write the outputs to `out`.
+
+    Raises:
+        SolveError: if the equilibrium could not be reached (summary.json says why).
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        io.atomic_write_text(out / "scene.toml", scene.to_toml())
+    comm.barrier()
+    fg = Ferrogel(scene, comm)
+    summary = {
+        "versions": io.versions(), "scene_hash": scene.scene_hash(),
+        "geometry_hash": scene.geometry_hash(), "kind": scene.load.kind,
+        "mesh": {"cells": fg.mesh_info.cells, "vertices": fg.mesh_info.vertices,
+                 "quality_min": fg.mesh_info.quality_min, "file": str(fg.mesh_info.path)},
+        "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM), "reduced": fg.N_z,
+                 "particle": fg.n_w},
+    }
+    status = "converged"
+    try:
+        recs = fg.relax()
+    except SolveError as err:
+        status = f"failed: {err}"
+        recs = []
+        log.error("relax failed: %s", err)
+    summary["status"] = status
+    summary["convergence"] = [
+        {"reason": r.reason, "iterations": r.iterations, "residual_norms": r.residual_norms,
+         "seconds": r.seconds} for r in fg.records]
+    summary.update(write_state(fg, out))
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["timings"] = fg.timings
+    if comm.rank == 0:
+        io.write_json(out / "summary.json", summary)
+    fg.destroy()
+    if not recs:
+        raise SolveError(f"relax did not converge; partial outputs in {out}")
+    return summary

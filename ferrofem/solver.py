@@ -1,0 +1,674 @@
+"""The reduced Newton system of matrix plus rigid particles, solved by PETSc SNES.
+
+Unknowns z = (free matrix dofs, w): the displacement dofs that are neither on a particle
+surface nor prescribed on a box face, and the reduced particle unknowns w of
+`ferrofem.rigid.parametrise` (q = q_d + T w, q = (U_p, θ_p) per particle). The w block lives on
+the last rank. With the prolongation P = ∂u_full/∂z (rebuilt at the current rotations):
+
+    Π(z) = Π_e(u(z)) + Π_ext(q),    r_z = Pᵀ r_e + Tᵀ ∂Π_ext/∂q,
+    K_z = Pᵀ K_e P + Tᵀ (G + ∂²Π_ext/∂q²) T,
+
+with r_e, K_e the residual and Jacobian of the matrix energy (UFL), and G the geometric
+stiffness of the rotating particles, G_p = Σ_i r_e,i · ∂²u_i/∂θ_p² (DESIGN.md §4). PETSc's PtAP
+forms Pᵀ K_e P in parallel. Π_ext holds the applied loads (−F·U − T·θ) and any further particle
+terms (the magnetic energy plugs in through `ParticleTerm`).
+
+SNES runs Newton with a backtracking line search on the total energy Π (objective), with all
+options under the prefix ``ferrofem_`` (defaults < scene ``[solver.petsc]`` < command line).
+Every solve checks the converged reason and raises `SolveError` on failure.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.fem.petsc
+import numpy as np
+
+from . import elasticity, rigid, rotations
+from .meshing import FACE_TAGS, load_mesh, particle_tag
+
+log = logging.getLogger(__name__)
+
+PREFIX = "ferrofem_"
+
+#: Relative residual (to the nodal force norm) at which a stalled energy line search is
+#: accepted as converged: the energy differences are then below round-off.
+ROUNDOFF_FLOOR = 1e-9
+CONVERGED_ROUNDOFF = 100  # ferrofem's own converged reason code
+
+_REASONS = {CONVERGED_ROUNDOFF: "CONVERGED_ROUNDOFF"}
+_REASONS |= {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
+            if not k.startswith("_")}
+
+
+class SolveError(RuntimeError):
+    """A nonlinear solve did not converge (the message gives PETSc's reason)."""
+
+    def __init__(self, message: str, reason: int = 0, iterations: int = 0):
+        super().__init__(message)
+        self.reason = reason
+        self.iterations = iterations
+
+
+class ParticleTerm(Protocol):
+    """An energy of the particle unknowns q (e.g. the magnetic energy) for the Newton system."""
+
+    def energy(self, q: np.ndarray) -> float:
+        """Return the energy."""
+
+    def gradient(self, q: np.ndarray) -> np.ndarray:
+        """Return ∂E/∂q (6N,)."""
+
+    def hessian(self, q: np.ndarray) -> np.ndarray:
+        """Return ∂²E/∂q² (6N, 6N), symmetric."""
+
+
+@dataclass
+class SolveRecord:
+    """What one nonlinear solve did."""
+
+    reason: str
+    iterations: int
+    residual_norms: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) -> dict[str, str]:
+    """Return ferrofem's default PETSc options (without prefix) for a linear solver choice."""
+    opts = {
+        "snes_type": "newtonls",
+        # backtracking on the objective (the total energy), not on the residual norm
+        "snes_linesearch_type": "bt",
+        "snes_rtol": str(rtol),
+        "snes_atol": str(atol),
+        # ‖δz‖ ≤ stol‖z‖ would declare convergence on a tiny step with a large residual
+        "snes_stol": "1e-14",
+        "snes_max_it": str(max_it),
+        "snes_max_funcs": "100000",
+    }
+    if linear == "direct":
+        opts.update({"ksp_type": "preonly", "pc_type": "lu",
+                     "pc_factor_mat_solver_type": "mumps"})
+    elif linear == "iterative":
+        # CG with smoothed aggregation AMG; the near-nullspace (rigid body modes in z) is set
+        # on the matrix. The reduced matrix is SPD at a stable minimum.
+        opts.update({"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": "1e-10",
+                     "ksp_max_it": "2000", "pc_gamg_threshold": "0.01"})
+    else:
+        raise ValueError(f"solver.linear = {linear!r}: use 'direct' or 'iterative'")
+    return opts
+
+
+class Ferrogel:
+    """Matrix with rigid particles: the reduced energy, its derivatives and the SNES solver.
+
+    Args:
+        scene: a validated `ferrofem.scene.Scene`.
+        comm: MPI communicator (the mesh is distributed over it).
+        constraints: particle constraints C q = d; default: those of the scene's load
+            (prescribed particles; clamps when the scene asks for them).
+        mesh: optionally a prebuilt (mesh, cell_tags, facet_tags, info) tuple.
+    """
+
+    def __init__(self, scene, comm: MPI.Comm, constraints: rigid.ParticleConstraints | None = None,
+                 mesh=None, petsc_options: dict[str, str] | None = None):
+        t0 = time.perf_counter()
+        self.scene = scene
+        self.comm = comm
+        self.rank = comm.rank
+        self.owner = comm.size - 1  # rank holding the particle unknowns w
+        self.mesh, self.cell_tags, self.facet_tags, self.mesh_info = (
+            mesh if mesh is not None else load_mesh(scene, comm))
+        self.timings: dict[str, float] = {"mesh": time.perf_counter() - t0}
+        msh = self.mesh
+        tdim = msh.topology.dim
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        self.V = dolfinx.fem.VectorFunctionSpace(msh, ("Lagrange", scene.mesh.degree))
+        self.forms = elasticity.make_forms(self.V, scene.matrix.youngs_modulus,
+                                           scene.matrix.poisson_ratio)
+        self.u = self.forms.u
+        im = self.V.dofmap.index_map
+        self.n_nodes = im.size_local
+        self.n_own = 3 * self.n_nodes
+        self.row_start = 3 * im.local_range[0]
+        coords = self.V.tabulate_dof_coordinates()
+
+        # --- particles: owned surface nodes and reference arms
+        self.centers = np.asarray(scene.centers, dtype=float).reshape(-1, 3)
+        self.N = self.centers.shape[0]
+        self.surfaces: list[rigid.SurfaceNodes] = []
+        slave = np.zeros(self.n_own, dtype=bool)
+        for p in range(self.N):
+            facets = self.facet_tags.indices[self.facet_tags.values == particle_tag(p)]
+            nodes = dolfinx.fem.locate_dofs_topological(self.V, tdim - 1, facets)
+            nodes = nodes[nodes < self.n_nodes]
+            self.surfaces.append(rigid.SurfaceNodes(p, nodes, coords[nodes] - self.centers[p]))
+            for c in range(3):
+                slave[3 * nodes + c] = True
+        counts = comm.allreduce(np.array([s.nodes.size for s in self.surfaces], dtype=np.int64)
+                                if self.N else np.zeros(0, dtype=np.int64), op=MPI.SUM)
+        if self.N and np.any(counts == 0):
+            raise RuntimeError(f"particles without surface nodes: {np.flatnonzero(counts == 0)}")
+
+        # --- prescribed displacement dofs on box faces (values reached by load continuation)
+        self.dir_dofs, self.dir_target = self._face_dirichlet(scene)
+        if np.any(slave[self.dir_dofs]):
+            raise RuntimeError("a particle surface touches a prescribed box face")
+        self.dir_values = np.zeros_like(self.dir_target)  # currently applied values
+        is_dir = np.zeros(self.n_own, dtype=bool)
+        is_dir[self.dir_dofs] = True
+        self.free = np.flatnonzero(~slave & ~is_dir)
+        self.n_free = self.free.size
+
+        # --- particle constraints and applied loads
+        self.constraints = constraints if constraints is not None else self._scene_constraints()
+        self.par = rigid.parametrise(self.constraints)
+        self.d_target = np.array(self.constraints.rhs, dtype=float)
+        self.f_ext = np.zeros(6 * self.N)
+        for pl in scene.load.particle:
+            if pl.force is not None:
+                self.f_ext[6 * pl.index:6 * pl.index + 3] = pl.force
+            if pl.torque is not None:
+                self.f_ext[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
+        self.terms: list[ParticleTerm] = []
+        self.R_ref = np.tile(np.eye(3), (self.N, 1, 1))
+        self.n_w = self.par.n_w
+
+        # --- reduced layout: free dofs per rank, then w on the owner rank
+        n_loc = self.n_free + (self.n_w if self.rank == self.owner else 0)
+        self.z_start = comm.exscan(n_loc) or 0
+        self.N_z = comm.allreduce(n_loc, op=MPI.SUM)
+        self.w_start = comm.bcast(self.z_start + self.n_free if self.rank == self.owner else None,
+                                  root=self.owner)
+        self.z = PETSc.Vec().createMPI((n_loc, self.N_z), comm=comm)
+        self.z.set(0.0)
+        self._build_prolongation()
+
+        # --- PETSc objects for the full system
+        self.b = dolfinx.fem.petsc.create_vector(self.forms.residual)
+        self.K = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+        self.r = self.z.duplicate()
+        self.Kz = None
+        self.A = None
+        self.q = np.zeros(6 * self.N)
+        self._state_key = None
+        self.set_state(self.z)
+        self._petsc_options = petsc_options
+        self.snes = None
+        self.records: list[SolveRecord] = []
+        self.timings["setup"] = time.perf_counter() - t0
+        log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
+                 self.N, comm.allreduce(self.n_own, op=MPI.SUM), self.N_z, self.n_w)
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _face_dirichlet(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        """Return owned scalar dofs with prescribed displacement and their target values."""
+        tdim = self.mesh.topology.dim
+        values: dict[int, float] = {}
+        self._face_nodes = {}
+        for face, tag in FACE_TAGS.items():
+            facets = self.facet_tags.indices[self.facet_tags.values == tag]
+            nodes = dolfinx.fem.locate_dofs_topological(self.V, tdim - 1, facets)
+            self._face_nodes[face] = nodes[nodes < self.n_nodes]
+        specs = []
+        if scene.matrix.outer == "fixed":
+            specs += [(face, (0.0, 0.0, 0.0)) for face in FACE_TAGS]
+        for fl in scene.load.face:
+            specs.append((fl.face, (fl.ux, fl.uy, fl.uz)))
+        for face, comps in specs:
+            nodes = self._face_nodes[face]
+            for c, val in enumerate(comps):
+                if val is None:
+                    continue
+                for dof in 3 * nodes + c:
+                    values[int(dof)] = float(val)
+        dofs = np.array(sorted(values), dtype=np.int64)
+        return dofs, np.array([values[d] for d in dofs], dtype=float)
+
+    def _scene_constraints(self) -> rigid.ParticleConstraints:
+        cons = rigid.ParticleConstraints(self.N)
+        for pl in self.scene.load.particle:
+            cons.prescribe(pl.index, pl.displacement, pl.rotation)
+        load = self.scene.load
+        self.clamp_rows = {}
+        if load.kind == "stretch" or getattr(load, "clamped", False):
+            clamps = self.scene.clamps
+            disp = getattr(load, "clamp_displacement", None)
+            self.clamp_rows = cons.add_clamps(self.centers, clamps, x_rows=disp is not None)
+            if disp is not None:
+                cons.set_rhs(self.clamp_rows["left"], disp[0])
+                cons.set_rhs(self.clamp_rows["right"], disp[1])
+        return cons
+
+    def _build_prolongation(self) -> None:
+        """Create P (n_full × N_z) with its fixed sparsity; values come from `_update_P`."""
+        T = self.par.T
+        nnz = np.zeros(self.n_own, dtype=np.int64)
+        nnz[self.free] = 1
+        self._pcols = []
+        for s in self.surfaces:
+            Tp = T[6 * s.particle:6 * s.particle + 6]
+            cols = np.flatnonzero(np.any(Tp != 0.0, axis=0))
+            self._pcols.append(cols)
+            for c in range(3):
+                nnz[3 * s.nodes + c] = cols.size
+        indptr = np.zeros(self.n_own + 1, dtype=np.int32)
+        np.cumsum(nnz, out=indptr[1:])
+        indices = np.zeros(indptr[-1], dtype=np.int32)
+        data = np.zeros(indptr[-1])
+        indices[indptr[self.free]] = self.z_start + np.arange(self.n_free)
+        data[indptr[self.free]] = 1.0
+        self._ppos = []
+        for s, cols in zip(self.surfaces, self._pcols):
+            k = cols.size
+            rows = 3 * s.nodes[:, None] + np.arange(3)[None, :]  # (n, 3)
+            pos = indptr[rows][:, :, None] + np.arange(k)[None, None, :]  # (n, 3, k)
+            indices[pos] = self.w_start + cols[None, None, :]
+            self._ppos.append(pos)
+        self._P_csr = (indptr, indices, data)
+        n_loc = self.z.getLocalSize()
+        self.P = PETSc.Mat().createAIJ(((self.n_own, None), (n_loc, self.N_z)),
+                                       csr=(indptr, indices, data), comm=self.comm)
+        self.P.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        self.P.assemble()
+
+    def _update_P(self) -> None:
+        indptr, indices, data = self._P_csr
+        T = self.par.T
+        for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos):
+            p = s.particle
+            B = rigid.slave_jacobian(self.q[6 * p + 3:6 * p + 6], self.R_ref[p], s.arms)
+            data[pos] = np.einsum("icj,jk->ick", B, T[6 * p:6 * p + 6][:, cols])
+        self.P.setValuesCSR(indptr, indices, data)
+        self.P.assemble()
+
+    # ------------------------------------------------------------------ state
+    def w_of(self, z: PETSc.Vec) -> np.ndarray:
+        """Return the reduced particle unknowns w of z on every rank."""
+        arr = z.getArray(readonly=True)
+        w = arr[self.n_free:].copy() if self.rank == self.owner else None
+        return self.comm.bcast(w, root=self.owner)
+
+    def set_state(self, z: PETSc.Vec) -> None:
+        """Set u, q and P from the reduced vector z (all ranks)."""
+        key = (z.handle, z.getState() if hasattr(z, "getState") else None)
+        zarr = z.getArray(readonly=True)
+        w = self.w_of(z)
+        self.q = self.par.q(w)
+        ua = self.u.x.array
+        ua[self.free] = zarr[:self.n_free]
+        ua[self.dir_dofs] = self.dir_values
+        for s in self.surfaces:
+            p = s.particle
+            disp = rigid.slave_displacement(self.q[6 * p:6 * p + 3], self.q[6 * p + 3:6 * p + 6],
+                                            self.R_ref[p], s.arms)
+            for c in range(3):
+                ua[3 * s.nodes + c] = disp[:, c]
+        self.u.x.scatter_forward()
+        self._update_P()
+        self._state_key = key
+
+    def rotation(self, p: int) -> np.ndarray:
+        """Return the current rotation matrix of particle p."""
+        return rotations.expm(self.q[6 * p + 3:6 * p + 6]) @ self.R_ref[p]
+
+    # ------------------------------------------------------------------ energy and derivatives
+    def energy(self) -> float:
+        """Return the total energy Π at the current state (global)."""
+        e = self.forms.assemble_energy() - float(self.f_ext @ self.q)
+        for t in self.terms:
+            e += t.energy(self.q)
+        return e
+
+    def _assemble_b(self) -> None:
+        with self.b.localForm() as bl:
+            bl.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(self.b, self.forms.residual)
+        self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+    def _particle_q_gradient(self) -> np.ndarray:
+        g = -self.f_ext.copy()
+        for t in self.terms:
+            g += t.gradient(self.q)
+        return g
+
+    def residual(self, r: PETSc.Vec) -> None:
+        """Assemble the reduced residual r_z = ∂Π/∂z at the current state into r."""
+        self._assemble_b()
+        self.P.multTranspose(self.b, r)
+        if self.rank == self.owner and self.n_w:
+            gw = self.par.T.T @ self._particle_q_gradient()
+            arr = r.getArray()
+            arr[self.n_free:] += gw
+        r.assemble()
+
+    def surface_moments(self) -> np.ndarray:
+        """Return M_p = Σ_i a_i ⊗ r_e,i over each particle's surface nodes (N, 3, 3), global."""
+        barr = self.b.getArray(readonly=True)
+        M = np.zeros((self.N, 3, 3))
+        for s in self.surfaces:
+            f = barr[(3 * s.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
+            a = s.arms @ self.R_ref[s.particle].T
+            M[s.particle] = a.T @ f
+        return self.comm.allreduce(M, op=MPI.SUM)
+
+    def particle_block(self) -> np.ndarray:
+        """Return the dense q-space Hessian part: geometric stiffness G plus particle terms."""
+        H = np.zeros((6 * self.N, 6 * self.N))
+        M = self.surface_moments()
+        for p in range(self.N):
+            sl = slice(6 * p + 3, 6 * p + 6)
+            H[sl, sl] = rotations.second_contraction(self.q[sl], M[p])
+        for t in self.terms:
+            H += t.hessian(self.q)
+        return H
+
+    def jacobian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
+        """Assemble the reduced Jacobian K_z at the current state (requires b from `residual`)."""
+        self.K.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(self.K, self.forms.jacobian)
+        self.K.assemble()
+        self._assemble_b()  # the geometric term needs r_e at this state
+        if self.Kz is None:
+            self.Kz = self.K.ptap(self.P)
+        else:
+            self.K.ptap(self.P, result=self.Kz)
+        if self.A is None:
+            self.A = self.Kz.duplicate(copy=True)
+            self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+            if self.rank == self.owner and self.n_w:
+                idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
+                self.A.setValues(idx, idx, np.zeros((self.n_w, self.n_w)),
+                                 addv=PETSc.InsertMode.ADD_VALUES)
+            self.A.assemble()
+            self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        A = self.A if A is None else A
+        A.zeroEntries()
+        A.axpy(1.0, self.Kz, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        Hq = self.particle_block()
+        if self.rank == self.owner and self.n_w:
+            Hw = self.par.T.T @ Hq @ self.par.T
+            idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
+            A.setValues(idx, idx, Hw, addv=PETSc.InsertMode.ADD_VALUES)
+        A.assemble()
+        return A
+
+    # ------------------------------------------------------------------ outputs of a state
+    def particle_reactions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the force (N, 3) and torque about the centre (N, 3) the matrix exerts back.
+
+        These are the external force and torque that hold each particle in equilibrium:
+        f_p = Σ_i r_e,i and τ_p = Σ_i (R_p X̃_i) × r_e,i over its surface nodes, i.e. the
+        consistent reaction of the assembled residual (more accurate than ∫σn ds).
+        """
+        self._assemble_b()
+        barr = self.b.getArray(readonly=True)
+        F = np.zeros((self.N, 3))
+        Tq = np.zeros((self.N, 3))
+        for s in self.surfaces:
+            p = s.particle
+            f = barr[(3 * s.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
+            arm = s.arms @ self.rotation(p).T
+            F[p] = f.sum(axis=0)
+            Tq[p] = np.cross(arm, f).sum(axis=0)
+        return self.comm.allreduce(F, op=MPI.SUM), self.comm.allreduce(Tq, op=MPI.SUM)
+
+    def face_reactions(self) -> dict[str, np.ndarray]:
+        """Return the total nodal force r_e summed over the nodes of each box face (global).
+
+        On a face with prescribed displacement this is the reaction force the support exerts
+        on the matrix (the nominal traction integrated over the face, consistently).
+        """
+        self._assemble_b()
+        barr = self.b.getArray(readonly=True).reshape(-1, 3)
+        out = {}
+        for face, nodes in self._face_nodes.items():
+            out[face] = self.comm.allreduce(barr[nodes].sum(axis=0), op=MPI.SUM)
+        return out
+
+    def particle_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return translations (N, 3) and total rotation vectors (N, 3)."""
+        U = self.q.reshape(-1, 6)[:, :3].copy() if self.N else np.zeros((0, 3))
+        rot = np.array([rotations.logm(self.rotation(p)) for p in range(self.N)]).reshape(-1, 3)
+        return U, rot
+
+    def min_det_F(self) -> float:
+        """Return the smallest det F in the matrix at the current state."""
+        return elasticity.min_det_F(self.u)
+
+    # ------------------------------------------------------------------ SNES
+    def _make_snes(self) -> PETSc.SNES:
+        sc = self.scene.solver
+        opts = default_petsc_options(sc.linear, sc.rtol, sc.atol, sc.max_it)
+        opts.update(dict(sc.petsc))
+        if self._petsc_options:
+            opts.update(self._petsc_options)
+        db = PETSc.Options()
+        set_here = []
+        for k, v in opts.items():
+            name = PREFIX + k
+            if not db.hasName(name):  # the command line wins
+                db.setValue(name, v)
+                set_here.append(name)
+        snes = PETSc.SNES().create(self.comm)
+        snes.setOptionsPrefix(PREFIX)
+        snes.setFunction(self._snes_F, self.r)
+        self.set_state(self.z)
+        self.residual(self.r)
+        A = self.jacobian()
+        snes.setJacobian(self._snes_J, A)
+        snes.setObjective(self._snes_obj)
+        if sc.linear == "iterative":
+            A.setNearNullSpace(self._near_nullspace())
+        snes.setFromOptions()
+        snes.getKSP().setFromOptions()
+        for name in set_here:
+            db.delValue(name)
+        self._res_norms: list[float] = []
+        snes.setMonitor(lambda s, it, norm: self._res_norms.append(float(norm)))
+        return snes
+
+    def _near_nullspace(self) -> PETSc.NullSpace:
+        coords = self.V.tabulate_dof_coordinates()[:self.n_nodes]
+        modes = []
+        for k in range(6):
+            full = np.zeros((self.n_nodes, 3))
+            qk = np.zeros((self.N, 6))
+            if k < 3:
+                full[:, k] = 1.0
+                qk[:, k] = 1.0
+            else:
+                om = np.eye(3)[k - 3]
+                full[:] = np.cross(om, coords)
+                qk[:, :3] = np.cross(om, self.centers)
+                qk[:, 3:] = om
+            v = self.z.duplicate()
+            arr = v.getArray()
+            arr[:self.n_free] = full.ravel()[self.free]
+            if self.rank == self.owner and self.n_w:
+                arr[self.n_free:] = self.par.T.T @ qk.ravel()
+            v.assemble()
+            modes.append(v)
+        dolfinx.la.orthonormalize(modes)
+        return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
+
+    def _snes_obj(self, snes, x) -> float:
+        self.set_state(x)
+        return self.energy()
+
+    def _snes_F(self, snes, x, f) -> None:
+        self.set_state(x)
+        self.residual(f)
+
+    def _snes_J(self, snes, x, J, P) -> None:
+        self.set_state(x)
+        self.jacobian(J)
+
+    def solve(self) -> SolveRecord:
+        """Minimise Π over z from the current z; raise `SolveError` unless SNES converged."""
+        if self.snes is None:
+            self.snes = self._make_snes()
+        t0 = time.perf_counter()
+        self._res_norms = []
+        self.snes.solve(None, self.z)
+        reason = self.snes.getConvergedReason()
+        its = self.snes.getIterationNumber()
+        self.set_state(self.z)
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
+            # The energy cannot decrease below its round-off: accept if the residual sits at
+            # its round-off floor relative to the nodal forces, and say so in the record.
+            self.residual(self.r)
+            scale = max(self.b.norm(), float(np.linalg.norm(self.f_ext)))
+            rn = self.r.norm()
+            if rn <= ROUNDOFF_FLOOR * scale:
+                log.info("line search stalled at ‖r‖ = %.3e ≤ %.0e × %.3e: accepted (round-off)",
+                         rn, ROUNDOFF_FLOOR, scale)
+                reason = CONVERGED_ROUNDOFF
+        rec = SolveRecord(_REASONS.get(reason, str(reason)), its, list(self._res_norms),
+                          time.perf_counter() - t0)
+        self.records.append(rec)
+        if reason <= 0:
+            raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
+                             f"(residual norms {['%.3e' % n for n in rec.residual_norms]})",
+                             reason, its)
+        if not np.isfinite(self.energy()):
+            raise SolveError("non-finite energy after the solve", reason, its)
+        return rec
+
+    # ------------------------------------------------------------------ load continuation seam
+    def load_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the currently applied (face values, constraint values)."""
+        return self.dir_values.copy(), np.array(self.constraints.rhs, dtype=float)
+
+    def _set_load(self, dir_values: np.ndarray, d: np.ndarray) -> None:
+        self.dir_values = np.asarray(dir_values, dtype=float).copy()
+        for i, v in enumerate(d):
+            self.constraints.set_rhs(i, v)
+
+    def step_load(self, dir_values: np.ndarray, d: np.ndarray) -> SolveRecord:
+        """Move the prescribed values to (dir_values, d) and re-equilibrate.
+
+        A tangent predictor moves the free unknowns with the prescribed increment (one linear
+        solve with K_z), then SNES corrects. On failure the previous state is restored and
+        `SolveError` propagates (the caller cuts the step).
+        """
+        z_old = self.z.copy()
+        old = self.load_state()
+        qd_old = self.par.q_d()
+        self.set_state(self.z)
+        self.residual(self.r)
+        A = self.jacobian()
+        # full-space displacement of the prescribed increment, linearised at the current state
+        self._set_load(dir_values, d)
+        try:
+            dq = self.par.q_d() - qd_old
+        except rigid.ConstraintError:
+            self._set_load(*old)
+            raise
+        du = self.b.duplicate()
+        with du.localForm() as dl:
+            dl.set(0.0)
+        arr = du.getArray()
+        arr[self.dir_dofs] = self.dir_values - old[0]
+        for s in self.surfaces:
+            p = s.particle
+            B = rigid.slave_jacobian(self.q[6 * p + 3:6 * p + 6], self.R_ref[p], s.arms)
+            d_p = np.einsum("icj,j->ic", B, dq[6 * p:6 * p + 6])
+            for c in range(3):
+                arr[3 * s.nodes + c] = d_p[:, c]
+        du.assemble()
+        Kdu = self.b.duplicate()
+        self.K.mult(du, Kdu)
+        rhs = self.r.duplicate()
+        self.P.multTranspose(Kdu, rhs)
+        if self.rank == self.owner and self.n_w:
+            Hq = self.particle_block()
+            rarr = rhs.getArray()
+            rarr[self.n_free:] += self.par.T.T @ (Hq @ dq - self.f_ext * 0.0)
+        rhs.axpy(1.0, self.r)
+        rhs.scale(-1.0)
+        if self.snes is None:
+            self.snes = self._make_snes()
+        ksp = self.snes.getKSP()
+        ksp.setOperators(A)
+        dz = self.z.duplicate()
+        ksp.solve(rhs, dz)
+        if ksp.getConvergedReason() <= 0:
+            self._set_load(*old)
+            z_old.copy(self.z)
+            self.set_state(self.z)
+            raise SolveError(f"predictor linear solve failed: reason {ksp.getConvergedReason()}")
+        self.z.axpy(1.0, dz)
+        try:
+            return self.solve()
+        except SolveError:
+            self._set_load(*old)
+            z_old.copy(self.z)
+            self.set_state(self.z)
+            raise
+
+    def relax(self, min_fraction: float = 1.0 / 256) -> list[SolveRecord]:
+        """Reach the scene's prescriptions from the current state by adaptive continuation.
+
+        The prescribed values are ramped by a load factor t from 0 (current) to 1 (target):
+        one step if it converges, otherwise halving steps, growing again after easy ones.
+        """
+        start = self.load_state()
+        target = (self.dir_target, self.d_target)
+        t, dt = 0.0, 1.0
+        recs = []
+        while t < 1.0 - 1e-14:
+            dt = min(dt, 1.0 - t)
+            tn = t + dt
+            try:
+                rec = self.step_load(start[0] + tn * (target[0] - start[0]),
+                                     start[1] + tn * (target[1] - start[1]))
+            except SolveError as err:
+                if dt / 2 < min_fraction:
+                    raise SolveError(f"load continuation stalled at fraction {t:.4g}: {err}",
+                                     err.reason, err.iterations) from err
+                log.info("step to load fraction %.4g failed (%s); halving", tn, err)
+                dt /= 2
+                continue
+            recs.append(rec)
+            log.info("load fraction %.4g: %s in %d Newton iterations", tn, rec.reason,
+                     rec.iterations)
+            t = tn
+            if rec.iterations <= 4:
+                dt *= 2
+        if not recs:  # nothing prescribed: still equilibrate
+            recs.append(self.solve())
+        return recs
+
+    def rebase(self) -> None:
+        """Fold the rotation increments into R_ref and reset them (between load steps)."""
+        for p in range(self.N):
+            self.R_ref[p] = self.rotation(p)
+        qnew = self.q.copy()
+        qnew.reshape(-1, 6)[:, 3:] = 0.0
+        # prescribed rotations are relative to R_ref: shift their values accordingly
+        for i, row in enumerate(self.constraints.rows):
+            if len(row) == 1:
+                (k, c), = row.items()
+                if k % 6 >= 3:
+                    self.constraints.set_rhs(i, 0.0)
+        w = self.par.w_of(qnew)
+        if self.rank == self.owner and self.n_w:
+            self.z.getArray()[self.n_free:] = w
+        self.z.assemble()
+        self.set_state(self.z)
+
+    def destroy(self) -> None:
+        """Destroy the PETSc objects (collective)."""
+        for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z):
+            if obj is not None:
+                obj.destroy()

@@ -1,0 +1,50 @@
+"""Pure matrix block under homogeneous uniaxial stretch with free lateral faces (DESIGN.md §9).
+
+F = diag(s, t, t): J = s t² = 1 + μ(s − 1)/((λ + μ)s) and the nominal stress P₁₁ = μ(s − J/s²).
+Symmetry rollers on x0, y0, z0 and ux = (s − 1)Lx on x1 admit exactly this homogeneous
+solution, which P1 elements represent exactly: agreement to round-off (≤ 1e-8 relative).
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from ferrofem.scene import scene_from_dict
+from ferrofem.solver import Ferrogel
+
+L = (3.0, 2.0, 2.0)
+
+
+def block_scene(s, nu=0.495):
+    return scene_from_dict({
+        "matrix": {"size": list(L), "poisson_ratio": nu},
+        "mesh": {"size": 0.8},
+        "load": {"face": [{"face": "x0", "ux": 0.0}, {"face": "y0", "uy": 0.0},
+                          {"face": "z0", "uz": 0.0}, {"face": "x1", "ux": (s - 1) * L[0]}]},
+        "solver": {"rtol": 1e-12, "atol": 1e-12},
+    })
+
+
+@pytest.mark.parametrize("s", [1.5, 2.0])
+def test_uniaxial_stretch_matches_closed_form(s, tmp_path, monkeypatch):
+    monkeypatch.setenv("FERROFEM_MESH_DIR", str(tmp_path))
+    sc = block_scene(s)
+    mu, lam = sc.matrix.mu, sc.matrix.lam
+    J = 1 + mu * (s - 1) / ((lam + mu) * s)
+    t = np.sqrt(J / s)
+    P11 = mu * (s - J / s**2)
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg.relax()
+    reac = fg.face_reactions()
+    # the support on x1 pulls with P11 * (reference area); x0 pulls back equally
+    assert reac["x1"][0] / (L[1] * L[2]) == pytest.approx(P11, rel=1e-8)
+    assert reac["x0"][0] / (L[1] * L[2]) == pytest.approx(-P11, rel=1e-8)
+    # the lateral contraction is homogeneous: t from J = s t²
+    x = fg.V.tabulate_dof_coordinates()[:fg.n_nodes]
+    u = fg.u.x.array[:fg.n_own].reshape(-1, 3)
+    exact = np.column_stack([(s - 1) * x[:, 0], (t - 1) * x[:, 1], (t - 1) * x[:, 2]])
+    err = fg.comm.allreduce(np.abs(u - exact).max(initial=0.0), op=MPI.MAX)
+    assert err < 1e-8 * s
+    assert fg.min_det_F() == pytest.approx(J, rel=1e-8)
+    fg.destroy()
