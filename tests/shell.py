@@ -64,7 +64,8 @@ def shell_mesh(scene, comm=MPI.COMM_WORLD):
         f.setAsBackgroundMesh(th)
         for opt in ("MeshSizeExtendFromBoundary", "MeshSizeFromPoints", "MeshSizeFromCurvature"):
             gmsh.option.setNumber(f"Mesh.{opt}", 0)
-        gmsh.option.setNumber("Mesh.Algorithm3D", 10)
+        gmsh.option.setNumber("Mesh.Algorithm3D", 1)  # Delaunay: deterministic
+        gmsh.option.setNumber("General.NumThreads", 1)
         gmsh.model.mesh.generate(3)
         if ms.geometry_order == 2:
             gmsh.model.mesh.setOrder(2)
