@@ -9,7 +9,7 @@ Rodrigues' formula reads
 
 Writing the coefficients as functions of s makes every derivative smooth at θ = 0:
 ∂f(s)/∂θ_k = 2 θ_k f'(s). The coefficients and their s-derivatives are evaluated from their
-power series (exact to round-off for the |θ| ≤ 4 that incremental rotations need).
+power series at small angles and from closed forms otherwise.
 
 Because exp([θ]×) a is linear in a, every contraction Σ_dofs f·∂²(exp([θ]×) a)/∂θ∂θ over the
 surface nodes of a particle depends on (a, f) only through the 3×3 moment M = Σ a ⊗ f; this
@@ -21,9 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-#: Largest rotation increment |θ| accepted (series accuracy; rebase before).
-MAX_ANGLE = 4.0
 
 _NTERMS = 30
 _FACT = np.array([math.factorial(k) for k in range(2 * _NTERMS + 4)], dtype=float)
@@ -45,17 +42,23 @@ def _series(s: float, shift: int) -> tuple[float, float, float]:
 def coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return (α, β, γ) and their first and second s-derivatives as three 3-vectors.
 
+    Power series for s = |θ|² < 1 (no cancellation at small angles); the closed forms
+    α' = −β/2, β' = (α − β)/(2s), γ' = (β − 2γ)/(2s) and their derivatives otherwise.
+
     Returns:
         c0 = (α, β, γ), c1 = (α', β', γ'), c2 = (α'', β'', γ'').
     """
     s = float(np.dot(theta, theta))
-    if s > MAX_ANGLE**2:
-        raise ValueError(f"rotation increment |θ| = {math.sqrt(s):.3g} exceeds {MAX_ANGLE}")
-    vals = [_series(s, shift) for shift in (0, 1, 2)]
-    c0 = np.array([v[0] for v in vals])
-    c1 = np.array([v[1] for v in vals])
-    c2 = np.array([v[2] for v in vals])
-    return c0, c1, c2
+    if s < 1.0:
+        vals = [_series(s, shift) for shift in (0, 1, 2)]
+        return tuple(np.array([v[i] for v in vals]) for i in range(3))
+    t = math.sqrt(s)
+    al, be, ga = math.cos(t), math.sin(t) / t, (1.0 - math.cos(t)) / s
+    al1, be1, ga1 = -be / 2, (al - be) / (2 * s), (be - 2 * ga) / (2 * s)
+    al2 = -be1 / 2
+    be2 = (al1 - be1) / (2 * s) - (al - be) / (2 * s * s)
+    ga2 = (be1 - 2 * ga1) / (2 * s) - (be - 2 * ga) / (2 * s * s)
+    return np.array([al, be, ga]), np.array([al1, be1, ga1]), np.array([al2, be2, ga2])
 
 
 def skew(v: np.ndarray) -> np.ndarray:

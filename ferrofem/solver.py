@@ -40,13 +40,13 @@ log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
 
-#: Relative residual (to the nodal force norm) at which a stalled energy line search is
-#: accepted as converged: the energy differences are then below round-off.
-ROUNDOFF_FLOOR = 1e-9
-CONVERGED_ROUNDOFF = 100  # ferrofem's own converged reason code
+#: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
+#: of the resultant loads, however distributed), Newton finishes with full steps (at most
+#: POLISH_STEPS) because the energy can no longer resolve the line search (see `solve`).
+POLISH_BASIN = 1e-6
+POLISH_STEPS = 5
 
-_REASONS = {CONVERGED_ROUNDOFF: "CONVERGED_ROUNDOFF"}
-_REASONS |= {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
+_REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
 
 
@@ -172,7 +172,10 @@ class Ferrogel:
         # --- particle constraints and applied loads
         self.constraints = constraints if constraints is not None else self._scene_constraints()
         self.par = rigid.parametrise(self.constraints)
+        # the run starts from the reference state; `relax` ramps the values to their targets
         self.d_target = np.array(self.constraints.rhs, dtype=float)
+        for i in range(len(self.constraints.rhs)):
+            self.constraints.set_rhs(i, 0.0)
         self.f_ext = np.zeros(6 * self.N)
         for pl in scene.load.particle:
             if pl.force is not None:
@@ -344,6 +347,7 @@ class Ferrogel:
     def residual(self, r: PETSc.Vec) -> None:
         """Assemble the reduced residual r_z = ∂Π/∂z at the current state into r."""
         self._assemble_b()
+        self._scale = max(self.b.norm(PETSc.NormType.NORM_1), float(np.abs(self.f_ext).sum()))
         self.P.multTranspose(self.b, r)
         if self.rank == self.owner and self.n_w:
             gw = self.par.T.T @ self._particle_q_gradient()
@@ -467,14 +471,16 @@ class Ferrogel:
         A = self.jacobian()
         snes.setJacobian(self._snes_J, A)
         snes.setObjective(self._snes_obj)
+        snes.setConvergenceTest(self._converged)
         if sc.linear == "iterative":
             A.setNearNullSpace(self._near_nullspace())
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
+        self._linesearch = db.getString(PREFIX + "snes_linesearch_type", "bt")
         for name in set_here:
             db.delValue(name)
         self._res_norms: list[float] = []
-        snes.setMonitor(lambda s, it, norm: self._res_norms.append(float(norm)))
+        snes.setMonitor(self._monitor)
         return snes
 
     def _near_nullspace(self) -> PETSc.NullSpace:
@@ -513,33 +519,97 @@ class Ferrogel:
         self.set_state(x)
         self.jacobian(J)
 
+    def _converged(self, snes, it, norms):
+        """SNES convergence test of both phases of `solve`.
+
+        Converged: ‖r‖ ≤ atol or ‖r‖ ≤ rtol ‖r_first‖ (r_first: the residual at the start of
+        the solve). Phase 1 (energy line search) also stops, with CONVERGED_ITS, once
+        ‖r‖ ≤ POLISH_BASIN ‖f‖₁; phase 2 (full steps) diverges if the residual grows.
+        """
+        fnorm = norms[2]
+        if self._r_first is None:
+            self._r_first = fnorm
+        if not np.isfinite(fnorm):
+            return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+        sc = self.scene.solver
+        if fnorm <= sc.atol:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
+        if fnorm <= sc.rtol * self._r_first:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE
+        if it >= snes.getTolerances()[3]:
+            return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+        if self._phase == 1 and fnorm <= POLISH_BASIN * self._scale:
+            return PETSc.SNES.ConvergedReason.CONVERGED_ITS
+        if self._phase == 2 and it > 0 and fnorm > self._r_last:
+            return PETSc.SNES.ConvergedReason.DIVERGED_DTOL
+        self._r_last = fnorm
+        return PETSc.SNES.ConvergedReason.ITERATING
+
+    def _monitor(self, snes, it, norm) -> None:
+        if self._phase == 2 and it == 0:
+            return  # already recorded as the last iterate of phase 1
+        self._res_norms.append(float(norm))
+        log.debug("Newton %d (phase %d): ‖r‖ = %.3e", len(self._res_norms) - 1, self._phase, norm)
+
+    def _set_linesearch(self, kind: str) -> None:
+        db = PETSc.Options()
+        name = PREFIX + "snes_linesearch_type"
+        db.setValue(name, kind)
+        self.snes.setFromOptions()
+        db.delValue(name)
+
     def solve(self) -> SolveRecord:
-        """Minimise Π over z from the current z; raise `SolveError` unless SNES converged."""
+        """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
+
+        Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
+        energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
+        (‖r‖/‖f‖ ≲ 1e-8), where an energy line search can only creep. So once inside the
+        quadratic basin (‖r‖ ≤ POLISH_BASIN ‖f‖₁) phase 2 takes full Newton steps, judged by
+        the residual alone and required to decrease it monotonically. On failure the state
+        at the start of the solve is restored and `SolveError` is raised.
+        """
         if self.snes is None:
             self.snes = self._make_snes()
         t0 = time.perf_counter()
         self._res_norms = []
+        self._r_first = None
+        self._r_last = np.inf
+        z_start = self.z.copy()
+        # phase 1: energy line search
+        self._phase = 1
+        self.set_state(self.z)
+        self.residual(self.r)
         self.snes.solve(None, self.z)
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
+        if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
+            # phase 2: full Newton steps inside the quadratic basin
+            self._phase = 2
+            self._r_last = np.inf
+            self._set_linesearch("basic")
+            old_max = self.snes.getTolerances()[3]
+            self.snes.setTolerances(max_it=POLISH_STEPS)
+            try:
+                self.snes.solve(None, self.z)
+            finally:
+                self.snes.setTolerances(max_it=old_max)
+                self._set_linesearch(self._linesearch)
+            reason = self.snes.getConvergedReason()
+            its += self.snes.getIterationNumber()
+            if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:  # not expected in phase 2
+                reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         self.set_state(self.z)
-        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
-            # The energy cannot decrease below its round-off: accept if the residual sits at
-            # its round-off floor relative to the nodal forces, and say so in the record.
-            self.residual(self.r)
-            scale = max(self.b.norm(), float(np.linalg.norm(self.f_ext)))
-            rn = self.r.norm()
-            if rn <= ROUNDOFF_FLOOR * scale:
-                log.info("line search stalled at ‖r‖ = %.3e ≤ %.0e × %.3e: accepted (round-off)",
-                         rn, ROUNDOFF_FLOOR, scale)
-                reason = CONVERGED_ROUNDOFF
         rec = SolveRecord(_REASONS.get(reason, str(reason)), its, list(self._res_norms),
                           time.perf_counter() - t0)
         self.records.append(rec)
         if reason <= 0:
+            z_start.copy(self.z)
+            self.set_state(self.z)
+            z_start.destroy()
             raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
                              f"(residual norms {['%.3e' % n for n in rec.residual_norms]})",
                              reason, its)
+        z_start.destroy()
         if not np.isfinite(self.energy()):
             raise SolveError("non-finite energy after the solve", reason, its)
         return rec
@@ -567,22 +637,25 @@ class Ferrogel:
         self.set_state(self.z)
         self.residual(self.r)
         A = self.jacobian()
-        # full-space displacement of the prescribed increment, linearised at the current state
         self._set_load(dir_values, d)
         try:
             dq = self.par.q_d() - qd_old
         except rigid.ConstraintError:
             self._set_load(*old)
             raise
+        # the prescribed increment in full space, exact on the particle surfaces (a linearised
+        # rotation would leave O(θ²) gaps next to the surface that strain the first cell layer)
         du = self.b.duplicate()
         with du.localForm() as dl:
             dl.set(0.0)
         arr = du.getArray()
         arr[self.dir_dofs] = self.dir_values - old[0]
+        q_new = self.q + dq
         for s in self.surfaces:
             p = s.particle
-            B = rigid.slave_jacobian(self.q[6 * p + 3:6 * p + 6], self.R_ref[p], s.arms)
-            d_p = np.einsum("icj,j->ic", B, dq[6 * p:6 * p + 6])
+            sl_u, sl_t = slice(6 * p, 6 * p + 3), slice(6 * p + 3, 6 * p + 6)
+            d_p = (rigid.slave_displacement(q_new[sl_u], q_new[sl_t], self.R_ref[p], s.arms)
+                   - rigid.slave_displacement(self.q[sl_u], self.q[sl_t], self.R_ref[p], s.arms))
             for c in range(3):
                 arr[3 * s.nodes + c] = d_p[:, c]
         du.assemble()
@@ -593,7 +666,7 @@ class Ferrogel:
         if self.rank == self.owner and self.n_w:
             Hq = self.particle_block()
             rarr = rhs.getArray()
-            rarr[self.n_free:] += self.par.T.T @ (Hq @ dq - self.f_ext * 0.0)
+            rarr[self.n_free:] += self.par.T.T @ (Hq @ dq)
         rhs.axpy(1.0, self.r)
         rhs.scale(-1.0)
         if self.snes is None:
@@ -606,7 +679,10 @@ class Ferrogel:
             self._set_load(*old)
             z_old.copy(self.z)
             self.set_state(self.z)
-            raise SolveError(f"predictor linear solve failed: reason {ksp.getConvergedReason()}")
+            pc = ksp.getPC()
+            why = pc.getFailedReason() if hasattr(pc, "getFailedReason") else "?"
+            raise SolveError(f"predictor linear solve failed: KSP reason "
+                             f"{ksp.getConvergedReason()}, PC failure {why}")
         self.z.axpy(1.0, dz)
         try:
             return self.solve()

@@ -1,0 +1,69 @@
+"""A rigid sphere translated or rotated inside a rigid concentric spherical shell.
+
+References (DESIGN.md §9): in an infinite matrix F∞ = 24πμa(1−ν)U/(5−6ν) and T∞ = 8πμa³θ;
+a rigid outer shell of radius b (k = a/b) stiffens these by the exact factors
+`shell.translation_factor(k, ν)` and 1/(1 − k³). Comparing with the shell solution removes the
+container correction exactly, so no box-size extrapolation is needed.
+
+Tolerance budget (1 %), measured on these meshes:
+- linearity: U = θ = 1e-3; F(U) and T(θ) are odd in the load, so the nonlinear terms are
+  O(U²) = 1e-6 relative;
+- quadrature: degree 4 vs 6 for P2 changes F by < 0.1 %;
+- geometry: order-2 (curved) tets, so the sphere's area and volume are right to < 0.1 %
+  (straight tets would make the torque ∝ a³ about 2 % low at size 0.3);
+- discretisation: P2 at ν = 0.3, size 0.3: +0.4 % (F), +0.75 % (T); P2 at ν = 0.495,
+  size 0.15: +0.8 % (F), +0.6 % (T) (near-incompressible P2 converges slowly); P1 at ν = 0.3
+  is +3.5 % / +5 % at size 0.15 and +1.7 % / +2.4 % at size 0.1 (O(h²)): a Richardson
+  extrapolation of the two (order 2) leaves +0.25 % / +0.3 %.
+Forces and torques are the consistent reactions (the reduced residual on the particle's
+surface nodes), which DESIGN.md §9 measured as far more accurate than ∫σn ds.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from shell import shell_mesh, shell_scene, stokes_like_force, translation_factor
+
+from ferrofem.solver import Ferrogel
+
+B = 4.0  # shell radius: k = 0.25
+U = THETA = 1e-3
+
+
+def reactions(nu, degree, size, far):
+    sc = shell_scene(B, nu, degree, size, far, 2, displacement=[U, 0, 0], rotation=[0, 0, THETA])
+    fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
+    fg.relax()
+    F, T = fg.particle_reactions()
+    mu = sc.matrix.mu
+    k = 1 / B
+    ratio_F = F[0, 0] / (stokes_like_force(nu, U, mu) * translation_factor(k, nu))
+    ratio_T = T[0, 2] / (8 * np.pi * mu * THETA / (1 - k**3))
+    # the loads are pure: no spurious components
+    assert abs(F[0, 1]) + abs(F[0, 2]) < 1e-2 * abs(F[0, 0])
+    fg.destroy()
+    return ratio_F, ratio_T
+
+
+def test_translation_and_rotation_p2_nu03():
+    rF, rT = reactions(0.3, 2, 0.3, 1.0)
+    assert rF == pytest.approx(1.0, abs=0.01)
+    assert rT == pytest.approx(1.0, abs=0.01)
+
+
+def test_translation_and_rotation_p2_nu0495():
+    rF, rT = reactions(0.495, 2, 0.15, 0.8)
+    assert rF == pytest.approx(1.0, abs=0.01)
+    assert rT == pytest.approx(1.0, abs=0.01)
+
+
+def test_translation_and_rotation_p1_nu03_richardson():
+    """P1 at ν = 0.3: two mesh sizes (ratio 1.5) extrapolated with order 2."""
+    coarse = np.array(reactions(0.3, 1, 0.15, 0.5))
+    fine = np.array(reactions(0.3, 1, 0.1, 0.35))
+    # the error must fall by ≈ 1.5² (asymptotic regime), otherwise extrapolation is void
+    order = np.log(np.abs(coarse - 1) / np.abs(fine - 1)) / np.log(1.5)
+    assert np.all((order > 1.5) & (order < 2.5)), (coarse, fine, order)
+    extrap = (2.25 * fine - coarse) / 1.25
+    assert extrap == pytest.approx([1.0, 1.0], abs=0.01), (coarse, fine, order)

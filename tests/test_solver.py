@@ -1,0 +1,175 @@
+"""The reduced Newton system: rigid kinematics, Taylor tests, clamps, convergence."""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from ferrofem import rotations
+from ferrofem.scene import scene_from_dict
+from ferrofem.solver import Ferrogel
+
+
+def two_particle_scene(outer="fixed", degree=1, **load0):
+    return scene_from_dict({
+        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.45, "outer": outer},
+        "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.1, 2.9]}],
+        "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree},
+        "load": {"particle": [
+            {"index": 0, **load0},
+            {"index": 1, "force": [0.02, -0.01, 0.0], "torque": [0.0, 0.03, 0.05]}]},
+        "solver": {"rtol": 1e-12, "atol": 1e-13, "max_it": 20},
+    })
+
+
+def surface_error(fg):
+    """Largest deviation of surface dofs from U + (R − I)(X − X_p) over all particles."""
+    err = 0.0
+    ua = fg.u.x.array
+    for s in fg.surfaces:
+        p = s.particle
+        R = fg.rotation(p)
+        U = fg.q[6 * p:6 * p + 3]
+        got = ua[(3 * s.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
+        want = U + s.arms @ (R - np.eye(3)).T
+        err = max(err, float(np.abs(got - want).max(initial=0.0)))
+    return fg.comm.allreduce(err, op=MPI.MAX)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_prescribed_rotation_moves_surfaces_rigidly(degree):
+    """30° about a tilted axis plus a translation; the other particle is free under loads."""
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    theta = np.deg2rad(30.0) * axis
+    fg = Ferrogel(two_particle_scene(degree=degree, displacement=[0.1, -0.05, 0.02],
+                                     rotation=theta.tolist()), MPI.COMM_WORLD)
+    recs = fg.relax()
+    assert recs[-1].reason.startswith("CONVERGED")
+    assert surface_error(fg) <= 1e-10
+    R0 = fg.rotation(0)
+    assert np.allclose(R0, rotations.expm(theta), atol=1e-12)
+    assert np.allclose(fg.q[:3], [0.1, -0.05, 0.02], atol=1e-14)
+    # the loaded free particle is in equilibrium: its reaction equals the applied force; the
+    # applied torque is conjugate to the rotation vector θ (potential −T·θ), so the balance
+    # is J(θ)ᵀ τ-moments = T, i.e. Σ_i r_i · ∂(exp([θ]×) a_i)/∂θ = T; the spatial torque
+    # differs from T at O(|θ| |T|)
+    F, T = fg.particle_reactions()
+    assert np.allclose(F[1], [0.02, -0.01, 0.0], atol=1e-9)
+    M = fg.surface_moments()
+    gen = rotations.first_contraction(fg.q[9:12], M[1])
+    assert np.allclose(gen, [0.0, 0.03, 0.05], atol=1e-9)
+    th1 = np.linalg.norm(fg.q[9:12])
+    assert np.linalg.norm(T[1] - [0.0, 0.03, 0.05]) <= th1 * 0.06
+    assert fg.min_det_F() > 0
+    fg.destroy()
+
+
+def _random_z(fg, rng, scale, wscale):
+    v = fg.z.duplicate()
+    a = v.getArray()
+    a[:] = scale * rng.normal(size=a.size)
+    if fg.rank == fg.owner:
+        a[fg.n_free:] = wscale * rng.normal(size=fg.n_w)
+    v.assemble()
+    return v
+
+
+@pytest.mark.parametrize("outer", ["fixed", "free"])
+def test_taylor_energy_residual_jacobian(outer):
+    """Π → r_z → K_z at a state with finite rotations (|θ| ~ 0.5): remainders O(h²), O(h³)."""
+    load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {"displacement": [0, 0, 0],
+                                                                 "rotation": [0.0, 0.0, 0.0]}
+    fg = Ferrogel(two_particle_scene(outer=outer, **load0), MPI.COMM_WORLD)
+    rng = np.random.default_rng(fg.comm.rank + 7)
+    z0 = _random_z(fg, rng, 0.01, 0.3)
+    dz = _random_z(fg, rng, 0.01, 1.0)
+    fg.set_state(z0)
+    E0 = fg.energy()
+    r0 = z0.duplicate()
+    fg.residual(r0)
+    A = fg.jacobian()
+    Adz = z0.duplicate()
+    A.mult(dz, Adz)
+    g, H = r0.dot(dz), Adz.dot(dz)
+    zz, rh = z0.duplicate(), z0.duplicate()
+    rem1, rem2, remr = [], [], []
+    hs = [1e-2, 5e-3, 2.5e-3, 1.25e-3]
+    for h in hs:
+        z0.copy(zz)
+        zz.axpy(h, dz)
+        fg.set_state(zz)
+        E = fg.energy()
+        rem1.append(abs(E - E0 - h * g))
+        rem2.append(abs(E - E0 - h * g - 0.5 * h * h * H))
+        fg.residual(rh)
+        rh.axpy(-1.0, r0)
+        rh.axpy(-h, Adz)
+        remr.append(rh.norm())
+    def rate(r):
+        return np.log2(np.array(r[:-1]) / np.array(r[1:]))
+    assert np.all(rate(rem1) > 1.9), rem1
+    assert np.all(rate(rem2) > 2.8), rem2
+    assert np.all(rate(remr) > 1.9), remr
+    fg.destroy()
+
+
+def test_newton_converges_quadratically():
+    fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0], rotation=[0.0, 0.0, 0.4]),
+                  MPI.COMM_WORLD)
+    fg.relax()
+    norms = np.array(fg.records[-1].residual_norms)
+    norms = norms[norms > 1e-11 * norms[0]]
+    # quadratic: log r_{k+1} ≈ 2 log r_k (relative to the first), once in the basin
+    assert len(norms) <= 6
+    k = np.log(norms / norms[0])
+    assert k[-1] / k[-2] > 1.6, norms
+    fg.destroy()
+
+
+def clamp_scene(disp):
+    load = {"clamped": True,
+            "particle": [{"index": 1, "torque": [0.05, 0.0, 0.0]},
+                         {"index": 4, "force": [0.0, 0.01, -0.02]}]}
+    if disp is not None:
+        load["clamp_displacement"] = disp
+    return scene_from_dict({
+        "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": 0.45},
+        "particle": [{"center": [x, y, 3.0]} for y in (2.5, 5.1) for x in (3.0, 5.5, 8.0)],
+        "mesh": {"size": 0.5, "far_size": 1.0},
+        "load": load,
+        "solver": {"rtol": 1e-12, "atol": 1e-12},
+    })
+
+
+@pytest.mark.parametrize("disp", [(-0.1, 0.15), None])
+def test_clamps_hold(disp):
+    """Two chains of 3: clamp x moves as one, mean yz displacement 0, no rigid x-rotation."""
+    sc = clamp_scene(disp)
+    clamps = sc.clamps
+    assert clamps["left"].tolist() == [0, 3] and clamps["right"].tolist() == [2, 5]
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg.relax()
+    U = fg.q.reshape(-1, 6)[:, :3]
+    F, T = fg.particle_reactions()
+    c = sc.centers
+    for side, idx in clamps.items():
+        assert np.ptp(U[idx, 0]) < 1e-12
+        assert np.allclose(U[idx, 1:].mean(axis=0), 0.0, atol=1e-12)
+        assert np.allclose(T[idx], 0.0, atol=1e-9)  # clamp particles rotate freely
+    both = np.r_[clamps["left"], clamps["right"]]
+    yc = c[both, 1].mean()
+    zc = c[both, 2].mean()
+    twist = np.sum((c[both, 1] - yc) * U[both, 2] - (c[both, 2] - zc) * U[both, 1])
+    assert abs(twist) < 1e-12
+    # the twist constraint carries the applied x-torque: the clamps' yz reactions balance it
+    assert abs(np.sum((c[both, 1] - yc) * F[both, 2] - (c[both, 2] - zc) * F[both, 1])) > 1e-3
+    Fl, Fr = F[clamps["left"], 0].sum(), F[clamps["right"], 0].sum()
+    if disp is not None:
+        assert np.allclose(U[clamps["left"], 0], disp[0]) and np.allclose(U[clamps["right"], 0],
+                                                                          disp[1])
+        assert Fr > 0 > Fl  # pulled apart: the clamps must pull outwards
+        assert Fl + Fr == pytest.approx(0.0, abs=1e-8 * abs(Fr))  # free outer faces: balance
+    else:
+        assert U[clamps["left"][0], 0] + U[clamps["right"][0], 0] == pytest.approx(0, abs=1e-12)
+        assert abs(Fl) < 1e-9 and abs(Fr) < 1e-9  # relative x translation is free
+    fg.destroy()
