@@ -20,6 +20,7 @@ Every solve checks the converged reason and raises `SolveError` on failure.
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from dataclasses import dataclass, field
@@ -200,6 +201,11 @@ class Ferrogel:
         self.b = dolfinx.fem.petsc.create_vector(self.forms.residual)
         self.K = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         self.r = self.z.duplicate()
+        # work vectors, created once and destroyed collectively in `destroy` (see there)
+        self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
+        self._rhs, self._dz = self.z.duplicate(), self.z.duplicate()
+        self._zsave, self._zstart = self.z.duplicate(), self.z.duplicate()
+        self._nns: list[PETSc.Vec] = []
         self.Kz = None
         self.A = None
         self.q = np.zeros(6 * self.N)
@@ -349,8 +355,8 @@ class Ferrogel:
         self._assemble_b()
         self._scale = max(self.b.norm(PETSc.NormType.NORM_1), float(np.abs(self.f_ext).sum()))
         self.P.multTranspose(self.b, r)
+        gw = self.par.T.T @ self._particle_q_gradient()  # on every rank (terms may be collective)
         if self.rank == self.owner and self.n_w:
-            gw = self.par.T.T @ self._particle_q_gradient()
             arr = r.getArray()
             arr[self.n_free:] += gw
         r.assemble()
@@ -504,6 +510,7 @@ class Ferrogel:
                 arr[self.n_free:] = self.par.T.T @ qk.ravel()
             v.assemble()
             modes.append(v)
+        self._nns = modes
         dolfinx.la.orthonormalize(modes)
         return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
 
@@ -574,7 +581,8 @@ class Ferrogel:
         self._res_norms = []
         self._r_first = None
         self._r_last = np.inf
-        z_start = self.z.copy()
+        z_start = self._zstart
+        self.z.copy(z_start)
         # phase 1: energy line search
         self._phase = 1
         self.set_state(self.z)
@@ -605,11 +613,9 @@ class Ferrogel:
         if reason <= 0:
             z_start.copy(self.z)
             self.set_state(self.z)
-            z_start.destroy()
             raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
                              f"(residual norms {['%.3e' % n for n in rec.residual_norms]})",
                              reason, its)
-        z_start.destroy()
         if not np.isfinite(self.energy()):
             raise SolveError("non-finite energy after the solve", reason, its)
         return rec
@@ -631,7 +637,8 @@ class Ferrogel:
         solve with K_z), then SNES corrects. On failure the previous state is restored and
         `SolveError` propagates (the caller cuts the step).
         """
-        z_old = self.z.copy()
+        z_old = self._zsave
+        self.z.copy(z_old)
         old = self.load_state()
         qd_old = self.par.q_d()
         self.set_state(self.z)
@@ -645,7 +652,7 @@ class Ferrogel:
             raise
         # the prescribed increment in full space, exact on the particle surfaces (a linearised
         # rotation would leave O(θ²) gaps next to the surface that strain the first cell layer)
-        du = self.b.duplicate()
+        du = self._du
         with du.localForm() as dl:
             dl.set(0.0)
         arr = du.getArray()
@@ -659,12 +666,12 @@ class Ferrogel:
             for c in range(3):
                 arr[3 * s.nodes + c] = d_p[:, c]
         du.assemble()
-        Kdu = self.b.duplicate()
+        Kdu = self._Kdu
         self.K.mult(du, Kdu)
-        rhs = self.r.duplicate()
+        rhs = self._rhs
         self.P.multTranspose(Kdu, rhs)
+        Hq = self.particle_block()  # collective
         if self.rank == self.owner and self.n_w:
-            Hq = self.particle_block()
             rarr = rhs.getArray()
             rarr[self.n_free:] += self.par.T.T @ (Hq @ dq)
         rhs.axpy(1.0, self.r)
@@ -673,7 +680,7 @@ class Ferrogel:
             self.snes = self._make_snes()
         ksp = self.snes.getKSP()
         ksp.setOperators(A)
-        dz = self.z.duplicate()
+        dz = self._dz
         ksp.solve(rhs, dz)
         if ksp.getConvergedReason() <= 0:
             self._set_load(*old)
@@ -745,6 +752,14 @@ class Ferrogel:
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
-        for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z):
+        for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z, self._du,
+                    self._Kdu, self._rhs, self._dz, self._zsave, self._zstart, *self._nns):
             if obj is not None:
                 obj.destroy()
+        self.snes = self.A = self.Kz = None
+        # PETSc 3.18 defers the destruction of objects freed by Python's garbage collector and
+        # cleans them up in PetscFinalize with an allreduce that ranks can enter unevenly
+        # (seen here: `mpirun -n 2` hanging at exit). Clean up collectively now instead.
+        gc.collect()
+        PETSc.garbage_cleanup(self.comm)
+        PETSc.garbage_cleanup(self.mesh.comm)

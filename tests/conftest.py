@@ -24,6 +24,11 @@ def _mesh_cache(tmp_path_factory):
 
 @pytest.fixture(autouse=True)
 def _collect():
+    """Free PETSc objects collectively after every test (PetscFinalize can hang otherwise)."""
+    from petsc4py import PETSc
+
     yield
     gc.collect()
+    PETSc.garbage_cleanup(MPI.COMM_WORLD)
+    PETSc.garbage_cleanup(MPI.COMM_SELF)
     MPI.COMM_WORLD.barrier()

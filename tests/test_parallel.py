@@ -1,0 +1,52 @@
+"""Serial and parallel runs agree (run by tests/run.sh under `mpirun -n 2`).
+
+Each rank solves the scene alone on COMM_SELF and together with the others on COMM_WORLD;
+particle forces and torques must agree to 1e-8 relative. Both solves converge to a relative
+residual of 1e-12, so their difference is set by the solver tolerance, not by the partition.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from ferrofem.scene import scene_from_dict
+from ferrofem.solver import Ferrogel
+
+pytestmark = pytest.mark.mpi
+
+
+def scene(degree):
+    return scene_from_dict({
+        "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": 0.45},
+        "particle": [{"center": [x, y, 3.0]} for y in (2.5, 5.1) for x in (3.0, 5.5, 8.0)],
+        "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree},
+        "load": {"clamped": True, "clamp_displacement": [-0.05, 0.08],
+                 "particle": [{"index": 1, "torque": [0.05, 0.0, 0.02]},
+                              {"index": 4, "force": [0.0, 0.01, -0.02]}]},
+        "solver": {"rtol": 1e-12, "atol": 1e-13},
+    })
+
+
+def solve(sc, comm):
+    fg = Ferrogel(sc, comm)
+    fg.relax()
+    F, T = fg.particle_reactions()
+    U, rot = fg.particle_state()
+    e = fg.energy()
+    fg.destroy()
+    return F, T, U, rot, e
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_serial_and_parallel_agree(degree):
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    sc = scene(degree)
+    par = solve(sc, world)
+    ser = solve(sc, MPI.COMM_SELF)
+    for a, b, name in zip(par, ser, ("force", "torque", "translation", "rotation", "energy")):
+        a, b = np.atleast_1d(a), np.atleast_1d(b)
+        scale = np.abs(b).max()
+        assert np.abs(a - b).max() <= 1e-8 * scale, name
