@@ -1,0 +1,71 @@
+"""The command line: outputs of `ferrofem run` and early, clear failures on bad scenes."""
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ferrofem import io
+from ferrofem.cli import main
+
+PUSHED = """
+[matrix]
+size = [8.0, 8.0, 8.0]
+poisson_ratio = 0.3
+outer = "fixed"
+[[particle]]
+center = [4.0, 4.0, 4.0]
+[mesh]
+size = 0.5
+far_size = 1.2
+[[load.particle]]
+index = 0
+displacement = [0.01, 0.0, 0.0]
+"""
+
+
+def test_run_writes_outputs(tmp_path):
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    for name in ("scene.toml", "particles.csv", "summary.json", "matrix.xdmf", "particles.vtk"):
+        assert (out / name).exists(), name
+    header = (out / "particles.csv").read_text().splitlines()[0]
+    assert header == ",".join(io.PARTICLE_COLUMNS)
+    cols = io.read_particles_csv(out / "particles.csv")
+    # a sphere pushed by +U along x needs a force along +x (SCENES.md), of the size
+    # 24πμa(1−ν)U/(5−6ν) stiffened by the small box (between 1 and 2 times)
+    mu = 1 / (2 * 1.3)
+    f_inf = 24 * np.pi * mu * 0.7 * 0.01 / (5 - 1.8)
+    assert 1.0 < cols["fx"][0] / f_inf < 2.0
+    assert cols["ux"][0] == pytest.approx(0.01, abs=1e-14)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "converged" and s["dofs"]["reduced"] > 0
+    assert s["convergence"][-1]["reason"].startswith("CONVERGED")
+    assert s["min_J"] > 0.9
+
+
+@pytest.mark.parametrize("change, words", [
+    ("poisson_ratio = 0.3", ["poisson_ratio", "0.5"]),
+    ("center = [4.0, 4.0, 4.0]", ["outside", "particle"]),
+    ("size = 0.5", ["mesh.size"]),
+])
+def test_bad_scene_fails_before_meshing(tmp_path, capsys, change, words):
+    bad = {"poisson_ratio = 0.3": "poisson_ratio = 0.5",
+           "center = [4.0, 4.0, 4.0]": "center = [7.5, 4.0, 4.0]",
+           "size = 0.5": "size = 1.5"}[change]
+    scene = tmp_path / "bad.toml"
+    scene.write_text(PUSHED.replace(change, bad))
+    cache = Path(os.environ["FERROFEM_MESH_DIR"])
+    before = sorted(cache.glob("*.msh")) if cache.exists() else []
+    t0 = time.perf_counter()
+    assert main(["run", str(scene), "--out", str(tmp_path / "out")]) == 2
+    assert time.perf_counter() - t0 < 5.0
+    err = capsys.readouterr().err
+    assert any(w in err for w in words), err
+    assert not (tmp_path / "out").exists()
+    assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before  # nothing meshed
