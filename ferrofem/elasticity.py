@@ -21,8 +21,9 @@ from petsc4py import PETSc
 
 import dolfinx
 import dolfinx.fem
-import numpy as np
 import ufl
+
+import numpy as np
 
 
 def psi(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:

@@ -16,6 +16,7 @@ from mpi4py import MPI
 import dolfinx
 import dolfinx.fem
 import dolfinx.io
+
 import numpy as np
 
 PARTICLE_COLUMNS = ("index,x,y,z,ux,uy,uz,rx,ry,rz,mx,my,mz,fx,fy,fz,tx,ty,tz").split(",")

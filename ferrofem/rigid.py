@@ -91,7 +91,8 @@ class ParticleConstraints:
             p0 = int(idx[0])
             firsts.append(p0)
             for p in idx[1:]:
-                self.add({6 * int(p): 1.0, 6 * p0: -1.0}, 0.0, f"clamp {side}: x of {p} = x of {p0}")
+                self.add({6 * int(p): 1.0, 6 * p0: -1.0}, 0.0,
+                         f"clamp {side}: x of {p} = x of {p0}")
             for c in (1, 2):
                 self.add({6 * int(p) + c: 1.0 for p in idx}, 0.0, f"clamp {side}: mean u[{c}] = 0")
             yc, zc = centers[idx, 1].mean(), centers[idx, 2].mean()

@@ -32,6 +32,7 @@ from petsc4py import PETSc
 import dolfinx
 import dolfinx.fem
 import dolfinx.fem.petsc
+
 import numpy as np
 
 from . import elasticity, rigid, rotations
@@ -277,7 +278,7 @@ class Ferrogel:
         indices[indptr[self.free]] = self.z_start + np.arange(self.n_free)
         data[indptr[self.free]] = 1.0
         self._ppos = []
-        for s, cols in zip(self.surfaces, self._pcols):
+        for s, cols in zip(self.surfaces, self._pcols, strict=True):
             k = cols.size
             rows = 3 * s.nodes[:, None] + np.arange(3)[None, :]  # (n, 3)
             pos = indptr[rows][:, :, None] + np.arange(k)[None, None, :]  # (n, 3, k)
@@ -293,7 +294,7 @@ class Ferrogel:
     def _update_P(self) -> None:
         indptr, indices, data = self._P_csr
         T = self.par.T
-        for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos):
+        for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos, strict=True):
             p = s.particle
             B = rigid.slave_jacobian(self.q[6 * p + 3:6 * p + 6], self.R_ref[p], s.arms)
             data[pos] = np.einsum("icj,jk->ick", B, T[6 * p:6 * p + 6][:, cols])
@@ -613,9 +614,9 @@ class Ferrogel:
         if reason <= 0:
             z_start.copy(self.z)
             self.set_state(self.z)
+            norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
             raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
-                             f"(residual norms {['%.3e' % n for n in rec.residual_norms]})",
-                             reason, its)
+                             f"(residual norms {norms})", reason, its)
         if not np.isfinite(self.energy()):
             raise SolveError("non-finite energy after the solve", reason, its)
         return rec

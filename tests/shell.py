@@ -13,6 +13,7 @@ from pathlib import Path
 from mpi4py import MPI
 
 import gmsh
+
 import numpy as np
 
 from ferrofem.meshing import FACE_TAGS, MATRIX_TAG, MeshInfo, particle_tag

@@ -5,6 +5,7 @@ from mpi4py import MPI
 import dolfinx
 import dolfinx.fem
 import dolfinx.fem.petsc
+
 import numpy as np
 import pytest
 

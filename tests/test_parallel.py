@@ -46,7 +46,8 @@ def test_serial_and_parallel_agree(degree):
     sc = scene(degree)
     par = solve(sc, world)
     ser = solve(sc, MPI.COMM_SELF)
-    for a, b, name in zip(par, ser, ("force", "torque", "translation", "rotation", "energy")):
+    names = ("force", "torque", "translation", "rotation", "energy")
+    for a, b, name in zip(par, ser, names, strict=True):
         a, b = np.atleast_1d(a), np.atleast_1d(b)
         scale = np.abs(b).max()
         assert np.abs(a - b).max() <= 1e-8 * scale, name

@@ -36,7 +36,7 @@ def test_clamp_parametrisation_satisfies_constraints(x_rows):
     q = par.q(w).reshape(-1, 6)
     assert np.allclose(C @ q.ravel(), cons.rhs, atol=1e-13)
     # clamps move as one in x; mean yz displacement zero; no rigid rotation about x
-    for side, idx in clamps.items():
+    for idx in clamps.values():
         assert np.ptp(q[idx, 0]) < 1e-13
         assert np.allclose(q[idx, 1:3].mean(axis=0), 0.0, atol=1e-13)
     if x_rows:

@@ -152,7 +152,7 @@ def test_clamps_hold(disp):
     U = fg.q.reshape(-1, 6)[:, :3]
     F, T = fg.particle_reactions()
     c = sc.centers
-    for side, idx in clamps.items():
+    for idx in clamps.values():
         assert np.ptp(U[idx, 0]) < 1e-12
         assert np.allclose(U[idx, 1:].mean(axis=0), 0.0, atol=1e-12)
         assert np.allclose(T[idx], 0.0, atol=1e-9)  # clamp particles rotate freely
