@@ -173,3 +173,35 @@ def test_clamps_hold(disp):
         assert U[clamps["left"][0], 0] + U[clamps["right"][0], 0] == pytest.approx(0, abs=1e-12)
         assert abs(Fl) < 1e-9 and abs(Fr) < 1e-9  # relative x translation is free
     fg.destroy()
+
+
+def test_iterative_solver_matches_direct():
+    """CG + GAMG (rigid-body near-nullspace) reaches the same equilibrium as MUMPS."""
+    load0 = {"displacement": [0.05, 0.0, 0.0], "rotation": [0.0, 0.1, 0.0]}
+    out = []
+    for linear in ("direct", "iterative"):
+        sc = two_particle_scene(**load0)
+        sc = sc.replace(solver={"linear": linear, "rtol": 1e-10, "atol": 1e-12})
+        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        fg.relax()
+        out.append(fg.particle_reactions())
+        fg.destroy()
+    (Fd, Td), (Fi, Ti) = out
+    assert np.allclose(Fi, Fd, rtol=1e-7, atol=1e-9 * np.abs(Fd).max())
+    assert np.allclose(Ti, Td, rtol=1e-7, atol=1e-9 * np.abs(Td).max())
+
+
+def test_rebase_keeps_the_state():
+    """Folding θ into R_ref (between load steps) changes the parametrisation, not the state."""
+    fg = Ferrogel(two_particle_scene(torque=[0.0, 0.0, 0.2]), MPI.COMM_WORLD)
+    fg.relax()
+    u0 = fg.u.x.array.copy()
+    E0 = fg.energy() + float(fg.f_ext @ fg.q)  # elastic part (the load potential uses θ)
+    R0 = [fg.rotation(p) for p in range(fg.N)]
+    assert np.linalg.norm(fg.q[3:6]) > 1e-3
+    fg.rebase()
+    assert np.allclose(fg.q.reshape(-1, 6)[:, 3:], 0.0, atol=1e-15)
+    assert np.allclose(fg.u.x.array, u0, atol=1e-13)
+    assert np.allclose([fg.rotation(p) for p in range(fg.N)], R0, atol=1e-14)
+    assert fg.forms.assemble_energy() == pytest.approx(E0, rel=1e-12)
+    fg.destroy()
