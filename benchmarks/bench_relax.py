@@ -51,18 +51,25 @@ def main():
         fg.K, fg.forms.jacobian), fg.K.assemble()))
     t_residual = median_time(lambda: fg.residual(fg.r))
     t_ptap = median_time(lambda: fg.K.ptap(fg.P, result=fg.Kz) if fg.Kz else fg.jacobian())
-    # one linear solve with the reduced Jacobian at the reference state
+    # one linear solve (set-up/factorisation + solve) with the reduced Jacobian at the
+    # reference state, right-hand side A x for a random x
     fg.residual(fg.r)
     A = fg.jacobian()
     if fg.snes is None:
         fg.snes = fg._make_snes()
     ksp = fg.snes.getKSP()
     ksp.setOperators(A)
-    dz = fg.z.duplicate()
+    x, rhs, dz = fg.z.duplicate(), fg.z.duplicate(), fg.z.duplicate()
+    x.setRandom()
+    A.mult(x, rhs)
     comm.barrier()
     t0 = time.perf_counter()
-    ksp.solve(fg.r, dz)
+    ksp.solve(rhs, dz)
     t_lin = time.perf_counter() - t0
+    dz.axpy(-1.0, x)
+    lin_err = dz.norm() / x.norm()
+    x.destroy()
+    rhs.destroy()
     lin_its = ksp.getIterationNumber()
     dz.destroy()
     t0 = time.perf_counter()
@@ -74,6 +81,7 @@ def main():
     fg.destroy()
     if comm.rank == 0:
         lin = f"{t_lin:.2f}" + (f" ({lin_its} its)" if args.linear == "iterative" else "")
+        lin += f", err {lin_err:.0e}"
         print("| scene | ranks | linear | cells | dofs (full / reduced) | mesh s | K assembly s |"
               " residual s | PtAP s | one linear solve s | Newton its | relax s | peak GiB |")
         print(f"| {args.scene} | {comm.size} | {args.linear} | {info.cells} | {dofs} / {fg.N_z} |"

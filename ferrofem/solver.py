@@ -210,7 +210,6 @@ class Ferrogel:
         self.Kz = None
         self.A = None
         self.q = np.zeros(6 * self.N)
-        self._state_key = None
         self.set_state(self.z)
         self._petsc_options = petsc_options
         self.snes = None
@@ -310,7 +309,6 @@ class Ferrogel:
 
     def set_state(self, z: PETSc.Vec) -> None:
         """Set u, q and P from the reduced vector z (all ranks)."""
-        key = (z.handle, z.getState() if hasattr(z, "getState") else None)
         zarr = z.getArray(readonly=True)
         w = self.w_of(z)
         self.q = self.par.q(w)
@@ -325,7 +323,6 @@ class Ferrogel:
                 ua[3 * s.nodes + c] = disp[:, c]
         self.u.x.scatter_forward()
         self._update_P()
-        self._state_key = key
 
     def rotation(self, p: int) -> np.ndarray:
         """Return the current rotation matrix of particle p."""
@@ -539,12 +536,14 @@ class Ferrogel:
             self._r_first = fnorm
         if not np.isfinite(fnorm):
             return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
-        sc = self.scene.solver
-        if fnorm <= sc.atol:
+        # tolerances as SNES holds them: solver.rtol/atol, overridden by [solver.petsc]
+        # snes_rtol/snes_atol and the command line
+        rtol, atol, _, max_it = snes.getTolerances()
+        if fnorm <= atol:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
-        if fnorm <= sc.rtol * self._r_first:
+        if fnorm <= rtol * self._r_first:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE
-        if it >= snes.getTolerances()[3]:
+        if it >= max_it:
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         if self._phase == 1 and fnorm <= POLISH_BASIN * self._scale:
             return PETSc.SNES.ConvergedReason.CONVERGED_ITS
@@ -734,17 +733,18 @@ class Ferrogel:
         return recs
 
     def rebase(self) -> None:
-        """Fold the rotation increments into R_ref and reset them (between load steps)."""
+        """Fold the rotation increments into R_ref and reset them (between load steps).
+
+        Only for free rotations: a prescribed rotation vector is defined relative to the
+        reference configuration, so a scene that prescribes one cannot be rebased.
+        """
+        for row in self.constraints.rows:
+            if any(k % 6 >= 3 for k in row):
+                raise RuntimeError("rebase: particle rotations are constrained (prescribed)")
         for p in range(self.N):
             self.R_ref[p] = self.rotation(p)
         qnew = self.q.copy()
         qnew.reshape(-1, 6)[:, 3:] = 0.0
-        # prescribed rotations are relative to R_ref: shift their values accordingly
-        for i, row in enumerate(self.constraints.rows):
-            if len(row) == 1:
-                (k, c), = row.items()
-                if k % 6 >= 3:
-                    self.constraints.set_rhs(i, 0.0)
         w = self.par.w_of(qnew)
         if self.rank == self.owner and self.n_w:
             self.z.getArray()[self.n_free:] = w

@@ -205,3 +205,18 @@ def test_rebase_keeps_the_state():
     assert np.allclose([fg.rotation(p) for p in range(fg.N)], R0, atol=1e-14)
     assert fg.forms.assemble_energy() == pytest.approx(E0, rel=1e-12)
     fg.destroy()
+
+
+def test_petsc_options_override_scene_tolerances():
+    """[solver.petsc] snes_atol beats solver.atol: a loose atol stops Newton earlier."""
+    load0 = {"displacement": [0.05, 0.0, 0.0]}
+    its = []
+    for petsc in ({}, {"snes_atol": 1e-3, "snes_rtol": 0.0}):
+        sc = two_particle_scene(**load0)
+        sc = sc.replace(solver={"rtol": 1e-12, "atol": 1e-13, "petsc": petsc})
+        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        fg.relax()
+        its.append((fg.records[-1].iterations, fg.records[-1].residual_norms[-1]))
+        fg.destroy()
+    assert its[1][0] < its[0][0]
+    assert 1e-13 < its[1][1] <= 1e-3 and its[0][1] <= 1e-12
