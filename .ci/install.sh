@@ -20,6 +20,8 @@ fi
 if [ ! -x "$top/.venv/bin/python" ]; then
   /usr/bin/python3 -m venv --system-site-packages "$top/.venv"
 fi
-if ! "$top/.venv/bin/python" -c "import ferrofem" 2>/dev/null; then
+# the console script marks an installed ferrofem (an `import` test would succeed from the
+# repository root without any install)
+if [ ! -x "$top/.venv/bin/ferrofem" ]; then
   "$top/.venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$top"
 fi
