@@ -6,7 +6,7 @@ set -euo pipefail
 top=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 pkgs="python3-dolfinx-real python3-dolfinx-mpc python3-gmsh python3-petsc4py python3-mpi4py
       python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv
-      python3-setuptools libopenblas0-serial openmpi-bin"
+      python3-setuptools python3-dev gcc libopenblas0-serial openmpi-bin"
 missing=""
 for p in $pkgs; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
@@ -15,7 +15,7 @@ if [ -n "$missing" ]; then
   echo "ferrofem set-up: installing Debian packages:$missing" >&2
   sudo=""; [ "$(id -u)" -ne 0 ] && sudo=sudo
   $sudo apt-get update -q
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends $missing
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q $missing
 fi
 if [ ! -x "$top/.venv/bin/python" ]; then
   /usr/bin/python3 -m venv --system-site-packages "$top/.venv"
