@@ -100,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ferrofem: load.kind = {scene.load.kind!r} is not implemented yet",
                   file=sys.stderr)
             return 2
+    except NotImplementedError as err:
+        if comm.rank == 0:
+            print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
+        return 2
     except (SolveError, MeshError) as err:
         if comm.rank == 0:
             print(f"ferrofem: {err}", file=sys.stderr)

@@ -42,6 +42,9 @@ log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
 
+#: Magnetic couplings the Newton system models so far.
+SUPPORTED_COUPLINGS = ("unmag", "cov-aligned")
+
 #: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
 #: of the resultant loads, however distributed), Newton finishes with full steps (at most
 #: POLISH_STEPS) because the energy can no longer resolve the line search (see `solve`).
@@ -124,6 +127,11 @@ class Ferrogel:
     def __init__(self, scene, comm: MPI.Comm, constraints: rigid.ParticleConstraints | None = None,
                  mesh=None, petsc_options: dict[str, str] | None = None):
         t0 = time.perf_counter()
+        if scene.magnetics.coupling not in SUPPORTED_COUPLINGS and len(scene.particles):
+            raise NotImplementedError(
+                f"magnetics.coupling = {scene.magnetics.coupling!r} is not implemented yet "
+                "(moment unknowns in the Newton system come with issue 3); use one of "
+                f"{', '.join(SUPPORTED_COUPLINGS)}")
         self.scene = scene
         self.comm = comm
         self.rank = comm.rank
@@ -186,6 +194,7 @@ class Ferrogel:
                 self.f_ext[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
         self.terms: list[ParticleTerm] = []
         self.R_ref = np.tile(np.eye(3), (self.N, 1, 1))
+        self._add_magnetics(scene.magnetics)
         self.n_w = self.par.n_w
 
         # --- reduced layout: free dofs per rank, then w on the owner rank
@@ -242,6 +251,23 @@ class Ferrogel:
                     values[int(dof)] = float(val)
         dofs = np.array(sorted(values), dtype=np.int64)
         return dofs, np.array([values[d] for d in dofs], dtype=float)
+
+    def _add_magnetics(self, mag) -> None:
+        """Add the magnetic particle terms the scene asks for (model only what it requires).
+
+        unmag: nothing. cov-aligned: dipoles, Zeeman and WCA with moments fixed to the
+        particle frames, all along +x initially (`ferrofem.magnetics.CovMagnetics`). The free
+        and cov-alternating couplings need moment unknowns in the Newton system (issue 3)
+        are refused in `__init__` (before meshing) rather than silently run without magnetics.
+        """
+        if mag.coupling == "unmag" or self.N == 0:
+            return
+        if mag.coupling == "cov-aligned":
+            from .magnetics import CovMagnetics
+
+            dirs = np.tile([1.0, 0.0, 0.0], (self.N, 1))
+            self.terms.append(CovMagnetics(self.centers, dirs, mag.moment, mag.field))
+            return
 
     def _scene_constraints(self) -> rigid.ParticleConstraints:
         cons = rigid.ParticleConstraints(self.N)
@@ -741,6 +767,8 @@ class Ferrogel:
         for row in self.constraints.rows:
             if any(k % 6 >= 3 for k in row):
                 raise RuntimeError("rebase: particle rotations are constrained (prescribed)")
+        if self.terms:
+            raise RuntimeError("rebase: particle terms keep their own reference frames")
         for p in range(self.N):
             self.R_ref[p] = self.rotation(p)
         qnew = self.q.copy()

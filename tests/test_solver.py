@@ -221,3 +221,61 @@ def test_petsc_options_override_scene_tolerances():
         fg.destroy()
     assert its[1][0] < its[0][0]
     assert 1e-13 < its[1][1] <= 1e-3 and its[0][1] <= 1e-12
+
+
+def cov_pair_scene(field=(0.0, 0.0, 0.0)):
+    return scene_from_dict({
+        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.45, "outer": "fixed"},
+        "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.1, 2.9]}],
+        "magnetics": {"coupling": "cov-aligned", "moment": 1.0, "field": list(field)},
+        "mesh": {"size": 0.5, "far_size": 1.0},
+        "solver": {"rtol": 1e-12, "atol": 1e-13, "max_it": 20},
+    })
+
+
+@pytest.mark.parametrize("field", [(0.0, 0.0, 0.0), (0.0, 0.5, 0.0)])
+def test_taylor_with_cov_magnetics(field):
+    """The magnetic gradient and dense Hessian enter the reduced system consistently."""
+    fg = Ferrogel(cov_pair_scene(field), MPI.COMM_WORLD)
+    assert len(fg.terms) == 1
+    rng = np.random.default_rng(fg.comm.rank + 11)
+    z0 = _random_z(fg, rng, 0.01, 0.3)
+    dz = _random_z(fg, rng, 0.01, 1.0)
+    fg.set_state(z0)
+    E0 = fg.energy()
+    r0 = z0.duplicate()
+    fg.residual(r0)
+    Adz = z0.duplicate()
+    fg.jacobian().mult(dz, Adz)
+    g, H = r0.dot(dz), Adz.dot(dz)
+    zz = z0.duplicate()
+    rem2 = []
+    for h in (4e-3, 2e-3, 1e-3, 5e-4):
+        z0.copy(zz)
+        zz.axpy(h, dz)
+        fg.set_state(zz)
+        rem2.append(abs(fg.energy() - E0 - h * g - 0.5 * h * h * H))
+    rates = np.log2(np.array(rem2[:-1]) / np.array(rem2[1:]))
+    assert np.all(rates[1:] > 2.8), rem2
+    fg.destroy()
+
+
+def test_cov_pair_attracts_and_newton_converges():
+    """Two cov-aligned moments along +x attract along x; Newton converges quadratically."""
+    fg = Ferrogel(cov_pair_scene(), MPI.COMM_WORLD)
+    fg.relax()
+    U = fg.q.reshape(-1, 6)[:, :3]
+    assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
+    norms = np.array(fg.records[-1].residual_norms)
+    assert len(norms) <= 6 and norms[-1] < 1e-11
+    F, _ = fg.particle_reactions()
+    # equilibrium: the matrix holds each particle against the magnetic force
+    g = fg.terms[0].gradient(fg.q).reshape(-1, 6)[:, :3]
+    assert np.allclose(F, -g, atol=1e-9)
+    fg.destroy()
+
+
+def test_uncovered_coupling_is_refused():
+    sc = cov_pair_scene().replace(magnetics={"coupling": "free", "moment": 1.0})
+    with pytest.raises(NotImplementedError, match="coupling = 'free'"):
+        Ferrogel(sc, MPI.COMM_WORLD)

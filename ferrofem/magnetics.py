@@ -1,0 +1,409 @@
+"""Magnetic interactions of the particles: dipole pairs, Zeeman energy and WCA steric repulsion.
+
+Units of DESIGN.md §1 (μ0/4π = 1, lengths in R). Following Cremer, Löwen & Menzel (2016),
+Eqs. (2)–(3), the magnetic energy of N point dipoles m_i at positions x_i in a field B is
+
+    E = Σ_{i<j} [m_i·m_j − 3(m_i·r̂)(m_j·r̂)] / r³ − Σ_i m_i·B,     r = x_i − x_j, r = |r|,
+
+and overlap of the spheres is prevented by the Weeks–Chandler–Andersen potential
+(Weeks, Chandler & Andersen, J. Chem. Phys. 54, 5237 (1971))
+
+    φ(r) = 4ε[(σ/r)¹² − (σ/r)⁶ + ¼]  for r ≤ 2^{1/6}σ,  else 0,    σ = 2R, ε = m²/32.
+
+With ε = m²/32 the WCA force at contact r = σ = 2, −φ'(2) = 12ε/2 = 3m²/8, equals the
+head-to-tail dipole attraction 6m²/2⁴ exactly.
+
+All derivatives are analytic and vectorised over pairs. Writing a = m_i·r, b = m_j·r,
+c = m_i·m_j, the pair energy U = c r⁻³ − 3ab r⁻⁵ has
+
+    ∂U/∂r      = −3c r⁻⁵ r − 3(b m_i + a m_j) r⁻⁵ + 15ab r⁻⁷ r,
+    ∂²U/∂r∂r   = −3c (I r⁻⁵ − 5 r⊗r r⁻⁷) − 3(m_i⊗m_j + m_j⊗m_i) r⁻⁵
+                 + 15[(b m_i + a m_j)⊗r + r⊗(b m_i + a m_j) + ab I] r⁻⁷ − 105ab r⊗r r⁻⁹,
+    ∂U/∂m_i    = m_j r⁻³ − 3b r r⁻⁵,
+    ∂²U/∂m_i∂r = −3(m_j⊗r + r⊗m_j + b I) r⁻⁵ + 15b r⊗r r⁻⁷   (symmetric),
+    ∂²U/∂m_i∂m_j = I r⁻³ − 3 r⊗r r⁻⁵,
+
+and ∂/∂x_i = ∂/∂r, ∂/∂x_j = −∂/∂r. The WCA pair term has ∂φ/∂r = φ' r̂ and
+∂²φ/∂r∂r = φ'' r̂⊗r̂ + (φ'/r)(I − r̂⊗r̂).
+
+Particle-level energies (`CovMagnetics`, `FreeMoments`) chain these with the exponential map of
+`ferrofem.rotations`: for m_p = m exp([θ_p]×) a_p,
+
+    ∂E/∂θ_p = m J_pᵀ g_m,p,
+    ∂²E/∂θ_p∂θ_q = m² J_pᵀ H_mm,pq J_q + δ_pq m G(θ_p, a_p ⊗ g_m,p),
+
+with J_p = `rotations.jacobian(θ_p, a_p)` and G = `rotations.second_contraction`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import rotations
+
+WCA_CUTOFF_FACTOR = 2.0 ** (1.0 / 6.0)
+
+
+def _pairs_all(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return index arrays (i, j) of all pairs i < j."""
+    i, j = np.triu_indices(n, k=1)
+    return i, j
+
+
+def _scatter_pair_blocks(n: int, i: np.ndarray, j: np.ndarray, Hii: np.ndarray,
+                         Hij: np.ndarray, Hji: np.ndarray, Hjj: np.ndarray) -> np.ndarray:
+    """Assemble per-pair 3×3 blocks into a dense (3n, 3n) matrix.
+
+    Args:
+        n: number of particles.
+        i: first pair indices (P,).
+        j: second pair indices (P,).
+        Hii: blocks (P, 3, 3) added at (i, i).
+        Hij: blocks added at (i, j).
+        Hji: blocks added at (j, i).
+        Hjj: blocks added at (j, j).
+        Hii, Hij, Hji, Hjj: blocks (P, 3, 3) added at block rows/columns (i,i), (i,j), (j,i),
+            (j,j).
+
+    Returns:
+        Dense matrix (3n, 3n) with block (p, q) at rows 3p:3p+3, columns 3q:3q+3.
+    """
+    H = np.zeros((n, n, 3, 3))
+    np.add.at(H, (i, i), Hii)
+    np.add.at(H, (i, j), Hij)
+    np.add.at(H, (j, i), Hji)
+    np.add.at(H, (j, j), Hjj)
+    return H.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+
+
+def _blocks_to_dense(H: np.ndarray) -> np.ndarray:
+    """Reshape block array (n, n, a, b) to a dense (n a, n b) matrix."""
+    n, m, a, b = H.shape
+    return H.transpose(0, 2, 1, 3).reshape(n * a, m * b)
+
+
+def _dense_to_blocks(H: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Reshape a dense (n a, m b) matrix to blocks (n, m, a, b)."""
+    n, m = H.shape[0] // a, H.shape[1] // b
+    return H.reshape(n, a, m, b).transpose(0, 2, 1, 3)
+
+
+def dipole_energy(x: np.ndarray, m: np.ndarray, B=None) -> float:
+    """Return the dipole–dipole plus Zeeman energy (Cremer et al. 2016, Eqs. 2–3).
+
+    Args:
+        x: positions (N, 3).
+        m: moments (N, 3).
+        B: external field (3,) or None (no Zeeman term).
+
+    Returns:
+        Σ_{i<j} [m_i·m_j − 3(m_i·r̂)(m_j·r̂)]/r³ − Σ_i m_i·B.
+    """
+    x = np.asarray(x, dtype=float)
+    m = np.asarray(m, dtype=float)
+    i, j = _pairs_all(len(x))
+    r = x[i] - x[j]
+    r2 = np.einsum("pk,pk->p", r, r)
+    inv_r3 = r2 ** -1.5
+    a = np.einsum("pk,pk->p", m[i], r)
+    b = np.einsum("pk,pk->p", m[j], r)
+    c = np.einsum("pk,pk->p", m[i], m[j])
+    E = float(np.sum(c * inv_r3 - 3.0 * a * b * inv_r3 / r2))
+    if B is not None:
+        E -= float(np.sum(m @ np.asarray(B, dtype=float)))
+    return E
+
+
+def dipole_derivatives(x: np.ndarray, m: np.ndarray, B=None):
+    """Return the exact gradient and Hessian of `dipole_energy` with respect to x and m.
+
+    Args:
+        x: positions (N, 3).
+        m: moments (N, 3).
+        B: external field (3,) or None.
+
+    Returns:
+        gx (N, 3), gm (N, 3), Hxx (3N, 3N), Hxm (3N, 3N), Hmm (3N, 3N), where
+        Hxm[3p + k, 3q + c] = ∂²E/∂x_{p,k}∂m_{q,c}; particle p occupies rows 3p:3p+3.
+    """
+    x = np.asarray(x, dtype=float)
+    m = np.asarray(m, dtype=float)
+    n = len(x)
+    i, j = _pairs_all(n)
+    r = x[i] - x[j]
+    mi, mj = m[i], m[j]
+    r2 = np.einsum("pk,pk->p", r, r)
+    r3 = r2 ** -1.5  # r⁻³
+    r5 = r3 / r2  # r⁻⁵
+    r7 = r5 / r2
+    r9 = r7 / r2
+    a = np.einsum("pk,pk->p", mi, r)
+    b = np.einsum("pk,pk->p", mj, r)
+    c = np.einsum("pk,pk->p", mi, mj)
+    s = b[:, None] * mi + a[:, None] * mj  # b m_i + a m_j
+
+    # gradients
+    gr = (-3.0 * c * r5 + 15.0 * a * b * r7)[:, None] * r - 3.0 * r5[:, None] * s
+    gx = np.zeros((n, 3))
+    np.add.at(gx, i, gr)
+    np.add.at(gx, j, -gr)
+    gmi = r3[:, None] * mj - 3.0 * (b * r5)[:, None] * r
+    gmj = r3[:, None] * mi - 3.0 * (a * r5)[:, None] * r
+    gm = np.zeros((n, 3))
+    np.add.at(gm, i, gmi)
+    np.add.at(gm, j, gmj)
+    if B is not None:
+        gm -= np.asarray(B, dtype=float)[None, :]
+
+    # Hessians
+    eye = np.eye(3)[None, :, :]
+    rr = r[:, :, None] * r[:, None, :]
+    Hrr = (
+        -3.0 * c[:, None, None] * (r5[:, None, None] * eye - 5.0 * r7[:, None, None] * rr)
+        - 3.0 * r5[:, None, None] * (mi[:, :, None] * mj[:, None, :]
+                                     + mj[:, :, None] * mi[:, None, :])
+        + 15.0 * r7[:, None, None] * (s[:, :, None] * r[:, None, :] + r[:, :, None] * s[:, None, :]
+                                      + (a * b)[:, None, None] * eye)
+        - 105.0 * (a * b * r9)[:, None, None] * rr
+    )
+    Hxx = _scatter_pair_blocks(n, i, j, Hrr, -Hrr, -Hrr, Hrr)
+
+    def _mixed(mo, bo):
+        # ∂²U/∂m_self∂r with the partner moment mo and bo = mo·r (symmetric 3×3)
+        return (-3.0 * r5[:, None, None] * (mo[:, :, None] * r[:, None, :]
+                                            + r[:, :, None] * mo[:, None, :]
+                                            + bo[:, None, None] * eye)
+                + 15.0 * (bo * r7)[:, None, None] * rr)
+
+    Di = _mixed(mj, b)  # ∂²U/∂m_i∂r
+    Dj = _mixed(mi, a)  # ∂²U/∂m_j∂r
+    # rows x, columns m; D is symmetric so Dᵀ = D
+    Hxm = _scatter_pair_blocks(n, i, j, Di, Dj, -Di, -Dj)
+
+    Mij = r3[:, None, None] * eye - 3.0 * r5[:, None, None] * rr
+    zero = np.zeros_like(Mij)
+    Hmm = _scatter_pair_blocks(n, i, j, zero, Mij, Mij, zero)
+    return gx, gm, Hxx, Hxm, Hmm
+
+
+def _wca_pairs(x: np.ndarray, sigma: float):
+    """Return pairs (i, j), separation vectors r = x_i − x_j and distances inside the cutoff."""
+    rc = WCA_CUTOFF_FACTOR * sigma
+    pairs = cKDTree(x).query_pairs(r=rc, output_type="ndarray")
+    if len(pairs) == 0:
+        empty = np.zeros(0, dtype=int)
+        return empty, empty, np.zeros((0, 3)), np.zeros(0)
+    i, j = pairs[:, 0], pairs[:, 1]
+    r = x[i] - x[j]
+    d = np.sqrt(np.einsum("pk,pk->p", r, r))
+    keep = d <= rc
+    return i[keep], j[keep], r[keep], d[keep]
+
+
+def wca_energy(x: np.ndarray, eps: float, sigma: float = 2.0) -> float:
+    """Return the WCA energy Σ_{pairs, r ≤ 2^{1/6}σ} 4ε[(σ/r)¹² − (σ/r)⁶ + ¼] (WCA 1971).
+
+    Args:
+        x: positions (N, 3).
+        eps: energy scale ε (ε = m²/32 in ferrofem).
+        sigma: diameter σ (2R).
+    """
+    x = np.asarray(x, dtype=float)
+    _, _, _, d = _wca_pairs(x, sigma)
+    s6 = (sigma / d) ** 6
+    return float(np.sum(4.0 * eps * (s6 * s6 - s6 + 0.25)))
+
+
+def wca_derivatives(x: np.ndarray, eps: float, sigma: float = 2.0):
+    """Return the gradient (N, 3) and Hessian (3N, 3N) of `wca_energy` with respect to x."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    i, j, r, d = _wca_pairs(x, sigma)
+    s6 = (sigma / d) ** 6
+    d1 = 4.0 * eps * (-12.0 * s6 * s6 + 6.0 * s6) / d  # φ'(r)
+    d2 = 4.0 * eps * (156.0 * s6 * s6 - 42.0 * s6) / (d * d)  # φ''(r)
+    u = r / d[:, None]
+    gr = d1[:, None] * u
+    gx = np.zeros((n, 3))
+    np.add.at(gx, i, gr)
+    np.add.at(gx, j, -gr)
+    uu = u[:, :, None] * u[:, None, :]
+    Hrr = d2[:, None, None] * uu + (d1 / d)[:, None, None] * (np.eye(3)[None] - uu)
+    Hxx = _scatter_pair_blocks(n, i, j, Hrr, -Hrr, -Hrr, Hrr)
+    return gx, Hxx
+
+
+class _RotatingMoments:
+    """Shared machinery: positions x_p = X_p + U_p, moments m_p = m exp([θ_p]×) a_p.
+
+    Subclasses map their unknown vector q to (U, θ) and the (U, θ) derivatives back to q.
+    """
+
+    def __init__(self, centers, a_dirs, moment: float, field=(0.0, 0.0, 0.0), wca: bool = True):
+        self.centers = np.array(centers, dtype=float)
+        self.a = np.array(a_dirs, dtype=float)
+        self.moment = float(moment)
+        self.field = np.asarray(field, dtype=float)
+        self.wca = bool(wca)
+        self.eps = self.moment**2 / 32.0
+        self.sigma = 2.0
+        self.n = len(self.centers)
+
+    def _state(self, U, theta):
+        x = self.centers + U
+        m = self.moment * np.stack(
+            [rotations.expm(t) @ a for t, a in zip(theta, self.a, strict=True)])
+        return x, m
+
+    def _energy_ut(self, U, theta) -> float:
+        x, m = self._state(U, theta)
+        E = dipole_energy(x, m, self.field)
+        if self.wca:
+            E += wca_energy(x, self.eps, self.sigma)
+        return E
+
+    def _derivs_ut(self, U, theta, hessian: bool):
+        """Return the (U, θ) gradient blocks and optionally Hessian blocks (N, N, 3, 3)."""
+        x, m = self._state(U, theta)
+        gx, gm, Hxx, Hxm, Hmm = dipole_derivatives(x, m, self.field)
+        if self.wca:
+            gw, Hw = wca_derivatives(x, self.eps, self.sigma)
+            gx = gx + gw
+            Hxx = Hxx + Hw
+        J = self.moment * np.stack(
+            [rotations.jacobian(t, a[None, :])[0]
+             for t, a in zip(theta, self.a, strict=True)])  # (N,3,3)
+        gt = np.einsum("pck,pc->pk", J, gm)
+        if not hessian:
+            return gx, gt, None, None, None
+        Huu = _dense_to_blocks(Hxx, 3, 3)
+        Hut = np.einsum("pqkc,qcl->pqkl", _dense_to_blocks(Hxm, 3, 3), J)
+        Htt = np.einsum("pck,pqcd,qdl->pqkl", J, _dense_to_blocks(Hmm, 3, 3), J)
+        for p in range(self.n):
+            Htt[p, p] += rotations.second_contraction(
+                theta[p], self.moment * np.outer(self.a[p], gm[p]))
+        return gx, gt, Huu, Hut, Htt
+
+
+class CovMagnetics(_RotatingMoments):
+    """Moments fixed to the particle frames (the paper's 'cov' coupling, DESIGN.md §5).
+
+    m_p = m R_p m̂0_p with R_p = exp([θ_p]×) R_ref,p. The unknown vector q ∈ R^{6N} holds
+    q[6p:6p+3] = U_p (translation) and q[6p+3:6p+6] = θ_p (rotation increment).
+
+    Args:
+        centers: reference particle centres X_p (N, 3).
+        m0_dirs: unit moment directions in the particle reference frame (N, 3).
+        moment: moment magnitude m.
+        field: external field B (3,).
+        R_ref: reference rotations (N, 3, 3); identity if None.
+        wca: include the WCA repulsion with ε = m²/32, σ = 2.
+    """
+
+    def __init__(self, centers, m0_dirs, moment: float, field=(0.0, 0.0, 0.0), R_ref=None,
+                 wca: bool = True):
+        m0 = np.array(m0_dirs, dtype=float)
+        m0 = m0 / np.linalg.norm(m0, axis=1, keepdims=True)
+        if R_ref is None:
+            a = m0
+        else:
+            a = np.einsum("pcd,pd->pc", np.asarray(R_ref, dtype=float), m0)
+        super().__init__(centers, a, moment, field, wca)
+
+    def _split(self, q):
+        q = np.asarray(q, dtype=float).reshape(self.n, 6)
+        return q[:, :3], q[:, 3:]
+
+    def moments(self, q) -> np.ndarray:
+        """Return the moments m_p (N, 3) at state q."""
+        return self._state(*self._split(q))[1]
+
+    def energy(self, q) -> float:
+        """Return the dipole + Zeeman (+ WCA) energy at state q."""
+        return self._energy_ut(*self._split(q))
+
+    def gradient(self, q) -> np.ndarray:
+        """Return ∂E/∂q (6N,)."""
+        gx, gt, _, _, _ = self._derivs_ut(*self._split(q), hessian=False)
+        return np.hstack([gx, gt]).ravel()
+
+    def hessian(self, q) -> np.ndarray:
+        """Return the symmetric Hessian ∂²E/∂q∂q (6N, 6N)."""
+        _, _, Huu, Hut, Htt = self._derivs_ut(*self._split(q), hessian=True)
+        H = np.zeros((self.n, self.n, 6, 6))
+        H[:, :, :3, :3] = Huu
+        H[:, :, :3, 3:] = Hut
+        H[:, :, 3:, :3] = Hut.transpose(1, 0, 3, 2)
+        H[:, :, 3:, 3:] = Htt
+        H = _blocks_to_dense(H)
+        return 0.5 * (H + H.T)
+
+
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return orthonormal e1, e2 (each (N, 3)) perpendicular to the unit vectors n (N, 3)."""
+    n = np.atleast_2d(np.asarray(n, dtype=float))
+    # helper axis: the coordinate axis least aligned with n
+    k = np.argmin(np.abs(n), axis=1)
+    helper = np.eye(3)[k]
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    return e1, e2
+
+
+class FreeMoments(_RotatingMoments):
+    """Moments free to rotate relative to their particles (the paper's 'free' coupling).
+
+    The moment direction is n_p = exp([t_{p,1} e1_p + t_{p,2} e2_p]×) n_ref,p with e1_p, e2_p an
+    orthonormal basis ⟂ n_ref,p (exponential-map update, DESIGN.md §5); particle rotations
+    do not enter the magnetic energy. The unknown vector q ∈ R^{5N} holds q[5p:5p+3] = U_p and
+    q[5p+3:5p+5] = t_p. The chain rule uses θ_p = E_p t_p with E_p = [e1_p e2_p] (3×2):
+    ∂E/∂t = E_pᵀ ∂E/∂θ and ∂²E/∂t∂t = E_pᵀ (∂²E/∂θ∂θ) E_q.
+
+    Args:
+        centers: reference particle centres X_p (N, 3).
+        n_ref: reference moment directions (N, 3), normalised here.
+        moment: moment magnitude m.
+        field: external field B (3,).
+        wca: include the WCA repulsion with ε = m²/32, σ = 2.
+    """
+
+    def __init__(self, centers, n_ref, moment: float, field=(0.0, 0.0, 0.0), wca: bool = True):
+        n_ref = np.array(n_ref, dtype=float)
+        n_ref = n_ref / np.linalg.norm(n_ref, axis=1, keepdims=True)
+        super().__init__(centers, n_ref, moment, field, wca)
+        e1, e2 = tangent_basis(n_ref)
+        self.E = np.stack([e1, e2], axis=2)  # (N, 3, 2)
+
+    def _split(self, q):
+        q = np.asarray(q, dtype=float).reshape(self.n, 5)
+        U, t = q[:, :3], q[:, 3:]
+        return U, np.einsum("pkj,pj->pk", self.E, t)
+
+    def moments(self, q) -> np.ndarray:
+        """Return the moments m_p (N, 3) at state q."""
+        return self._state(*self._split(q))[1]
+
+    def energy(self, q) -> float:
+        """Return the dipole + Zeeman (+ WCA) energy at state q."""
+        return self._energy_ut(*self._split(q))
+
+    def gradient(self, q) -> np.ndarray:
+        """Return ∂E/∂q (5N,)."""
+        gx, gt, _, _, _ = self._derivs_ut(*self._split(q), hessian=False)
+        gtan = np.einsum("pkj,pk->pj", self.E, gt)
+        return np.hstack([gx, gtan]).ravel()
+
+    def hessian(self, q) -> np.ndarray:
+        """Return the symmetric Hessian ∂²E/∂q∂q (5N, 5N)."""
+        _, _, Huu, Hut, Htt = self._derivs_ut(*self._split(q), hessian=True)
+        Hus = np.einsum("pqkl,qlj->pqkj", Hut, self.E)
+        Hss = np.einsum("pki,pqkl,qlj->pqij", self.E, Htt, self.E)
+        H = np.zeros((self.n, self.n, 5, 5))
+        H[:, :, :3, :3] = Huu
+        H[:, :, :3, 3:] = Hus
+        H[:, :, 3:, :3] = Hus.transpose(1, 0, 3, 2)
+        H[:, :, 3:, 3:] = Hss
+        H = _blocks_to_dense(H)
+        return 0.5 * (H + H.T)
