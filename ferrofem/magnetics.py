@@ -263,6 +263,13 @@ class _RotatingMoments:
             E += wca_energy(x, self.eps, self.sigma)
         return E
 
+    def energy_parts(self, q) -> dict[str, float]:
+        """Return the dipole–dipole, Zeeman and WCA energies at state q separately."""
+        x, m = self._state(*self._split(q))
+        zeeman = -float(np.sum(m @ self.field))
+        return {"dipole": dipole_energy(x, m, None), "zeeman": zeeman,
+                "wca": wca_energy(x, self.eps, self.sigma) if self.wca else 0.0}
+
     def _derivs_ut(self, U, theta, hessian: bool):
         """Return the (U, θ) gradient blocks and optionally Hessian blocks (N, N, 3, 3)."""
         x, m = self._state(U, theta)

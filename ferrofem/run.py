@@ -41,7 +41,11 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
         w.write(0.0)
         w.close()
     state = {"energy_total": fg.energy(), "energy_elastic": fg.forms.assemble_energy(),
-             "min_J": min_J}
+             "energy_dipole": 0.0, "energy_zeeman": 0.0, "energy_wca": 0.0, "min_J": min_J}
+    for t in fg.terms:
+        if hasattr(t, "energy_parts"):
+            for k, v in t.energy_parts(fg.q).items():
+                state[f"energy_{k}"] += v
     if extra:
         state.update(extra)
     return state

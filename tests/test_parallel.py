@@ -16,8 +16,9 @@ from ferrofem.solver import Ferrogel
 pytestmark = pytest.mark.mpi
 
 
-def scene(degree):
+def scene(degree, coupling="unmag"):
     return scene_from_dict({
+        "magnetics": {"coupling": coupling, "moment": 1.0, "field": [0.0, 0.3, 0.0]},
         "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": 0.45},
         "particle": [{"center": [x, y, 3.0]} for y in (2.5, 5.1) for x in (3.0, 5.5, 8.0)],
         "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree},
@@ -38,12 +39,12 @@ def solve(sc, comm):
     return F, T, U, rot, e
 
 
-@pytest.mark.parametrize("degree", [1, 2])
-def test_serial_and_parallel_agree(degree):
+@pytest.mark.parametrize("degree, coupling", [(1, "unmag"), (2, "unmag"), (1, "cov-aligned")])
+def test_serial_and_parallel_agree(degree, coupling):
     world = MPI.COMM_WORLD
     if world.size == 1:
         pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    sc = scene(degree)
+    sc = scene(degree, coupling)
     par = solve(sc, world)
     ser = solve(sc, MPI.COMM_SELF)
     names = ("force", "torque", "translation", "rotation", "energy")

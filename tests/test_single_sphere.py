@@ -27,7 +27,7 @@ from shell import shell_mesh, shell_scene, stokes_like_force, translation_factor
 
 from ferrofem.solver import Ferrogel
 
-B = 4.0  # shell radius: k = 0.25
+B = B_SHELL = 4.0  # shell radius: k = 0.25
 U = THETA = 1e-3
 
 
@@ -67,3 +67,35 @@ def test_translation_and_rotation_p1_nu03_richardson():
     assert np.all((order > 1.5) & (order < 2.5)), (coarse, fine, order)
     extrap = (2.25 * fine - coarse) / 1.25
     assert extrap == pytest.approx([1.0, 1.0], abs=0.01), (coarse, fine, order)
+
+
+def test_cov_particle_turned_by_a_field():
+    """A cov particle with m ∥ x in a field B ∥ y turns until the matrix torque balances
+    the magnetic one: 8πμa³θ/(1 − k³) = m B cos θ (paper Sec. IV.C, single particle;
+    1/(1 − k³) is the exact rigid-shell correction of the rotation stiffness). P2, ν = 0.3:
+    the torque discretisation error is 0.75 % (see above), so 2 % holds with margin."""
+    from ferrofem.scene import scene_from_dict
+
+    nu, m, B = 0.3, 1.0, 0.3
+    sc = scene_from_dict({
+        "matrix": {"size": [2 * B_SHELL] * 3, "poisson_ratio": nu, "outer": "fixed"},
+        "particle": [{"center": [B_SHELL] * 3}],
+        "magnetics": {"coupling": "cov-aligned", "moment": m, "field": [0.0, B, 0.0]},
+        "mesh": {"size": 0.3, "far_size": 1.0, "degree": 2, "geometry_order": 2,
+                 "grading_distance": B_SHELL - 1},
+        "solver": {"rtol": 1e-11, "atol": 1e-14},
+    })
+    fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
+    fg.relax()
+    theta = fg.particle_state()[1][0]
+    mu, k = sc.matrix.mu, 1 / B_SHELL
+    # solve 8πμθ/(1−k³) = m B cos θ for θ by fixed-point iteration
+    th = 0.0
+    for _ in range(50):
+        th = m * B * np.cos(th) * (1 - k**3) / (8 * np.pi * mu)
+    assert 0 < np.degrees(th) < 3
+    assert abs(theta[0]) + abs(theta[1]) < 1e-3 * th  # about z only (mesh asymmetry aside)
+    assert theta[2] == pytest.approx(th, rel=0.02)
+    m_now = fg.terms[0].moments(fg.q)[0]
+    assert m_now[1] > 0  # the moment turned towards the field
+    fg.destroy()
