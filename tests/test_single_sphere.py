@@ -73,8 +73,9 @@ def test_cov_particle_turned_by_a_field():
     """A cov particle turned by a field: the matrix torque balances the magnetic one.
 
     With m ∥ x and B ∥ y the particle turns about z until 8πμa³θ/(1 − k³) = m B cos θ
-    (paper Sec. IV.C, single particle; 1/(1 − k³) is the exact rigid-shell correction of the rotation stiffness). P2, ν = 0.3:
-    the torque discretisation error is 0.75 % (see above), so 2 % holds with margin.
+    (paper Sec. IV.C, single particle; 1/(1 − k³) is the exact rigid-shell correction of the
+    rotation stiffness). P2, ν = 0.3: the torque discretisation error is 0.75 % (see above),
+    so 2 % holds with margin.
     """
     from ferrofem.scene import scene_from_dict
 
