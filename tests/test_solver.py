@@ -74,27 +74,25 @@ def _random_z(fg, rng, scale, wscale):
     return v
 
 
-@pytest.mark.parametrize("outer", ["fixed", "free"])
-def test_taylor_energy_residual_jacobian(outer):
-    """Π → r_z → K_z at a state with finite rotations (|θ| ~ 0.5): remainders O(h²), O(h³)."""
-    load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {"displacement": [0, 0, 0],
-                                                                 "rotation": [0.0, 0.0, 0.0]}
-    fg = Ferrogel(two_particle_scene(outer=outer, **load0), MPI.COMM_WORLD)
-    rng = np.random.default_rng(fg.comm.rank + 7)
+def taylor_rates(fg, seed):
+    """Convergence rates of the Taylor remainders of Π and r_z at a random state.
+
+    Returns the rates of |Π(z+h dz) − Π − h r·dz| (2), |… − ½h² dz·K dz| (3) and
+    ‖r(z+h dz) − r − h K dz‖ (2) for h halving from 4e-3.
+    """
+    rng = np.random.default_rng(fg.comm.rank + seed)
     z0 = _random_z(fg, rng, 0.01, 0.3)
     dz = _random_z(fg, rng, 0.01, 1.0)
     fg.set_state(z0)
     E0 = fg.energy()
     r0 = z0.duplicate()
     fg.residual(r0)
-    A = fg.jacobian()
     Adz = z0.duplicate()
-    A.mult(dz, Adz)
+    fg.jacobian().mult(dz, Adz)
     g, H = r0.dot(dz), Adz.dot(dz)
     zz, rh = z0.duplicate(), z0.duplicate()
     rem1, rem2, remr = [], [], []
-    hs = [4e-3, 2e-3, 1e-3, 5e-4]
-    for h in hs:
+    for h in (4e-3, 2e-3, 1e-3, 5e-4):
         z0.copy(zz)
         zz.axpy(h, dz)
         fg.set_state(zz)
@@ -105,12 +103,26 @@ def test_taylor_energy_residual_jacobian(outer):
         rh.axpy(-1.0, r0)
         rh.axpy(-h, Adz)
         remr.append(rh.norm())
-    def rate(r):
-        return np.log2(np.array(r[:-1]) / np.array(r[1:]))
-    # the rates approach 2 and 3 as h → 0; the first halving may still be pre-asymptotic
-    assert np.all(rate(rem1)[1:] > 1.9), rem1
-    assert np.all(rate(rem2)[1:] > 2.8) and rate(rem2)[0] > 2.3, rem2
-    assert np.all(rate(remr)[1:] > 1.9), remr
+    for v in (z0, dz, r0, Adz, zz, rh):
+        v.destroy()
+    return [np.log2(np.array(r[:-1]) / np.array(r[1:])) for r in (rem1, rem2, remr)]
+
+
+def assert_taylor_rates(rates):
+    """The rates approach 2, 3, 2 as h → 0; the first halving may still be pre-asymptotic."""
+    r1, r2, rr = rates
+    assert np.all(r1[1:] > 1.9), r1
+    assert np.all(r2[1:] > 2.8) and r2[0] > 2.3, r2
+    assert np.all(rr[1:] > 1.9), rr
+
+
+@pytest.mark.parametrize("outer", ["fixed", "free"])
+def test_taylor_energy_residual_jacobian(outer):
+    """Π → r_z → K_z at a state with finite rotations (|θ| ~ 0.5): remainders O(h²), O(h³)."""
+    load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {"displacement": [0, 0, 0],
+                                                                 "rotation": [0.0, 0.0, 0.0]}
+    fg = Ferrogel(two_particle_scene(outer=outer, **load0), MPI.COMM_WORLD)
+    assert_taylor_rates(taylor_rates(fg, 7))
     fg.destroy()
 
 
@@ -238,25 +250,7 @@ def test_taylor_with_cov_magnetics(field):
     """The magnetic gradient and dense Hessian enter the reduced system consistently."""
     fg = Ferrogel(cov_pair_scene(field), MPI.COMM_WORLD)
     assert len(fg.terms) == 1
-    rng = np.random.default_rng(fg.comm.rank + 11)
-    z0 = _random_z(fg, rng, 0.01, 0.3)
-    dz = _random_z(fg, rng, 0.01, 1.0)
-    fg.set_state(z0)
-    E0 = fg.energy()
-    r0 = z0.duplicate()
-    fg.residual(r0)
-    Adz = z0.duplicate()
-    fg.jacobian().mult(dz, Adz)
-    g, H = r0.dot(dz), Adz.dot(dz)
-    zz = z0.duplicate()
-    rem2 = []
-    for h in (4e-3, 2e-3, 1e-3, 5e-4):
-        z0.copy(zz)
-        zz.axpy(h, dz)
-        fg.set_state(zz)
-        rem2.append(abs(fg.energy() - E0 - h * g - 0.5 * h * h * H))
-    rates = np.log2(np.array(rem2[:-1]) / np.array(rem2[1:]))
-    assert np.all(rates[1:] > 2.8), rem2
+    assert_taylor_rates(taylor_rates(fg, 11))
     fg.destroy()
 
 
