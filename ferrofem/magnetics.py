@@ -263,6 +263,14 @@ class _RotatingMoments:
             E += wca_energy(x, self.eps, self.sigma)
         return E
 
+    def moments(self, q) -> np.ndarray:
+        """Return the moments m_p (N, 3) at state q."""
+        return self._state(*self._split(q))[1]
+
+    def energy(self, q) -> float:
+        """Return the dipole + Zeeman (+ WCA) energy at state q."""
+        return self._energy_ut(*self._split(q))
+
     def energy_parts(self, q) -> dict[str, float]:
         """Return the dipole–dipole, Zeeman and WCA energies at state q separately."""
         x, m = self._state(*self._split(q))
@@ -322,14 +330,6 @@ class CovMagnetics(_RotatingMoments):
         q = np.asarray(q, dtype=float).reshape(self.n, 6)
         return q[:, :3], q[:, 3:]
 
-    def moments(self, q) -> np.ndarray:
-        """Return the moments m_p (N, 3) at state q."""
-        return self._state(*self._split(q))[1]
-
-    def energy(self, q) -> float:
-        """Return the dipole + Zeeman (+ WCA) energy at state q."""
-        return self._energy_ut(*self._split(q))
-
     def gradient(self, q) -> np.ndarray:
         """Return ∂E/∂q (6N,)."""
         gx, gt, _, _, _ = self._derivs_ut(*self._split(q), hessian=False)
@@ -387,14 +387,6 @@ class FreeMoments(_RotatingMoments):
         q = np.asarray(q, dtype=float).reshape(self.n, 5)
         U, t = q[:, :3], q[:, 3:]
         return U, np.einsum("pkj,pj->pk", self.E, t)
-
-    def moments(self, q) -> np.ndarray:
-        """Return the moments m_p (N, 3) at state q."""
-        return self._state(*self._split(q))[1]
-
-    def energy(self, q) -> float:
-        """Return the dipole + Zeeman (+ WCA) energy at state q."""
-        return self._energy_ut(*self._split(q))
 
     def gradient(self, q) -> np.ndarray:
         """Return ∂E/∂q (5N,)."""
