@@ -249,6 +249,11 @@ class _RotatingMoments:
         self.eps = self.moment**2 / 32.0
         self.sigma = 2.0
         self.n = len(self.centers)
+        self.n_extra = 0  # unknowns beyond the 6N particle ones (moment directions)
+
+    def set_field(self, field) -> None:
+        """Change the external field B (load continuation in the field)."""
+        self.field = np.asarray(field, dtype=float).reshape(3)
 
     def _state(self, U, theta):
         x = self.centers + U
@@ -362,11 +367,12 @@ def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class FreeMoments(_RotatingMoments):
     """Moments free to rotate relative to their particles (the paper's 'free' coupling).
 
-    The moment direction is n_p = exp([t_{p,1} e1_p + t_{p,2} e2_p]×) n_ref,p with e1_p, e2_p an
-    orthonormal basis ⟂ n_ref,p (exponential-map update, DESIGN.md §5); particle rotations
-    do not enter the magnetic energy. The unknown vector q ∈ R^{5N} holds q[5p:5p+3] = U_p and
-    q[5p+3:5p+5] = t_p. The chain rule uses θ_p = E_p t_p with E_p = [e1_p e2_p] (3×2):
-    ∂E/∂t = E_pᵀ ∂E/∂θ and ∂²E/∂t∂t = E_pᵀ (∂²E/∂θ∂θ) E_q.
+    The moment directions are extra unknowns: n_p = exp([s_{p,1} e1_p + s_{p,2} e2_p]×) n_ref,p,
+    with e1_p, e2_p an orthonormal basis ⟂ n_ref,p (exponential-map update, DESIGN.md §5);
+    `rebase` folds s into n_ref after each converged solve so that |s| stays small. Particle
+    rotations do not enter the magnetic energy. The unknown vector is q_aug ∈ R^{6N+2N}: the 6N
+    particle unknowns (U_p, θ_p) followed by s ∈ R^{2N}. The chain rule uses φ_p = E_p s_p with
+    E_p = [e1_p e2_p] (3×2): ∂E/∂s = E_pᵀ ∂E/∂φ and ∂²E/∂s∂s = E_pᵀ (∂²E/∂φ∂φ) E_q.
 
     Args:
         centers: reference particle centres X_p (N, 3).
@@ -377,32 +383,92 @@ class FreeMoments(_RotatingMoments):
     """
 
     def __init__(self, centers, n_ref, moment: float, field=(0.0, 0.0, 0.0), wca: bool = True):
-        n_ref = np.array(n_ref, dtype=float)
-        n_ref = n_ref / np.linalg.norm(n_ref, axis=1, keepdims=True)
-        super().__init__(centers, n_ref, moment, field, wca)
-        e1, e2 = tangent_basis(n_ref)
+        super().__init__(centers, np.zeros((len(centers), 3)), moment, field, wca)
+        self.n_extra = 2 * self.n
+        self.set_reference(n_ref)
+
+    def set_reference(self, n_ref) -> None:
+        """Set the reference directions n_ref (N, 3) and their tangent bases."""
+        n_ref = np.array(n_ref, dtype=float).reshape(self.n, 3)
+        self.a = n_ref / np.linalg.norm(n_ref, axis=1, keepdims=True)
+        e1, e2 = tangent_basis(self.a)
         self.E = np.stack([e1, e2], axis=2)  # (N, 3, 2)
 
+    def rebase(self, q) -> None:
+        """Make the current directions (at q_aug) the reference: afterwards s = 0 means them."""
+        self.set_reference(self.moments(q) / max(self.moment, 1e-300) if self.moment > 0
+                           else self.a)
+
     def _split(self, q):
-        q = np.asarray(q, dtype=float).reshape(self.n, 5)
-        U, t = q[:, :3], q[:, 3:]
-        return U, np.einsum("pkj,pj->pk", self.E, t)
+        q = np.asarray(q, dtype=float)
+        U = q[:6 * self.n].reshape(self.n, 6)[:, :3]
+        s = q[6 * self.n:].reshape(self.n, 2)
+        return U, np.einsum("pkj,pj->pk", self.E, s)
 
     def gradient(self, q) -> np.ndarray:
-        """Return ∂E/∂q (5N,)."""
+        """Return ∂E/∂q_aug (8N,); the rotation entries are zero."""
         gx, gt, _, _, _ = self._derivs_ut(*self._split(q), hessian=False)
-        gtan = np.einsum("pkj,pk->pj", self.E, gt)
-        return np.hstack([gx, gtan]).ravel()
+        g = np.zeros((self.n, 6))
+        g[:, :3] = gx
+        gs = np.einsum("pkj,pk->pj", self.E, gt)
+        return np.concatenate([g.ravel(), gs.ravel()])
 
     def hessian(self, q) -> np.ndarray:
-        """Return the symmetric Hessian ∂²E/∂q∂q (5N, 5N)."""
+        """Return the symmetric Hessian ∂²E/∂q_aug² (8N, 8N)."""
+        n = self.n
         _, _, Huu, Hut, Htt = self._derivs_ut(*self._split(q), hessian=True)
         Hus = np.einsum("pqkl,qlj->pqkj", Hut, self.E)
         Hss = np.einsum("pki,pqkl,qlj->pqij", self.E, Htt, self.E)
-        H = np.zeros((self.n, self.n, 5, 5))
-        H[:, :, :3, :3] = Huu
-        H[:, :, :3, 3:] = Hus
-        H[:, :, 3:, :3] = Hus.transpose(1, 0, 3, 2)
-        H[:, :, 3:, 3:] = Hss
-        H = _blocks_to_dense(H)
+        Hqq = np.zeros((n, n, 6, 6))
+        Hqq[:, :, :3, :3] = Huu
+        Hqs = np.zeros((n, n, 6, 2))
+        Hqs[:, :, :3, :] = Hus
+        H = np.zeros((8 * n, 8 * n))
+        H[:6 * n, :6 * n] = _blocks_to_dense(Hqq)
+        H[:6 * n, 6 * n:] = _blocks_to_dense(Hqs)
+        H[6 * n:, :6 * n] = H[:6 * n, 6 * n:].T
+        H[6 * n:, 6 * n:] = _blocks_to_dense(Hss)
         return 0.5 * (H + H.T)
+
+
+def search_directions(x, moment: float, field=None, starts: int = 8, seed: int = 1,
+                      wca: bool = False) -> tuple[np.ndarray, list[float]]:
+    """Return low-energy moment directions at fixed positions x, and the energies of all starts.
+
+    Each start (the all-+x orientation, then `starts` uniformly random ones from a PCG64
+    generator seeded with `seed`) is minimised over the directions alone with L-BFGS in the
+    scale-free parametrisation n = v/|v| (∂E/∂v = (I − n⊗n) ∂E/∂n / |v|); the lowest-energy
+    result is returned. Positions do not change, so WCA is irrelevant and off by default.
+    """
+    from scipy.optimize import minimize
+
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    inits = [np.tile([1.0, 0.0, 0.0], (n, 1))]
+    for _ in range(starts):
+        v = rng.normal(size=(n, 3))
+        inits.append(v / np.linalg.norm(v, axis=1, keepdims=True))
+
+    def fun(vflat):
+        v = vflat.reshape(n, 3)
+        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        nn = v / norm
+        m = moment * nn
+        E = dipole_energy(x, m, field)
+        _, gm, _, _, _ = dipole_derivatives(x, m, field)
+        gn = moment * gm
+        gv = (gn - np.sum(gn * nn, axis=1, keepdims=True) * nn) / norm
+        return E, gv.ravel()
+
+    best, best_E, energies = None, np.inf, []
+    for v0 in inits:
+        res = minimize(fun, v0.ravel(), jac=True, method="L-BFGS-B",
+                       options={"maxiter": 5000, "gtol": 1e-10, "ftol": 1e-15})
+        v = res.x.reshape(n, 3)
+        nn = v / np.linalg.norm(v, axis=1, keepdims=True)
+        E = float(res.fun)
+        energies.append(E)
+        if best is None or E < best_E - 1e-12 * abs(best_E):
+            best, best_E = nn, E
+    return best, energies

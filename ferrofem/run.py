@@ -74,7 +74,7 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     }
     status = "converged"
     try:
-        recs = fg.relax()
+        recs = fg.equilibrate()
     except SolveError as err:
         status = f"failed: {err}"
         recs = []

@@ -274,16 +274,28 @@ class Magnetics:
     Attributes:
         coupling: "free", "cov-aligned", "cov-alternating" or "unmag" (paper Sec. II).
         moment: Magnitude of every particle's moment, in m0.
-        field: External field B, in B0.
+        field: External field B, in B0. It is switched on after the moments are set up and
+            equilibrated without it (paper Sec. III), then ramped by continuation.
+        initial: Initial moment directions of the free and cov-alternating couplings:
+            "search" (default) takes the lowest dipole energy, at the reference positions, of
+            `starts` seeded random orientations and the all-+x one, each minimised over the
+            moment directions alone; "x" starts with every moment along +x. cov-aligned always
+            starts along +x.
+        starts: Number of random starts of the "search" (0: only the all-+x start).
+        seed: Seed of the random starts (numpy PCG64).
     """
 
     coupling: str = "unmag"
     moment: float = 10.0
     field: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial: str = "search"
+    starts: int = 8
+    seed: int = 1
 
     def __post_init__(self) -> None:
         _coerce(self, "magnetics")
         _check(self.moment >= 0, "magnetics.moment", self.moment, "must be >= 0")
+        _check(self.starts >= 0, "magnetics.starts", self.starts, "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -474,7 +486,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Particle: {"center": _vec3, "clamp": _optional(_choice("left", "right"))},
     Chains: {"count": _int, "length": _int, "gap": _float, "wall_margin": _float,
              "max_shift": _float, "seed": _int, "min_axis_distance": _optional(_float)},
-    Magnetics: {"coupling": _choice(*COUPLINGS), "moment": _float, "field": _vec3},
+    Magnetics: {"coupling": _choice(*COUPLINGS), "moment": _float, "field": _vec3,
+                "initial": _choice("search", "x"), "starts": _int, "seed": _int},
     MeshOptions: {"size": _float, "far_size": _optional(_float), "degree": _choice(1, 2),
                   "geometry_order": _choice(1, 2), "grading_distance": _float,
                   "algorithm": _choice(*GMSH_ALGORITHMS_3D)},

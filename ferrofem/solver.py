@@ -42,8 +42,8 @@ log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
 
-#: Magnetic couplings the Newton system models so far.
-SUPPORTED_COUPLINGS = ("unmag", "cov-aligned")
+#: Magnetic couplings the Newton system models (all of the paper's).
+SUPPORTED_COUPLINGS = ("unmag", "cov-aligned", "cov-alternating", "free")
 
 #: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
 #: of the resultant loads, however distributed), Newton finishes with full steps (at most
@@ -65,16 +65,22 @@ class SolveError(RuntimeError):
 
 
 class ParticleTerm(Protocol):
-    """An energy of the particle unknowns q (e.g. the magnetic energy) for the Newton system."""
+    """An energy of the particle unknowns (e.g. the magnetic energy) for the Newton system.
+
+    The term sees q_aug = (q, s): the 6N particle unknowns q followed by `n_extra` unknowns
+    of its own (the moment directions of the free coupling), which no constraint touches.
+    """
+
+    n_extra: int
 
     def energy(self, q: np.ndarray) -> float:
         """Return the energy."""
 
     def gradient(self, q: np.ndarray) -> np.ndarray:
-        """Return ∂E/∂q (6N,)."""
+        """Return ∂E/∂q_aug (6N + n_extra,)."""
 
     def hessian(self, q: np.ndarray) -> np.ndarray:
-        """Return ∂²E/∂q² (6N, 6N), symmetric."""
+        """Return ∂²E/∂q_aug² (6N + n_extra, 6N + n_extra), symmetric."""
 
 
 @dataclass
@@ -127,11 +133,6 @@ class Ferrogel:
     def __init__(self, scene, comm: MPI.Comm, constraints: rigid.ParticleConstraints | None = None,
                  mesh=None, petsc_options: dict[str, str] | None = None):
         t0 = time.perf_counter()
-        if scene.magnetics.coupling not in SUPPORTED_COUPLINGS and len(scene.particles):
-            raise NotImplementedError(
-                f"magnetics.coupling = {scene.magnetics.coupling!r} is not implemented yet "
-                "(moment unknowns in the Newton system come with issue 3); use one of "
-                f"{', '.join(SUPPORTED_COUPLINGS)}")
         self.scene = scene
         self.comm = comm
         self.rank = comm.rank
@@ -194,10 +195,48 @@ class Ferrogel:
                 self.f_ext[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
         self.terms: list[ParticleTerm] = []
         self.R_ref = np.tile(np.eye(3), (self.N, 1, 1))
+        self.field_target = np.asarray(scene.magnetics.field, dtype=float)
+        self.field = np.zeros(3)  # field currently applied (switched on by `equilibrate`)
+        self.fix_moments_pending = False
         self._add_magnetics(scene.magnetics)
-        self.n_w = self.par.n_w
 
-        # --- reduced layout: free dofs per rank, then w on the owner rank
+        # --- PETSc objects for the full system
+        self.b = dolfinx.fem.petsc.create_vector(self.forms.residual)
+        self.K = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+        # work vectors, created once and destroyed collectively in `destroy` (see there)
+        self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
+        self.q = np.zeros(6 * self.N)
+        self._petsc_options = petsc_options
+        self.snes = self.A = self.Kz = self.P = self.z = self.r = None
+        self._zwork: tuple = ()
+        self._nns: list[PETSc.Vec] = []
+        self.records: list[SolveRecord] = []
+        self._setup_reduced()
+        self.timings["setup"] = time.perf_counter() - t0
+        log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
+                 self.N, comm.allreduce(self.n_own, op=MPI.SUM), self.N_z, self.n_w)
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _setup_reduced(self, u_full: np.ndarray | None = None, q_aug: np.ndarray | None = None
+                       ) -> None:
+        """(Re)build the reduced layout z = (free matrix dofs per rank, w on the owner rank).
+
+        w = (w_rigid, s): the parametrised particle unknowns of `rigid.parametrise`, then the
+        terms' own unknowns (moment directions). Called at set-up and when the terms change
+        (cov-alternating: `fix_moments_to_frames`); then the state (u_full, q_aug) is carried over.
+        """
+        comm = self.comm
+        for obj in (self.snes, self.A, self.Kz, self.P, self.z, self.r, *self._zwork,
+                    *self._nns):
+            if obj is not None:
+                obj.destroy()
+        self.snes = self.A = self.Kz = None
+        self.n_extra = int(sum(t.n_extra for t in self.terms))
+        self.n_w = self.par.n_w + self.n_extra
+        T = self.par.T
+        self.T_aug = np.zeros((6 * self.N + self.n_extra, self.n_w))
+        self.T_aug[:6 * self.N, :self.par.n_w] = T
+        self.T_aug[6 * self.N:, self.par.n_w:] = np.eye(self.n_extra)
         n_loc = self.n_free + (self.n_w if self.rank == self.owner else 0)
         self.z_start = comm.exscan(n_loc) or 0
         self.N_z = comm.allreduce(n_loc, op=MPI.SUM)
@@ -205,29 +244,23 @@ class Ferrogel:
                                   root=self.owner)
         self.z = PETSc.Vec().createMPI((n_loc, self.N_z), comm=comm)
         self.z.set(0.0)
+        if u_full is not None:
+            arr = self.z.getArray()
+            arr[:self.n_free] = u_full[self.free]
+            if self.rank == self.owner and self.n_w:
+                w = np.zeros(self.n_w)
+                w[:self.par.n_w] = self.par.w_of(q_aug[:6 * self.N])
+                w[self.par.n_w:] = q_aug[6 * self.N:]
+                arr[self.n_free:] = w
+            self.z.assemble()
         self._build_prolongation()
-
-        # --- PETSc objects for the full system
-        self.b = dolfinx.fem.petsc.create_vector(self.forms.residual)
-        self.K = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         self.r = self.z.duplicate()
-        # work vectors, created once and destroyed collectively in `destroy` (see there)
-        self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
         self._rhs, self._dz = self.z.duplicate(), self.z.duplicate()
         self._zsave, self._zstart = self.z.duplicate(), self.z.duplicate()
+        self._zwork = (self._rhs, self._dz, self._zsave, self._zstart)
         self._nns: list[PETSc.Vec] = []
-        self.Kz = None
-        self.A = None
-        self.q = np.zeros(6 * self.N)
         self.set_state(self.z)
-        self._petsc_options = petsc_options
-        self.snes = None
-        self.records: list[SolveRecord] = []
-        self.timings["setup"] = time.perf_counter() - t0
-        log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
-                 self.N, comm.allreduce(self.n_own, op=MPI.SUM), self.N_z, self.n_w)
 
-    # ------------------------------------------------------------------ set-up helpers
     def _face_dirichlet(self, scene) -> tuple[np.ndarray, np.ndarray]:
         """Return owned scalar dofs with prescribed displacement and their target values."""
         tdim = self.mesh.topology.dim
@@ -255,19 +288,67 @@ class Ferrogel:
     def _add_magnetics(self, mag) -> None:
         """Add the magnetic particle terms the scene asks for (model only what it requires).
 
-        unmag: nothing. cov-aligned: dipoles, Zeeman and WCA with moments fixed to the
-        particle frames, all along +x initially (`ferrofem.magnetics.CovMagnetics`). The free
-        and cov-alternating couplings need moment unknowns in the Newton system (issue 3)
-        are refused in `__init__` (before meshing) rather than silently run without magnetics.
+        unmag: nothing (no term, no moment unknowns). cov-aligned: dipoles, Zeeman and WCA
+        with moments fixed to the particle frames, all along +x initially
+        (`ferrofem.magnetics.CovMagnetics`, no extra unknowns). free: the moment directions
+        are 2N extra unknowns (`ferrofem.magnetics.FreeMoments`), starting from
+        `magnetics.initial` ("search": `ferrofem.magnetics.search_directions` at the
+        reference positions). cov-alternating: as free until `fix_moments_to_frames`
+        (called by `equilibrate` after the free equilibration, paper Sec. III). Every term
+        starts without field; `equilibrate` switches it on last.
         """
         if mag.coupling == "unmag" or self.N == 0:
             return
-        if mag.coupling == "cov-aligned":
-            from .magnetics import CovMagnetics
+        from . import magnetics
 
+        if mag.coupling == "cov-aligned":
             dirs = np.tile([1.0, 0.0, 0.0], (self.N, 1))
-            self.terms.append(CovMagnetics(self.centers, dirs, mag.moment, mag.field))
+            self.terms.append(magnetics.CovMagnetics(self.centers, dirs, mag.moment))
             return
+        if mag.initial == "search":
+            dirs = None
+            if self.rank == 0:
+                dirs, energies = magnetics.search_directions(self.centers, mag.moment,
+                                                             starts=mag.starts, seed=mag.seed)
+                log.info("initial moments: lowest dipole energy %.6g of %d starts (%s)",
+                         min(energies), len(energies),
+                         ", ".join(f"{e:.4g}" for e in energies))
+            dirs = self.comm.bcast(dirs, root=0)
+        else:
+            dirs = np.tile([1.0, 0.0, 0.0], (self.N, 1))
+        self.terms.append(magnetics.FreeMoments(self.centers, dirs, mag.moment))
+        self.fix_moments_pending = mag.coupling == "cov-alternating"
+
+    def fix_moments_to_frames(self) -> None:
+        """Anchor the current moment directions to the particle frames (cov⇆, paper Sec. III).
+
+        The free-moment term is replaced by a `CovMagnetics` term whose body-frame directions
+        reproduce the current moments at the current rotations; the 2N moment unknowns leave
+        the reduced system, the displacement state is kept.
+        """
+        from .magnetics import CovMagnetics, FreeMoments
+
+        free = [t for t in self.terms if isinstance(t, FreeMoments)]
+        if not free:
+            raise RuntimeError("fix_moments_to_frames: no free moments to fix")
+        term = free[0]
+        q_aug = self.q_aug()
+        m = term.moments(q_aug)
+        # body-frame directions a_p with expm(θ_p) a_p = n_p at the current increments θ_p
+        a = np.stack([rotations.expm(self.q[6 * p + 3:6 * p + 6]).T @ m[p] for p in range(self.N)])
+        cov = CovMagnetics(self.centers, a, term.moment, field=term.field, wca=term.wca)
+        self.terms = [cov if t is term else t for t in self.terms]
+        u_full = self.u.x.array[:self.n_own].copy()
+        self._setup_reduced(u_full, self.q.copy())
+        self.fix_moments_pending = False
+        log.info("moments fixed to the particle frames (cov-alternating)")
+
+    def set_field(self, B) -> None:
+        """Apply the external field B (B0) to every magnetic term."""
+        self.field = np.asarray(B, dtype=float).reshape(3).copy()
+        for t in self.terms:
+            if hasattr(t, "set_field"):
+                t.set_field(self.field)
 
     def _scene_constraints(self) -> rigid.ParticleConstraints:
         cons = rigid.ParticleConstraints(self.N)
@@ -337,7 +418,8 @@ class Ferrogel:
         """Set u, q and P from the reduced vector z (all ranks)."""
         zarr = z.getArray(readonly=True)
         w = self.w_of(z)
-        self.q = self.par.q(w)
+        self.q = self.par.q(w[:self.par.n_w])
+        self.s = w[self.par.n_w:]
         ua = self.u.x.array
         ua[self.free] = zarr[:self.n_free]
         ua[self.dir_dofs] = self.dir_values
@@ -350,6 +432,10 @@ class Ferrogel:
         self.u.x.scatter_forward()
         self._update_P()
 
+    def q_aug(self) -> np.ndarray:
+        """Return (q, s): the particle unknowns and the terms' own unknowns."""
+        return np.concatenate([self.q, self.s])
+
     def rotation(self, p: int) -> np.ndarray:
         """Return the current rotation matrix of particle p."""
         return rotations.expm(self.q[6 * p + 3:6 * p + 6]) @ self.R_ref[p]
@@ -358,8 +444,9 @@ class Ferrogel:
     def energy(self) -> float:
         """Return the total energy Π at the current state (global)."""
         e = self.forms.assemble_energy() - float(self.f_ext @ self.q)
+        qa = self.q_aug()
         for t in self.terms:
-            e += t.energy(self.q)
+            e += t.energy(qa)
         return e
 
     def _assemble_b(self) -> None:
@@ -369,9 +456,12 @@ class Ferrogel:
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def _particle_q_gradient(self) -> np.ndarray:
-        g = -self.f_ext.copy()
+        """Return ∂Π_ext/∂q_aug (6N + n_extra)."""
+        g = np.zeros(6 * self.N + self.n_extra)
+        g[:6 * self.N] = -self.f_ext
+        qa = self.q_aug()
         for t in self.terms:
-            g += t.gradient(self.q)
+            g += t.gradient(qa)
         return g
 
     def residual(self, r: PETSc.Vec) -> None:
@@ -379,7 +469,7 @@ class Ferrogel:
         self._assemble_b()
         self._scale = max(self.b.norm(PETSc.NormType.NORM_1), float(np.abs(self.f_ext).sum()))
         self.P.multTranspose(self.b, r)
-        gw = self.par.T.T @ self._particle_q_gradient()  # on every rank (terms may be collective)
+        gw = self.T_aug.T @ self._particle_q_gradient()  # on every rank (terms may be collective)
         if self.rank == self.owner and self.n_w:
             arr = r.getArray()
             arr[self.n_free:] += gw
@@ -396,14 +486,15 @@ class Ferrogel:
         return self.comm.allreduce(M, op=MPI.SUM)
 
     def particle_block(self) -> np.ndarray:
-        """Return the dense q-space Hessian part: geometric stiffness G plus particle terms."""
-        H = np.zeros((6 * self.N, 6 * self.N))
+        """Return the dense q_aug-space Hessian part: geometric stiffness G plus particle terms."""
+        H = np.zeros((6 * self.N + self.n_extra,) * 2)
         M = self.surface_moments()
         for p in range(self.N):
             sl = slice(6 * p + 3, 6 * p + 6)
             H[sl, sl] = rotations.second_contraction(self.q[sl], M[p])
+        qa = self.q_aug()
         for t in self.terms:
-            H += t.hessian(self.q)
+            H += t.hessian(qa)
         return H
 
     def jacobian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
@@ -430,7 +521,7 @@ class Ferrogel:
         A.axpy(1.0, self.Kz, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         Hq = self.particle_block()
         if self.rank == self.owner and self.n_w:
-            Hw = self.par.T.T @ Hq @ self.par.T
+            Hw = self.T_aug.T @ Hq @ self.T_aug
             idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
             A.setValues(idx, idx, Hw, addv=PETSc.InsertMode.ADD_VALUES)
         A.assemble()
@@ -531,7 +622,7 @@ class Ferrogel:
             arr = v.getArray()
             arr[:self.n_free] = full.ravel()[self.free]
             if self.rank == self.owner and self.n_w:
-                arr[self.n_free:] = self.par.T.T @ qk.ravel()
+                arr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ qk.ravel()
             v.assemble()
             modes.append(v)
         self._nns = modes
@@ -644,7 +735,21 @@ class Ferrogel:
                              f"(residual norms {norms})", reason, its)
         if not np.isfinite(self.energy()):
             raise SolveError("non-finite energy after the solve", reason, its)
+        self._rebase_moments()
         return rec
+
+    def _rebase_moments(self) -> None:
+        """Fold the moment tangent coordinates s into the terms' references (s = 0 after)."""
+        if not self.n_extra:
+            return
+        qa = self.q_aug()
+        for t in self.terms:
+            if getattr(t, "n_extra", 0):
+                t.rebase(qa)
+        if self.rank == self.owner:
+            self.z.getArray()[self.n_free + self.par.n_w:] = 0.0
+        self.z.assemble()
+        self.set_state(self.z)
 
     # ------------------------------------------------------------------ load continuation seam
     def load_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -699,7 +804,8 @@ class Ferrogel:
         Hq = self.particle_block()  # collective
         if self.rank == self.owner and self.n_w:
             rarr = rhs.getArray()
-            rarr[self.n_free:] += self.par.T.T @ (Hq @ dq)
+            dqa = np.concatenate([dq, np.zeros(self.n_extra)])
+            rarr[self.n_free:] += self.T_aug.T @ (Hq @ dqa)
         rhs.axpy(1.0, self.r)
         rhs.scale(-1.0)
         if self.snes is None:
@@ -758,6 +864,56 @@ class Ferrogel:
             recs.append(self.solve())
         return recs
 
+    def ramp_field(self, B=None, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
+        """Switch the external field on, from the applied one to B, by adaptive continuation.
+
+        The field is ramped by a load factor in steps that halve on failure and double after
+        easy solves; on a stall the last converged field stays applied and `SolveError`
+        is raised. Default B: the scene's ``magnetics.field``.
+        """
+        target = self.field_target if B is None else np.asarray(B, dtype=float)
+        start = self.field.copy()
+        if not self.terms or np.allclose(start, target, rtol=0, atol=0):
+            self.set_field(target)
+            return []
+        t, dt, recs = 0.0, 1.0, []
+        while t < 1.0 - 1e-14:
+            dt = min(dt, 1.0 - t)
+            tn = t + dt
+            self.set_field(start + tn * (target - start))
+            try:
+                rec = self.solve()
+            except SolveError as err:
+                self.set_field(start + t * (target - start))
+                if dt / 2 < min_fraction:
+                    raise SolveError(f"field continuation stalled at B = {self.field}: {err}",
+                                     err.reason, err.iterations) from err
+                log.info("field step to fraction %.4g failed (%s); halving", tn, err)
+                dt /= 2
+                continue
+            recs.append(rec)
+            log.info("field %s: %s in %d Newton iterations", np.array2string(self.field),
+                     rec.reason, rec.iterations)
+            t = tn
+            if rec.iterations <= 4:
+                dt *= 2
+        return recs
+
+    def equilibrate(self) -> list[SolveRecord]:
+        """The paper's set-up (Sec. III): equilibrate without field, anchor, then add the field.
+
+        1. Reach the scene's prescriptions (`relax`) with the moments on and no field.
+        2. cov-alternating: fix the equilibrated free moments to the particle frames and
+           re-equilibrate (a no-op solve when nothing changes).
+        3. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate.
+        """
+        recs = self.relax()
+        if self.fix_moments_pending:
+            self.fix_moments_to_frames()
+            recs.append(self.solve())
+        recs += self.ramp_field()
+        return recs
+
     def rebase(self) -> None:
         """Fold the rotation increments into R_ref and reset them (between load steps).
 
@@ -775,14 +931,14 @@ class Ferrogel:
         qnew.reshape(-1, 6)[:, 3:] = 0.0
         w = self.par.w_of(qnew)
         if self.rank == self.owner and self.n_w:
-            self.z.getArray()[self.n_free:] = w
+            self.z.getArray()[self.n_free:self.n_free + self.par.n_w] = w
         self.z.assemble()
         self.set_state(self.z)
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
         for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z, self._du,
-                    self._Kdu, self._rhs, self._dz, self._zsave, self._zstart, *self._nns):
+                    self._Kdu, *self._zwork, *self._nns):
             if obj is not None:
                 obj.destroy()
         self.snes = self.A = self.Kz = None

@@ -210,22 +210,53 @@ def test_cov_magnetics_consistent_with_pair_energy():
 def test_free_moments_taylor(field):
     model = _chain_model(field, True, cls="free")
     rng = np.random.default_rng(17)
-    q = np.zeros(20)
+    q = np.zeros(32)  # 6N particle unknowns, then 2N moment tangent coordinates
     for p in range(4):
-        q[5 * p: 5 * p + 3] = 0.02 * rng.normal(size=3)
-        q[5 * p + 3: 5 * p + 5] = 0.5 * rng.normal(size=2)
+        q[6 * p: 6 * p + 3] = 0.02 * rng.normal(size=3)
+        q[6 * p + 3: 6 * p + 6] = rng.normal(size=3)  # particle rotations: no effect
+        q[24 + 2 * p: 26 + 2 * p] = 0.5 * rng.normal(size=2)
     # tangent basis is orthonormal and ⟂ n_ref
     E = model.E
     assert np.allclose(np.einsum("pki,pkj->pij", E, E), np.eye(2)[None], atol=1e-14)
     assert np.allclose(np.einsum("pki,pk->pi", E, model.a), 0, atol=1e-14)
     H = model.hessian(q)
     assert np.allclose(H, H.T, rtol=0, atol=1e-13 * np.abs(H).max())
-    dq = rng.normal(size=20)
+    # the energy does not depend on the particle rotations
+    rot = np.zeros(32, dtype=bool)
+    rot[:24].reshape(4, 6)[:, 3:] = True
+    assert np.all(model.gradient(q)[rot] == 0) and np.all(H[rot] == 0)
+    dq = rng.normal(size=32)
     _assert_rates(*_taylor(model.energy, model.gradient, model.hessian, q, dq, h0=1e-2))
-    # moments at t = 0 are the reference directions
+    # moments at s = 0 are the reference directions; rebase keeps the moments
     q0 = q.copy()
-    q0.reshape(4, 5)[:, 3:] = 0
+    q0[24:] = 0
     assert np.allclose(model.moments(q0), M * model.a, atol=1e-14)
+    m = model.moments(q)
+    model.rebase(q)
+    assert np.allclose(model.moments(q0), m, atol=1e-13)
+
+
+def test_search_directions_chain_and_side_by_side_chains():
+    """Fixed positions: a chain orders head-to-tail; two side-by-side chains antiparallel.
+
+    Known ground states: for a straight chain the moments lie along the chain axis (energy
+    −2m² Σ_{i<j} 1/r_ij³); two parallel chains at axis distance 2.6 (less than the spacing of
+    2.5 along the chain times a few) prefer opposite orientations (paper Fig. 2a).
+    """
+    x = np.array([[2.5 * k, 0.0, 0.0] for k in range(8)])
+    n, energies = magnetics.search_directions(x, M, starts=4, seed=3)
+    assert np.allclose(np.abs(n[:, 0]), 1.0, atol=1e-6)
+    assert np.all(n[:, 0] * n[0, 0] > 0)  # one domain, head-to-tail
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(8, 1)]
+    assert np.isclose(min(energies), -2 * M**2 * np.sum(d**-3.0), rtol=1e-9)
+    two = np.vstack([x, x + [0.0, 2.6, 0.0]])
+    n2, _ = magnetics.search_directions(two, M, starts=8, seed=1)
+    s1, s2 = np.sign(n2[:8, 0]), np.sign(n2[8:, 0])
+    assert np.all(np.abs(n2[:, 0]) > 0.8)  # the chain ends splay (flux closure)
+    assert np.all(s1 == s1[0]) and np.all(s2 == s2[0]) and s1[0] == -s2[0]
+    E_anti = magnetics.dipole_energy(two, M * n2)
+    E_par = magnetics.dipole_energy(two, M * np.tile([1.0, 0, 0], (16, 1)))
+    assert E_anti < E_par
 
 
 def test_taylor_detects_wrong_hessian():

@@ -31,7 +31,7 @@ def scene(degree, coupling="unmag"):
 
 def solve(sc, comm):
     fg = Ferrogel(sc, comm)
-    fg.relax()
+    fg.equilibrate()
     F, T = fg.particle_reactions()
     U, rot = fg.particle_state()
     e = fg.energy()
@@ -39,7 +39,8 @@ def solve(sc, comm):
     return F, T, U, rot, e
 
 
-@pytest.mark.parametrize("degree, coupling", [(1, "unmag"), (2, "unmag"), (1, "cov-aligned")])
+@pytest.mark.parametrize("degree, coupling", [(1, "unmag"), (2, "unmag"), (1, "cov-aligned"),
+                                              (1, "free"), (1, "cov-alternating")])
 def test_serial_and_parallel_agree(degree, coupling):
     world = MPI.COMM_WORLD
     if world.size == 1:

@@ -89,7 +89,7 @@ def test_cov_particle_turned_by_a_field():
         "solver": {"rtol": 1e-11, "atol": 1e-14},
     })
     fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
-    fg.relax()
+    fg.equilibrate()
     theta = fg.particle_state()[1][0]
     mu, k = sc.matrix.mu, 1 / B_SHELL
     # solve 8πμθ/(1−k³) = m B cos θ for θ by fixed-point iteration

@@ -5,7 +5,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from ferrofem import rotations
+from ferrofem import magnetics, rotations
 from ferrofem.scene import scene_from_dict
 from ferrofem.solver import Ferrogel
 
@@ -235,33 +235,50 @@ def test_petsc_options_override_scene_tolerances():
     assert 1e-13 < its[1][1] <= 1e-3 and its[0][1] <= 1e-12
 
 
-def cov_pair_scene(field=(0.0, 0.0, 0.0)):
+def cov_pair_scene(field=(0.0, 0.0, 0.0), coupling="cov-aligned"):
     return scene_from_dict({
         "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.45, "outer": "fixed"},
         "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.1, 2.9]}],
-        "magnetics": {"coupling": "cov-aligned", "moment": 1.0, "field": list(field)},
+        "magnetics": {"coupling": coupling, "moment": 1.0, "field": list(field),
+                      "initial": "x"},
         "mesh": {"size": 0.5, "far_size": 1.0},
         "solver": {"rtol": 1e-12, "atol": 1e-13, "max_it": 20},
     })
 
 
+@pytest.mark.parametrize("coupling", ["cov-aligned", "free"])
 @pytest.mark.parametrize("field", [(0.0, 0.0, 0.0), (0.0, 0.5, 0.0)])
-def test_taylor_with_cov_magnetics(field):
-    """The magnetic gradient and dense Hessian enter the reduced system consistently."""
-    fg = Ferrogel(cov_pair_scene(field), MPI.COMM_WORLD)
+def test_taylor_with_magnetics(field, coupling):
+    """The magnetic gradient and dense Hessian enter the reduced system consistently.
+
+    free: the 2N moment unknowns sit at the end of w (random values of size 0.3 there too).
+    """
+    fg = Ferrogel(cov_pair_scene(field, coupling), MPI.COMM_WORLD)
+    fg.set_field(field)
     assert len(fg.terms) == 1
+    assert fg.n_extra == (4 if coupling == "free" else 0)
     assert_taylor_rates(taylor_rates(fg, 11))
+    fg.destroy()
+
+
+def test_unmag_models_nothing_magnetic():
+    fg = Ferrogel(cov_pair_scene(coupling="unmag"), MPI.COMM_WORLD)
+    assert fg.terms == [] and fg.n_extra == 0 and fg.n_w == 12
     fg.destroy()
 
 
 def test_cov_pair_attracts_and_newton_converges():
     """Two cov-aligned moments along +x attract along x; Newton converges quadratically."""
     fg = Ferrogel(cov_pair_scene(), MPI.COMM_WORLD)
-    fg.relax()
+    fg.equilibrate()
     U = fg.q.reshape(-1, 6)[:, :3]
     assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
     norms = np.array(fg.records[-1].residual_norms)
     assert len(norms) <= 6 and norms[-1] < 1e-11
+    # quadratic: each of the last steps squares the relative residual (up to a constant)
+    rel = norms / norms[0]
+    k = np.flatnonzero(rel < 1e-3)
+    assert k.size and rel[k[0] + 1] < 10 * rel[k[0]] ** 1.8 if k[0] + 1 < rel.size else True
     F, _ = fg.particle_reactions()
     # equilibrium: the matrix holds each particle against the magnetic force
     g = fg.terms[0].gradient(fg.q).reshape(-1, 6)[:, :3]
@@ -269,7 +286,47 @@ def test_cov_pair_attracts_and_newton_converges():
     fg.destroy()
 
 
-def test_uncovered_coupling_is_refused():
-    sc = cov_pair_scene().replace(magnetics={"coupling": "free", "moment": 1.0})
-    with pytest.raises(NotImplementedError, match="coupling = 'free'"):
-        Ferrogel(sc, MPI.COMM_WORLD)
+def test_free_pair_in_field_along_y():
+    """Free moments turn fully into a strong field; the particles do not rotate (no torque).
+
+    With B = 5 ∥ y ≫ the pair field (~ 2m/d³ ≈ 0.1), each moment settles where its total
+    torque m × (B + B_dip) vanishes: along y up to the small dipole field of the partner.
+    The magnetic energy does not depend on the particle rotations: they only follow the
+    translations (mesh asymmetry, walls) at O(|U|), far below the ≈ mB/(8πμ) ≈ 0.6 rad a cov
+    particle would turn.
+    """
+    fg = Ferrogel(cov_pair_scene((0.0, 5.0, 0.0), "free"), MPI.COMM_WORLD)
+    fg.equilibrate()
+    m = fg.terms[0].moments(fg.q_aug())
+    assert np.all(m[:, 1] > 0.995)
+    assert np.allclose(np.linalg.norm(m, axis=1), 1.0, rtol=1e-13)
+    x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
+    for p in range(2):  # torque balance on each moment, exactly (to the solver tolerance)
+        _, gm, _, _, _ = magnetics.dipole_derivatives(x, m, fg.field)
+        assert np.linalg.norm(np.cross(m[p], gm[p])) < 1e-9
+    U = fg.q.reshape(-1, 6)[:, :3]
+    assert np.abs(fg.particle_state()[1]).max() < 0.1 * np.abs(U).max() < 1e-3
+    fg.destroy()
+
+
+def test_cov_alternating_fixes_equilibrated_moments():
+    """cov⇆: free equilibration, then the moments ride with the particles."""
+    fg = Ferrogel(cov_pair_scene((0.0, 0.0, 0.0), "cov-alternating"), MPI.COMM_WORLD)
+    assert fg.n_extra == 4 and fg.fix_moments_pending
+    fg.relax()
+    m_free = fg.terms[0].moments(fg.q_aug())
+    E_free = fg.energy()
+    fg.fix_moments_to_frames()
+    assert fg.n_extra == 0 and not fg.fix_moments_pending
+    assert fg.energy() == pytest.approx(E_free, rel=1e-13)
+    assert np.allclose(fg.terms[0].moments(fg.q), m_free, atol=1e-13)
+    rec = fg.solve()  # already in equilibrium: the free minimum is one with fixed moments too
+    assert rec.iterations <= 1
+    fg.ramp_field((0.0, 0.3, 0.0))
+    # now the field turns the particles themselves (the moments are anchored)
+    rot = fg.particle_state()[1]
+    assert np.all(rot[:, 2] > 1e-4)
+    m = fg.terms[0].moments(fg.q)
+    assert np.allclose(m, np.stack([fg.rotation(p) @ fg.rotation(p).T @ m[p]
+                                    for p in range(2)]))
+    fg.destroy()
