@@ -108,19 +108,51 @@ def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int |
                         volume=vol)
 
 
-def min_det_F(u: dolfinx.fem.Function) -> float:
-    """Return the smallest det F over the matrix (global), sampled at cell midpoints and vertices.
+class DetF:
+    """det F of a displacement field per cell, sampled at the DG(p−1) interpolation points.
 
     For P1 on affine cells det F is constant per cell and this is exact; for P2 it samples the
-    cell's quadrature-free proxy points (vertices and midpoint).
+    vertices and midpoint proxies. The expression is compiled once and re-evaluated on demand.
     """
-    mesh = u.function_space.mesh
-    F = ufl.Identity(3) + ufl.grad(u)
-    deg = max(u.function_space.ufl_element().degree() - 1, 0)
-    W = dolfinx.fem.FunctionSpace(mesh, ("DG", deg))
-    expr = dolfinx.fem.Expression(ufl.det(F), W.element.interpolation_points())
-    J = dolfinx.fem.Function(W)
-    J.interpolate(expr)
-    n_owned = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
-    local = float(np.min(J.x.array[:n_owned])) if n_owned else np.inf
-    return mesh.comm.allreduce(local, op=MPI.MIN)
+
+    def __init__(self, u: dolfinx.fem.Function):
+        self.mesh = u.function_space.mesh
+        F = ufl.Identity(3) + ufl.grad(u)
+        deg = max(u.function_space.ufl_element().degree() - 1, 0)
+        self.W = dolfinx.fem.FunctionSpace(self.mesh, ("DG", deg))
+        self.expr = dolfinx.fem.Expression(ufl.det(F), self.W.element.interpolation_points())
+        self.J = dolfinx.fem.Function(self.W)
+
+    def cell_min(self) -> np.ndarray:
+        """Return the smallest sampled det F of every owned cell (local array)."""
+        self.J.interpolate(self.expr)
+        n_cells = self.mesh.topology.index_map(self.mesh.topology.dim).size_local
+        dofs = self.W.dofmap.list.array.reshape(-1, self.W.dofmap.dof_layout.num_dofs)
+        return self.J.x.array[dofs[:n_cells]].min(axis=1)
+
+    def min(self) -> float:
+        """Return the smallest det F over the matrix (global)."""
+        cm = self.cell_min()
+        return self.mesh.comm.allreduce(float(cm.min()) if cm.size else np.inf, op=MPI.MIN)
+
+    def inverted(self, limit: float = 0.0, show: int = 5) -> tuple[int, np.ndarray]:
+        """Return the number of cells with det F ≤ limit (or non-finite) and where they are.
+
+        Returns:
+            The global count and the reference midpoints of up to `show` of them (every rank).
+        """
+        cm = self.cell_min()
+        bad = np.flatnonzero(~(cm > limit))
+        mid = np.zeros((0, 3))
+        if bad.size:
+            mid = dolfinx.mesh.compute_midpoints(self.mesh, self.mesh.topology.dim,
+                                                 bad[:show].astype(np.int32))
+        comm = self.mesh.comm
+        count = comm.allreduce(int(bad.size), op=MPI.SUM)
+        mids = np.vstack(comm.allgather(mid))[:show]
+        return count, mids
+
+
+def min_det_F(u: dolfinx.fem.Function) -> float:
+    """Return the smallest det F over the matrix (global); see `DetF`."""
+    return DetF(u).min()

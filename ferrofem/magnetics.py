@@ -244,12 +244,18 @@ class _RotatingMoments:
         self.centers = np.array(centers, dtype=float)
         self.a = np.array(a_dirs, dtype=float)
         self.moment = float(moment)
+        self.moment_full = self.moment
         self.field = np.asarray(field, dtype=float)
         self.wca = bool(wca)
         self.eps = self.moment**2 / 32.0
         self.sigma = 2.0
         self.n = len(self.centers)
         self.n_extra = 0  # unknowns beyond the 6N particle ones (moment directions)
+
+    def set_moment_scale(self, scale: float) -> None:
+        """Scale every moment to scale·m (continuation in the moment; ε = (scale·m)²/32)."""
+        self.moment = float(scale) * self.moment_full
+        self.eps = self.moment**2 / 32.0
 
     def set_field(self, field) -> None:
         """Change the external field B (load continuation in the field)."""

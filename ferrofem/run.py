@@ -30,7 +30,7 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
     moments = np.zeros((fg.N, 3))
     for t in fg.terms:
         if hasattr(t, "moments"):
-            moments = t.moments(fg.q)
+            moments = t.moments(fg.q_aug())
     min_J = fg.min_det_F()
     if comm.rank == 0:
         io.write_particles_csv(out / "particles.csv",
@@ -44,7 +44,7 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
              "energy_dipole": 0.0, "energy_zeeman": 0.0, "energy_wca": 0.0, "min_J": min_J}
     for t in fg.terms:
         if hasattr(t, "energy_parts"):
-            for k, v in t.energy_parts(fg.q).items():
+            for k, v in t.energy_parts(fg.q_aug()).items():
                 state[f"energy_{k}"] += v
     if extra:
         state.update(extra)

@@ -50,6 +50,17 @@ SUPPORTED_COUPLINGS = ("unmag", "cov-aligned", "cov-alternating", "free")
 #: POLISH_STEPS) because the energy can no longer resolve the line search (see `solve`).
 POLISH_BASIN = 1e-6
 POLISH_STEPS = 5
+#: In phase 2, a residual that stops decreasing below ROUNDOFF_FLOOR ‖f‖₁ has reached the
+#: round-off of the assembled forces: converged, even if rtol/atol asked for less.
+#: The same when phase 2 has already reduced the residual by ROUNDOFF_DROP from where it
+#: started: Newton went through its quadratic steps and hit the round-off of the matrix forces
+#: (an absolute floor ~ eps·E·h²·√dofs that a small load can lie near).
+#: And below ROUNDOFF_ABS·E·R²·√(unknowns): the first Piola stress of the neo-Hookean energy
+#: sums O(E) terms that cancel at small strain (F − F⁻ᵀ), so each nodal force carries an
+#: absolute round-off ~ eps·E·h² whatever the load (measured floor: 1e-14 F0 at 5e4 unknowns).
+ROUNDOFF_FLOOR = 1e-11
+ROUNDOFF_DROP = 1e-3
+ROUNDOFF_ABS = 64 * np.finfo(float).eps
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
@@ -147,6 +158,7 @@ class Ferrogel:
         self.forms = elasticity.make_forms(self.V, scene.matrix.youngs_modulus,
                                            scene.matrix.poisson_ratio)
         self.u = self.forms.u
+        self._detF = elasticity.DetF(self.u)
         im = self.V.dofmap.index_map
         self.n_nodes = im.size_local
         self.n_own = 3 * self.n_nodes
@@ -568,7 +580,7 @@ class Ferrogel:
 
     def min_det_F(self) -> float:
         """Return the smallest det F in the matrix at the current state."""
-        return elasticity.min_det_F(self.u)
+        return self._detF.min()
 
     # ------------------------------------------------------------------ SNES
     def _make_snes(self) -> PETSc.SNES:
@@ -646,7 +658,9 @@ class Ferrogel:
 
         Converged: ‖r‖ ≤ atol or ‖r‖ ≤ rtol ‖r_first‖ (r_first: the residual at the start of
         the solve). Phase 1 (energy line search) also stops, with CONVERGED_ITS, once
-        ‖r‖ ≤ POLISH_BASIN ‖f‖₁; phase 2 (full steps) diverges if the residual grows.
+        ‖r‖ ≤ POLISH_BASIN ‖f‖₁; phase 2 (full steps) diverges if the residual grows, unless
+        it already was at round-off (≤ ROUNDOFF_FLOOR ‖f‖₁, or ≤ ROUNDOFF_DROP times the
+        residual phase 2 started from): then it has converged.
         """
         fnorm = norms[2]
         if self._r_first is None:
@@ -663,8 +677,15 @@ class Ferrogel:
         if it >= max_it:
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         if self._phase == 1 and fnorm <= POLISH_BASIN * self._scale:
+            self._r_phase2 = fnorm
             return PETSc.SNES.ConvergedReason.CONVERGED_ITS
         if self._phase == 2 and it > 0 and fnorm > self._r_last:
+            floor = max(ROUNDOFF_FLOOR * self._scale, ROUNDOFF_DROP * self._r_phase2,
+                        ROUNDOFF_ABS * self.scene.matrix.youngs_modulus * np.sqrt(self.N_z))
+            if self._r_last <= floor:
+                log.debug("Newton stagnates at round-off: ‖r‖ = %.3e (load scale %.3e)",
+                          fnorm, self._scale)
+                return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
             return PETSc.SNES.ConvergedReason.DIVERGED_DTOL
         self._r_last = fnorm
         return PETSc.SNES.ConvergedReason.ITERATING
@@ -697,6 +718,7 @@ class Ferrogel:
         t0 = time.perf_counter()
         self._res_norms = []
         self._r_first = None
+        self._r_phase2 = np.inf
         self._r_last = np.inf
         z_start = self._zstart
         self.z.copy(z_start)
@@ -733,8 +755,19 @@ class Ferrogel:
             norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
             raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
                              f"(residual norms {norms})", reason, its)
+        bad = None
         if not np.isfinite(self.energy()):
-            raise SolveError("non-finite energy after the solve", reason, its)
+            bad = "non-finite energy after the solve"
+        else:
+            n_inv, where = self._detF.inverted()
+            if n_inv:
+                pts = "; ".join(np.array2string(p, precision=3) for p in where)
+                bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
+                       f"reference points {pts}: refine the mesh there or reduce the load")
+        if bad is not None:
+            z_start.copy(self.z)
+            self.set_state(self.z)
+            raise SolveError(bad, reason, its)
         self._rebase_moments()
         return rec
 
@@ -864,50 +897,75 @@ class Ferrogel:
             recs.append(self.solve())
         return recs
 
-    def ramp_field(self, B=None, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
-        """Switch the external field on, from the applied one to B, by adaptive continuation.
+    def _ramp(self, apply, what: str, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
+        """Adaptive continuation in a parameter: apply(t) sets it at t ∈ [0, 1], t = 0 current.
 
-        The field is ramped by a load factor in steps that halve on failure and double after
-        easy solves; on a stall the last converged field stays applied and `SolveError`
-        is raised. Default B: the scene's ``magnetics.field``.
+        Tries t = 1 first; steps halve on failure and double after easy solves (≤ 4 Newton
+        iterations). On a stall the last converged t stays applied and `SolveError` says where.
         """
-        target = self.field_target if B is None else np.asarray(B, dtype=float)
-        start = self.field.copy()
-        if not self.terms or np.allclose(start, target, rtol=0, atol=0):
-            self.set_field(target)
-            return []
         t, dt, recs = 0.0, 1.0, []
         while t < 1.0 - 1e-14:
             dt = min(dt, 1.0 - t)
             tn = t + dt
-            self.set_field(start + tn * (target - start))
+            apply(tn)
             try:
                 rec = self.solve()
             except SolveError as err:
-                self.set_field(start + t * (target - start))
+                apply(t)
                 if dt / 2 < min_fraction:
-                    raise SolveError(f"field continuation stalled at B = {self.field}: {err}",
+                    raise SolveError(f"{what} continuation stalled at fraction {t:.4g}: {err}",
                                      err.reason, err.iterations) from err
-                log.info("field step to fraction %.4g failed (%s); halving", tn, err)
+                log.info("%s step to fraction %.4g failed (%s); halving", what, tn, err)
                 dt /= 2
                 continue
             recs.append(rec)
-            log.info("field %s: %s in %d Newton iterations", np.array2string(self.field),
-                     rec.reason, rec.iterations)
+            log.info("%s fraction %.4g: %s in %d Newton iterations", what, tn, rec.reason,
+                     rec.iterations)
             t = tn
             if rec.iterations <= 4:
                 dt *= 2
         return recs
 
-    def equilibrate(self) -> list[SolveRecord]:
-        """The paper's set-up (Sec. III): equilibrate without field, anchor, then add the field.
+    def ramp_field(self, B=None) -> list[SolveRecord]:
+        """Switch the external field on, from the applied one to B, by adaptive continuation.
 
-        1. Reach the scene's prescriptions (`relax`) with the moments on and no field.
-        2. cov-alternating: fix the equilibrated free moments to the particle frames and
-           re-equilibrate (a no-op solve when nothing changes).
-        3. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate.
+        Default B: the scene's ``magnetics.field``.
         """
-        recs = self.relax()
+        target = self.field_target if B is None else np.asarray(B, dtype=float)
+        start = self.field.copy()
+        if not self.terms or np.array_equal(start, target):
+            self.set_field(target)
+            return []
+        return self._ramp(lambda t: self.set_field(start + t * (target - start)), "field")
+
+    def ramp_moments(self) -> list[SolveRecord]:
+        """Switch the moments on (dipoles and WCA at scale t·m, t: 0 → 1) from a rest state.
+
+        One solve at full moment when it converges; strong attraction (large m, small gaps)
+        takes several steps. The state at t = 0 must be an equilibrium without magnetism
+        (the reference state before any prescription).
+        """
+        terms = [t for t in self.terms if hasattr(t, "set_moment_scale")]
+        if not terms:
+            return []
+
+        def apply(t):
+            for term in terms:
+                term.set_moment_scale(t)
+
+        return self._ramp(apply, "moment")
+
+    def equilibrate(self) -> list[SolveRecord]:
+        """The paper's set-up (Sec. III): moments on, equilibrate, anchor, then add the field.
+
+        1. Switch the moments on by continuation from the reference state (`ramp_moments`).
+        2. Reach the scene's prescriptions (`relax`), still without field.
+        3. cov-alternating: fix the equilibrated free moments to the particle frames and
+           re-equilibrate (a no-op solve when nothing changes).
+        4. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate.
+        """
+        recs = self.ramp_moments()
+        recs += self.relax()
         if self.fix_moments_pending:
             self.fix_moments_to_frames()
             recs.append(self.solve())

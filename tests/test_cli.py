@@ -69,3 +69,28 @@ def test_bad_scene_fails_before_meshing(tmp_path, capsys, change, words):
     assert any(w in err for w in words), err
     assert not (tmp_path / "out").exists()
     assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before  # nothing meshed
+
+
+def test_magnetic_run_reports_moments_and_energies(tmp_path):
+    """particles.csv moments and summary.json energies agree with the dipole model."""
+    from ferrofem import magnetics
+
+    scene = tmp_path / "pair.toml"
+    scene.write_text(PUSHED.split("[[load.particle]]")[0].replace(
+        "center = [4.0, 4.0, 4.0]", "center = [2.6, 4.0, 4.0]\n[[particle]]\n"
+        "center = [5.4, 4.0, 4.0]") + '[magnetics]\ncoupling = "free"\nmoment = 2.0\n'
+        "field = [0.0, 0.5, 0.0]\n")
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    cols = io.read_particles_csv(out / "particles.csv")
+    m = np.stack([cols["mx"], cols["my"], cols["mz"]], axis=1)
+    x = np.stack([cols[k] + cols["u" + k] for k in "xyz"], axis=1)
+    assert np.allclose(np.linalg.norm(m, axis=1), 2.0, rtol=1e-12)
+    assert np.all(m[:, 1] > 0)  # turned towards the field
+    s = json.loads((out / "summary.json").read_text())
+    # csv holds 17 significant digits: the energies recomputed from it agree to ~1e-12
+    assert s["energy_dipole"] == pytest.approx(magnetics.dipole_energy(x, m), rel=1e-9)
+    assert s["energy_zeeman"] == pytest.approx(-np.sum(m @ [0.0, 0.5, 0.0]), rel=1e-9)
+    assert s["energy_wca"] == 0.0  # gap 0.8 R: outside the WCA range
+    total = s["energy_elastic"] + s["energy_dipole"] + s["energy_zeeman"] + s["energy_wca"]
+    assert s["energy_total"] == pytest.approx(total, rel=1e-12)

@@ -73,3 +73,24 @@ def test_first_piola_matches_derivative_of_psi():
             E[i, j] = h
             Pfd[i, j] = (psi_num(Fm + E) - psi_num(Fm - E)) / (2 * h)
     assert np.allclose(P, Pfd, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_inverted_cells_are_found_and_located(degree):
+    """A fold u = −2x on x < 0.25 turns F into diag(−1, 1, 1) there: exactly those cells are found.
+
+    Cells with all vertices at x ≤ 0.25 are inverted (det F = −1); the fold u = −2 min(x,
+    0.25)·e_x is continuous, so the others keep det F = +1 (cells straddling x = 0.25 do not
+    exist on this 4×4×4 grid). P2 samples the same values.
+    """
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 4, 4, 4)
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", degree))
+    u = dolfinx.fem.Function(V)
+    u.interpolate(lambda x: np.vstack([-2 * np.minimum(x[0], 0.25), 0 * x[1], 0 * x[2]]))
+    d = elasticity.DetF(u)
+    n, where = d.inverted()
+    assert n == 6 * 4 * 4  # one slab of 16 cubes, 6 tetrahedra each
+    assert where.shape == (5, 3) and np.all(where[:, 0] < 0.25)
+    assert d.min() == pytest.approx(-1.0, abs=1e-12)
+    u.x.array[:] = 0.0
+    assert d.inverted()[0] == 0 and d.min() == pytest.approx(1.0, abs=1e-14)

@@ -267,21 +267,36 @@ def test_unmag_models_nothing_magnetic():
     fg.destroy()
 
 
-def test_cov_pair_attracts_and_newton_converges():
-    """Two cov-aligned moments along +x attract along x; Newton converges quadratically."""
-    fg = Ferrogel(cov_pair_scene(), MPI.COMM_WORLD)
+def assert_quadratic(norms, floor=1e-12):
+    """Newton's quadratic convergence: e_{k+1} ≤ 10 e_k² (e = ‖r‖/‖r_0‖) once e_k < 0.1.
+
+    Pairs whose next residual is at round-off (≤ floor) are not judged; at least one is.
+    """
+    norms = np.asarray(norms)
+    e = norms / norms[0]
+    judged = [k for k in range(len(e) - 1) if e[k] < 0.1 and norms[k + 1] > floor]
+    assert judged, norms
+    for k in judged:
+        assert e[k + 1] <= 10 * e[k] ** 2, (k, norms)
+
+
+@pytest.mark.parametrize("coupling", ["cov-aligned", "free"])
+def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling):
+    """Two moments along +x attract along x; Newton converges quadratically (m = 3, B ∥ y)."""
+    sc = cov_pair_scene((0.0, 0.3, 0.0), coupling)
+    sc = sc.replace(magnetics={"coupling": coupling, "moment": 3.0, "field": [0, 0.3, 0],
+                               "initial": "x"})
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
     fg.equilibrate()
     U = fg.q.reshape(-1, 6)[:, :3]
     assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
-    norms = np.array(fg.records[-1].residual_norms)
-    assert len(norms) <= 6 and norms[-1] < 1e-11
-    # quadratic: each of the last steps squares the relative residual (up to a constant)
-    rel = norms / norms[0]
-    k = np.flatnonzero(rel < 1e-3)
-    assert k.size and rel[k[0] + 1] < 10 * rel[k[0]] ** 1.8 if k[0] + 1 < rel.size else True
+    for rec in fg.records:
+        if len(rec.residual_norms) > 2:
+            assert_quadratic(rec.residual_norms)
+    assert fg.records[-1].residual_norms[-1] < 1e-12
     F, _ = fg.particle_reactions()
     # equilibrium: the matrix holds each particle against the magnetic force
-    g = fg.terms[0].gradient(fg.q).reshape(-1, 6)[:, :3]
+    g = fg.terms[0].gradient(fg.q_aug())[:12].reshape(-1, 6)[:, :3]
     assert np.allclose(F, -g, atol=1e-9)
     fg.destroy()
 
