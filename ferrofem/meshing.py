@@ -40,6 +40,11 @@ from mpi4py import MPI
 
 import numpy as np
 
+try:  # track gmsh's state from the start (see _track_gmsh)
+    import gmsh as _gmsh  # noqa: F401
+except ImportError:  # pragma: no cover - gmsh is a hard dependency; fail where it is used
+    _gmsh = None
+
 __all__ = [
     "FACE_TAGS",
     "MATRIX_TAG",
@@ -175,31 +180,40 @@ def _sidecar(path: Path) -> Path:
 # ---------------------------------------------------------------------------------------------
 
 
-def _gmsh_is_initialized() -> bool:
-    """Tell whether the gmsh API is initialized (gmsh 4.8 has no ``isInitialized``).
+_GMSH_STATE = {"initialized": False, "wrapped": False}
 
-    ``gmsh.initialize`` sets ``General.AbortOnError`` to 2 (the C++ default is 0); after
-    ``finalize`` any call raises. gmsh prints "Gmsh has not been initialized" on stderr in
-    that case, so stderr is silenced around the probe. A caller who initialized gmsh and
-    then set ``General.AbortOnError`` to 0 is taken for uninitialized (and gmsh would be
-    re-initialized, which resets its state): don't.
+
+def _track_gmsh() -> None:
+    """Wrap ``gmsh.initialize``/``gmsh.finalize`` once to know whether gmsh is initialized.
+
+    gmsh 4.8 has no ``isInitialized``, and probing with any API call before the first
+    ``initialize`` of the process can terminate the process (exit status 1, nothing printed
+    when ``General.Terminal`` is 0) instead of raising. So ferrofem tracks the state itself:
+    a caller who runs its own gmsh session around ferrofem's meshing must call
+    ``gmsh.initialize`` after importing `ferrofem.meshing`.
     """
     import gmsh
 
-    stderr_fd = 2
-    saved = os.dup(stderr_fd)
-    try:
-        with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), stderr_fd)
-            try:
-                value = gmsh.option.getNumber("General.AbortOnError")
-            except Exception:
-                return False
-            finally:
-                os.dup2(saved, stderr_fd)
-    finally:
-        os.close(saved)
-    return value != 0
+    if _GMSH_STATE["wrapped"]:
+        return
+    init, fin = gmsh.initialize, gmsh.finalize
+
+    def initialize(*args, **kwargs):
+        init(*args, **kwargs)
+        _GMSH_STATE["initialized"] = True
+
+    def finalize(*args, **kwargs):
+        fin(*args, **kwargs)
+        _GMSH_STATE["initialized"] = False
+
+    gmsh.initialize, gmsh.finalize = initialize, finalize
+    _GMSH_STATE["wrapped"] = True
+
+
+def _gmsh_is_initialized() -> bool:
+    """Tell whether gmsh is initialized (as tracked by `_track_gmsh`)."""
+    _track_gmsh()
+    return _GMSH_STATE["initialized"]
 
 
 @contextlib.contextmanager
@@ -793,3 +807,7 @@ def mesh_summary(info: MeshInfo) -> str:
     return (f"mesh: {info.cells} cells, {info.vertices} vertices, quality min "
             f"{info.quality_min:.3f} mean {info.quality_mean:.3f}\n  file {info.path} ({how})")
 
+
+
+if _gmsh is not None:
+    _track_gmsh()

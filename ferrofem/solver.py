@@ -794,13 +794,17 @@ class Ferrogel:
         for i, v in enumerate(d):
             self.constraints.set_rhs(i, v)
 
-    def step_load(self, dir_values: np.ndarray, d: np.ndarray) -> SolveRecord:
+    def step_load(self, dir_values: np.ndarray, d: np.ndarray, solve: bool = True
+                  ) -> SolveRecord | None:
         """Move the prescribed values to (dir_values, d) and re-equilibrate.
 
         A tangent predictor moves the free unknowns with the prescribed increment (one linear
-        solve with K_z), then SNES corrects. On failure the previous state is restored and
-        `SolveError` propagates (the caller cuts the step).
+        solve with K_z), then SNES corrects (unless `solve` is False: predictor only, for
+        tests). On failure the previous state is restored and `SolveError` propagates (the
+        caller cuts the step).
         """
+        if self.snes is None:  # before the load changes: set-up assembles at the current state
+            self.snes = self._make_snes()
         z_old = self._zsave
         self.z.copy(z_old)
         old = self.load_state()
@@ -841,8 +845,6 @@ class Ferrogel:
             rarr[self.n_free:] += self.T_aug.T @ (Hq @ dqa)
         rhs.axpy(1.0, self.r)
         rhs.scale(-1.0)
-        if self.snes is None:
-            self.snes = self._make_snes()
         ksp = self.snes.getKSP()
         ksp.setOperators(A)
         dz = self._dz
@@ -856,6 +858,9 @@ class Ferrogel:
             raise SolveError(f"predictor linear solve failed: KSP reason "
                              f"{ksp.getConvergedReason()}, PC failure {why}")
         self.z.axpy(1.0, dz)
+        if not solve:
+            self.set_state(self.z)
+            return None
         try:
             return self.solve()
         except SolveError:

@@ -188,6 +188,25 @@ def test_clamps_hold(disp):
     fg.destroy()
 
 
+def test_tangent_predictor_is_second_order():
+    """The first predictor of a fresh solver leaves a residual O(Δ²) of the load step Δ.
+
+    Regression: the SNES set-up used to assemble the predictor's Jacobian (its geometric
+    term) at the already-moved prescriptions, so the first step of every run started from a
+    residual O(1) and the energy line search crawled. Ratio 4 per halving of Δ, measured
+    here from fresh solvers each time (3.9–4.1 expected; 2 = a first-order predictor).
+    """
+    norms = []
+    for t in (0.5, 0.25):
+        fg = Ferrogel(two_particle_scene(displacement=[0.1 * t, 0.0, 0.0],
+                                         rotation=[0.0, 0.0, 0.3 * t]), MPI.COMM_WORLD)
+        fg.step_load(fg.dir_target, fg.d_target, solve=False)
+        fg.residual(fg.r)
+        norms.append(fg.r.norm())
+        fg.destroy()
+    assert norms[0] / norms[1] == pytest.approx(4.0, rel=0.15), norms
+
+
 def test_iterative_solver_matches_direct():
     """CG + GAMG (rigid-body near-nullspace) reaches the same equilibrium as MUMPS."""
     load0 = {"displacement": [0.05, 0.0, 0.0], "rotation": [0.0, 0.1, 0.0]}
