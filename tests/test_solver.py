@@ -188,23 +188,30 @@ def test_clamps_hold(disp):
     fg.destroy()
 
 
-def test_tangent_predictor_is_second_order():
-    """The first predictor of a fresh solver leaves a residual O(Δ²) of the load step Δ.
+def test_tangent_predictor_is_second_order_and_independent_of_set_up():
+    """The predictor leaves a residual O(Δ²) of the load step Δ, first step included.
 
-    Regression: the SNES set-up used to assemble the predictor's Jacobian (its geometric
-    term) at the already-moved prescriptions, so the first step of every run started from a
-    residual O(1) and the energy line search crawled. Ratio 4 per halving of Δ, measured
-    here from fresh solvers each time (3.9–4.1 expected; 2 = a first-order predictor).
+    Regression: the SNES set-up, when done inside the first step, assembled the predictor's
+    Jacobian (its geometric term) at the already-moved prescriptions; on box32 that first
+    residual was 117 instead of 0.08. Now a fresh solver predicts exactly as one whose SNES
+    exists already; and the residual falls by 4 per halving of Δ (2 would be first order).
     """
+    def scene(t):
+        sc = two_particle_scene(displacement=[0.1 * t, 0.05 * t, 0.0])  # rotation free
+        return sc.replace(load={"particle": [{"index": 0,
+                                              "displacement": [0.1 * t, 0.05 * t, 0.0]}]})
+
     norms = []
-    for t in (0.5, 0.25):
-        fg = Ferrogel(two_particle_scene(displacement=[0.1 * t, 0.0, 0.0],
-                                         rotation=[0.0, 0.0, 0.3 * t]), MPI.COMM_WORLD)
+    for t, warm in ((0.5, False), (0.25, False), (0.5, True)):
+        fg = Ferrogel(scene(t), MPI.COMM_WORLD)
+        if warm:
+            assert fg.solve().iterations == 0  # the reference state is the equilibrium
         fg.step_load(fg.dir_target, fg.d_target, solve=False)
         fg.residual(fg.r)
         norms.append(fg.r.norm())
         fg.destroy()
     assert norms[0] / norms[1] == pytest.approx(4.0, rel=0.15), norms
+    assert norms[0] == pytest.approx(norms[2], rel=1e-9), norms
 
 
 def test_iterative_solver_matches_direct():
