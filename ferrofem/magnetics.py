@@ -400,6 +400,10 @@ class FreeMoments(_RotatingMoments):
         e1, e2 = tangent_basis(self.a)
         self.E = np.stack([e1, e2], axis=2)  # (N, 3, 2)
 
+    def reference(self) -> np.ndarray:
+        """Return the reference directions (the term's own state besides q_aug)."""
+        return self.a.copy()
+
     def rebase(self, q) -> None:
         """Make the current directions (at q_aug) the reference: afterwards s = 0 means them."""
         self.set_reference(self.moments(q) / max(self.moment, 1e-300) if self.moment > 0

@@ -50,6 +50,12 @@ SUPPORTED_COUPLINGS = ("unmag", "cov-aligned", "cov-alternating", "free")
 #: POLISH_STEPS) because the energy can no longer resolve the line search (see `solve`).
 POLISH_BASIN = 1e-6
 POLISH_STEPS = 5
+#: When the energy line search fails (the Newton direction of an indefinite Hessian is no
+#: descent direction), phase 1 retries with K_z + μI (a descent direction once K_z + μI is
+#: positive definite): μ starts at SHIFT_START·mean|diag K_z|, grows ×10 on every failed line
+#: search (at most SHIFT_TRIES) and halves on every accepted step (Levenberg–Marquardt-like).
+SHIFT_START = 1e-4
+SHIFT_TRIES = 12
 #: In phase 2, a residual that stops decreasing below ROUNDOFF_FLOOR ‖f‖₁ has reached the
 #: round-off of the assembled forces: converged, even if rtol/atol asked for less.
 #: The same when phase 2 has already reduced the residual by ROUNDOFF_DROP from where it
@@ -220,6 +226,7 @@ class Ferrogel:
         self.q = np.zeros(6 * self.N)
         self._petsc_options = petsc_options
         self.snes = self.A = self.Kz = self.P = self.z = self.r = None
+        self._shift = self._shift_max = 0.0
         self._zwork: tuple = ()
         self._nns: list[PETSc.Vec] = []
         self.records: list[SolveRecord] = []
@@ -537,6 +544,8 @@ class Ferrogel:
             idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
             A.setValues(idx, idx, Hw, addv=PETSc.InsertMode.ADD_VALUES)
         A.assemble()
+        if self._shift > 0.0:  # modified Newton (see `solve`): K_z + μI
+            A.shift(self._shift)
         return A
 
     # ------------------------------------------------------------------ outputs of a state
@@ -691,10 +700,23 @@ class Ferrogel:
         return PETSc.SNES.ConvergedReason.ITERATING
 
     def _monitor(self, snes, it, norm) -> None:
+        if self._shift > 0.0 and it > 0:  # an accepted modified step: relax the shift
+            self._shift = self._shift / 2.0 if self._shift > 1e-6 * self._shift_max else 0.0
         if self._phase == 2 and it == 0:
             return  # already recorded as the last iterate of phase 1
         self._res_norms.append(float(norm))
         log.debug("Newton %d (phase %d): ‖r‖ = %.3e", len(self._res_norms) - 1, self._phase, norm)
+
+    def set_line_search(self, kind: str) -> None:
+        """Choose SNES's line search for later solves.
+
+        "bt": backtracking on the energy (the default); "basic": full Newton steps, which
+        converge to saddles as readily as to minima (tests construct saddles with it).
+        """
+        if self.snes is None:
+            self.snes = self._make_snes()
+        self._linesearch = kind
+        self._set_linesearch(kind)
 
     def _set_linesearch(self, kind: str) -> None:
         db = PETSc.Options()
@@ -722,15 +744,37 @@ class Ferrogel:
         self._r_last = np.inf
         z_start = self._zstart
         self.z.copy(z_start)
-        # phase 1: energy line search
+        refs_start = self._term_refs()  # moment references move with `_rebase_moments`
+        # phase 1: energy line search; where the Newton direction is no descent direction
+        # (indefinite Hessian near a saddle or snap-through) retry with K_z + μI, μ growing
         self._phase = 1
         self.set_state(self.z)
         self.residual(self.r)
-        self.snes.solve(None, self.z)
-        reason = self.snes.getConvergedReason()
-        its = self.snes.getIterationNumber()
+        its = 0
+        mu_scale = None
+        try:
+            for attempt in range(SHIFT_TRIES + 1):
+                self.snes.solve(None, self.z)
+                reason = self.snes.getConvergedReason()
+                its += self.snes.getIterationNumber()
+                if reason != PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
+                    break
+                if attempt == SHIFT_TRIES:
+                    break
+                if mu_scale is None:
+                    diag = self.jacobian().getDiagonal()
+                    mu_scale = diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
+                    diag.destroy()
+                self._rebase_moments()  # keep |s| small: the moment map degenerates at π
+                # grow from the current shift (an accepted step may have relaxed it)
+                self._shift = max(10.0 * self._shift, mu_scale * SHIFT_START)
+                self._shift_max = max(self._shift_max, self._shift)
+                log.debug("line search failed: modified Newton with shift %.3e", self._shift)
+        finally:
+            self._shift = self._shift_max = 0.0
         if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
             # phase 2: full Newton steps inside the quadratic basin
+            self._rebase_moments()
             self._phase = 2
             self._r_last = np.inf
             self._set_linesearch("basic")
@@ -750,6 +794,7 @@ class Ferrogel:
                           time.perf_counter() - t0)
         self.records.append(rec)
         if reason <= 0:
+            self._set_term_refs(refs_start)
             z_start.copy(self.z)
             self.set_state(self.z)
             norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
@@ -765,11 +810,38 @@ class Ferrogel:
                 bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
                        f"reference points {pts}: refine the mesh there or reduce the load")
         if bad is not None:
+            self._set_term_refs(refs_start)
             z_start.copy(self.z)
             self.set_state(self.z)
             raise SolveError(bad, reason, its)
         self._rebase_moments()
         return rec
+
+    def _term_refs(self) -> list:
+        return [t.reference() if hasattr(t, "reference") else None for t in self.terms]
+
+    def _set_term_refs(self, refs: list) -> None:
+        for t, ref in zip(self.terms, refs, strict=True):
+            if ref is not None:
+                t.set_reference(ref)
+
+    def snapshot(self) -> dict:
+        """Return a copy of the whole state: z, applied loads and the terms' references."""
+        return {"z": self.z.copy(), "load": self.load_state(), "field": self.field.copy(),
+                "refs": self._term_refs()}
+
+    def restore(self, snap: dict) -> None:
+        """Return to a `snapshot` (the snapshot stays valid; `drop` frees it)."""
+        self._set_term_refs(snap["refs"])
+        self._set_load(*snap["load"])
+        self.set_field(snap["field"])
+        snap["z"].copy(self.z)
+        self.set_state(self.z)
+
+    @staticmethod
+    def drop(snap: dict) -> None:
+        """Free the PETSc vector of a snapshot."""
+        snap["z"].destroy()
 
     def _rebase_moments(self) -> None:
         """Fold the moment tangent coordinates s into the terms' references (s = 0 after)."""

@@ -1,0 +1,163 @@
+"""Is an equilibrium a local minimum? Inertia of the reduced Hessian, and escape from saddles.
+
+At a converged state the reduced Jacobian K_z is the Hessian of the total energy in z. Its
+inertia (numbers of negative, zero and positive eigenvalues) comes from a symmetric
+factorisation K_z = L D Lᵀ (MUMPS, ICNTL(13) = 1 so that the count is exact in parallel,
+ICNTL(24) = 1 to detect null pivots instead of failing; Sylvester's law of inertia: D has
+the eigenvalue signs of K_z). A state with a negative eigenvalue is a saddle: Newton converges
+to saddles as readily as to minima, and at snap-through (detachment, flips, paper Sec. IV)
+it does. `escape` perturbs such a state along an unstable direction — found by inverse
+iteration, shifted when the eigenvalue nearest zero is positive — and re-minimises.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from petsc4py import PETSc
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Inertia:
+    """Eigenvalue sign counts of the reduced Hessian."""
+
+    negative: int
+    zero: int
+    positive: int
+
+    @property
+    def stable(self) -> bool:
+        """True for a (strict or flat) local minimum: no negative eigenvalue."""
+        return self.negative == 0
+
+
+def _factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
+    ksp = PETSc.KSP().create(comm)
+    ksp.setOperators(A)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("cholesky" if cholesky else "lu")
+    pc.setFactorSolverType("mumps")
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    if cholesky:
+        F.setMumpsIcntl(13, 1)  # inertia on the root node exact in parallel
+        F.setMumpsIcntl(24, 1)  # null pivot detection
+    ksp.setUp()
+    return ksp
+
+
+def inertia(fg) -> Inertia:
+    """Return the inertia of the reduced Hessian of `fg` at its current state (collective)."""
+    fg.set_state(fg.z)
+    fg.residual(fg.r)
+    A = fg.jacobian()
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    ksp = _factor(A, fg.comm, cholesky=True)
+    try:
+        neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
+    finally:
+        ksp.destroy()
+    return Inertia(int(neg), int(zero), int(pos))
+
+
+def unstable_direction(fg, iterations: int = 40, seed: int = 0) -> tuple[PETSc.Vec, float]:
+    """Return a unit direction v (reduced space) with vᵀ K v < 0 and its Rayleigh quotient.
+
+    Inverse iteration x ← K⁻¹x converges to the eigenvector whose eigenvalue is nearest zero;
+    near a snap-through that is the unstable one. If its Rayleigh quotient ρ is positive the
+    unstable eigenvalue lies below −ρ: inverse iteration on K − σI with σ = −2ρ, −8ρ, −32ρ
+    targets it. Raises RuntimeError if no direction of negative curvature is found.
+    """
+    fg.set_state(fg.z)
+    fg.residual(fg.r)
+    A = fg.jacobian()
+    x, y = fg.z.duplicate(), fg.z.duplicate()
+    rng = np.random.default_rng(seed + fg.comm.rank)
+    rho = 0.0
+    try:
+        for shift in (0.0, 2.0, 8.0, 32.0):
+            if shift:
+                B = A.duplicate(copy=True)
+                B.shift(shift * abs(rho))
+            else:
+                B = A
+            ksp = _factor(B, fg.comm, cholesky=False)
+            x.getArray()[:] = rng.normal(size=x.getLocalSize())
+            x.assemble()
+            x.normalize()
+            for _ in range(iterations):
+                ksp.solve(x, y)
+                y.copy(x)
+                x.normalize()
+            ksp.destroy()
+            if shift:
+                B.destroy()
+            A.mult(x, y)
+            rho = x.dot(y)
+            log.debug("inverse iteration (shift %g): Rayleigh quotient %.3e", shift, rho)
+            if rho < 0:
+                return x.copy(), float(rho)
+        raise RuntimeError("no direction of negative curvature found by inverse iteration")
+    finally:
+        x.destroy()
+        y.destroy()
+
+
+def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
+    """Leave a saddle: perturb along an unstable direction, re-minimise, keep the lower minimum.
+
+    The direction v is scaled so that its largest component is `amplitude` (R or rad); both
+    signs ±v are tried from the saddle, and the lower-energy stable result is kept. Repeats
+    up to `max_tries` times if the result is again a saddle.
+
+    Returns:
+        A record: tries, negative eigenvalues before, energies, and whether a minimum was found.
+    """
+    from .solver import SolveError
+
+    record = {"negative_before": None, "tries": 0, "energy_saddle": fg.energy(),
+              "stable": False, "newton_its": 0}
+    for _ in range(max_tries):
+        ine = inertia(fg)
+        if record["negative_before"] is None:
+            record["negative_before"] = ine.negative
+        if ine.stable:
+            record["stable"] = True
+            break
+        record["tries"] += 1
+        v, rho = unstable_direction(fg, seed=record["tries"])
+        v.scale(amplitude / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
+        saddle = fg.snapshot()
+        best = None
+        for sign in (1.0, -1.0):
+            fg.restore(saddle)
+            fg.z.axpy(sign, v)
+            fg.set_state(fg.z)
+            try:
+                rec = fg.solve()
+            except SolveError as err:
+                log.info("escape along %+g v failed: %s", sign, err)
+                continue
+            record["newton_its"] += rec.iterations
+            E = fg.energy()
+            if best is None or E < best[0]:
+                if best is not None:
+                    fg.drop(best[1])
+                best = (E, fg.snapshot())
+        v.destroy()
+        if best is None:
+            fg.restore(saddle)
+            fg.drop(saddle)
+            raise SolveError("escape from a saddle: no perturbed state re-minimised")
+        fg.restore(best[1])
+        fg.drop(best[1])
+        fg.drop(saddle)
+        log.info("saddle (rho = %.3e) escaped to energy %.10g", rho, best[0])
+    record["energy_after"] = fg.energy()
+    return record
