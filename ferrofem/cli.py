@@ -53,6 +53,12 @@ def main(argv: list[str] | None = None) -> int:
     p_run = sub.add_parser("run", help="simulate a scene and write its outputs")
     p_run.add_argument("scene", type=Path)
     p_run.add_argument("--out", type=Path, required=True, help="output directory")
+    p_run.add_argument("--resume", action="store_true",
+                       help="stretch: continue from the last checkpoint in --out")
+    p_run.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
+                       help="stretch: accepted steps between checkpoints (default 5)")
+    p_run.add_argument("--matrix-every", type=int, default=10, metavar="N",
+                       help="stretch: accepted steps between matrix snapshots (default 10)")
     p_mesh = sub.add_parser("mesh", help="build (or find cached) the mesh of a scene")
     p_mesh.add_argument("scene", type=Path)
     p_mesh.add_argument("--force", action="store_true", help="rebuild even if cached")
@@ -97,9 +103,21 @@ def main(argv: list[str] | None = None) -> int:
         if scene.load.kind == "relax":
             s = run_relax(scene, args.out, comm)
         else:
-            print(f"ferrofem: load.kind = {scene.load.kind!r} is not implemented yet",
-                  file=sys.stderr)
-            return 2
+            from .protocol import run_stretch
+
+            s = run_stretch(scene, args.out, comm, resume=args.resume,
+                            checkpoint_every=args.checkpoint_every,
+                            matrix_every=args.matrix_every)
+            if comm.rank == 0 and not args.quiet:
+                print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['steps']} "
+                      f"steps, L0 = {s['L0']:.6g}, {s['dofs']['reduced']} unknowns, "
+                      f"{s['newton_its']} Newton iterations, {s['wall_s']:.1f} s")
+            if not s["status"].startswith("completed"):
+                if comm.rank == 0:
+                    print(f"ferrofem: {s['status']} (everything up to there is in {args.out};"
+                          " continue with --resume)", file=sys.stderr)
+                return 1
+            return 0
     except NotImplementedError as err:
         if comm.rank == 0:
             print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)

@@ -362,6 +362,51 @@ class Ferrogel:
         self.fix_moments_pending = False
         log.info("moments fixed to the particle frames (cov-alternating)")
 
+    def fix_clamps(self) -> None:
+        """Fix each clamp's x translation at its current value (the stretch's loaded phase).
+
+        Replaces the initial equilibration's constraint x_left + x_right = 0 (clamps free to
+        translate relative to each other) by one row per clamp; the state is kept. Afterwards
+        `clamp_rows` = {"left": row, "right": row} and `set_clamp_x` moves them.
+        """
+        cons = rigid.ParticleConstraints(self.N)
+        for pl in self.scene.load.particle:
+            cons.prescribe(pl.index, pl.displacement, pl.rotation)
+        self.clamp_rows = cons.add_clamps(self.centers, self.scene.clamps, x_rows=True)
+        U = self.q.reshape(-1, 6)[:, :3]
+        for side, row in self.clamp_rows.items():
+            p0 = int(self.scene.clamps[side][0])
+            cons.set_rhs(row, float(U[p0, 0]))
+        for i, v in enumerate(self.constraints.rhs[:len(cons.rhs)]):
+            if not self.constraints.labels[i].startswith("clamp"):
+                cons.set_rhs(i, v)  # prescriptions keep their current values
+        q_aug = self.q_aug()
+        u_full = self.u.x.array[:self.n_own].copy()
+        self.constraints = cons
+        self.par = rigid.parametrise(cons)
+        self.d_target = np.array(cons.rhs, dtype=float)
+        self._setup_reduced(u_full, q_aug)
+
+    def clamp_x(self) -> dict[str, float]:
+        """Return the current x translation of each clamp."""
+        U = self.q.reshape(-1, 6)[:, :3]
+        return {side: float(U[int(idx[0]), 0]) for side, idx in self.scene.clamps.items()}
+
+    def clamp_forces(self) -> dict[str, float]:
+        """Return the x force each clamp applies to hold the state (matrix + magnetic), F0.
+
+        The consistent reaction: Σ over the clamp's particles of the matrix reaction
+        (`particle_reactions`) plus the magnetic force gradient ∂E_mag/∂U_x.
+        """
+        F, _ = self.particle_reactions()
+        g = np.zeros(6 * self.N + self.n_extra)
+        qa = self.q_aug()
+        for t in self.terms:
+            g += t.gradient(qa)
+        gU = g[:6 * self.N].reshape(-1, 6)[:, 0]
+        return {side: float(np.sum(F[idx, 0] + gU[idx]))
+                for side, idx in self.scene.clamps.items()}
+
     def set_field(self, B) -> None:
         """Apply the external field B (B0) to every magnetic term."""
         self.field = np.asarray(B, dtype=float).reshape(3).copy()

@@ -1,0 +1,416 @@
+"""The paper's quasi-static stretch (Sec. II; DESIGN.md §6): equilibrate, load, unload, repeat.
+
+1. Initial equilibration (`Ferrogel.equilibrate`) with the clamps free to translate relative
+   to each other along x; its result is the unstretched state, and L0 is the x-distance
+   between the innermost clamped particles.
+2. The clamps' x translations are fixed (`Ferrogel.fix_clamps`) and moved apart
+   symmetrically, ΔL = ε L0: loading to `max_strain`, unloading to 0, `cycles` times. After
+   each step the sample is re-equilibrated (tangent predictor + Newton) and the clamp force
+   recorded, F = (F_right − F_left)/2 in F0.
+3. Steps adapt: halve on failure or after more than `HARD_ITS` Newton iterations, double
+   (up to `load.step`) after at most `EASY_ITS`, and are clipped so that the turning point
+   and the return to zero are hit exactly. Below `load.step / MIN_STEP_DIVISOR` the run stops
+   cleanly, keeping everything computed.
+4. Every accepted state is checked to be a local minimum (`ferrofem.stability`): a saddle is
+   escaped along its unstable direction and re-minimised, and that is recorded.
+5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`), states/
+   (particle state per step, npz), particles_series/ + particles.pvd and matrix_series.xdmf
+   (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json.
+   `resume=True` continues from the last checkpoint and reproduces the steps an
+   uninterrupted run makes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import io, observables, stability
+from .solver import Ferrogel, SolveError
+
+log = logging.getLogger(__name__)
+
+STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
+                "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
+                "step_size,energy_total,negative_eigs,escaped,force_left,force_right").split(",")
+EASY_ITS = 3
+HARD_ITS = 8
+MIN_STEP_DIVISOR = 64
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class Progress:
+    """Where the protocol is (saved in checkpoints)."""
+
+    step: int = 0  # accepted steps so far (row count of steps.csv, equilibration = step 0)
+    cycle: int = 1
+    phase: str = "load"  # "load" | "unload" | "done"
+    strain: float = 0.0
+    h: float = 0.0  # current step size
+    L0: float = 0.0
+    x0_left: float = 0.0
+    x0_right: float = 0.0
+    wall_s: float = 0.0  # wall time spent before this process (resumed runs)
+    stopped: str = ""
+
+
+class StretchRun:
+    """Runs the stretch protocol of a scene into an output directory.
+
+    Args:
+        scene: a validated scene with ``load.kind = "stretch"``.
+        out: output directory.
+        comm: MPI communicator.
+        resume: continue from ``out/checkpoint`` (the scene must be the same).
+        checkpoint_every: accepted steps between checkpoints.
+        matrix_every: accepted steps between matrix snapshots in matrix_series.xdmf.
+        stop_after: stop (as if interrupted) after this many accepted steps (tests).
+        check_stability: verify every accepted state (inertia); off only for benchmarks.
+    """
+
+    def __init__(self, scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
+                 checkpoint_every: int = 5, matrix_every: int = 10,
+                 stop_after: int | None = None, check_stability: bool = True):
+        if scene.load.kind != "stretch":
+            raise ValueError('StretchRun needs load.kind = "stretch"')
+        self.scene, self.comm, self.out = scene, comm, Path(out)
+        self.resume = resume
+        self.checkpoint_every = max(1, int(checkpoint_every))
+        self.matrix_every = max(1, int(matrix_every))
+        self.stop_after = stop_after
+        self.check_stability = check_stability
+        self.rank = comm.rank
+        self.t0 = time.perf_counter()
+
+    # ------------------------------------------------------------------ files
+    def _path(self, *parts) -> Path:
+        return self.out.joinpath(*parts)
+
+    def _write_row(self, row: dict) -> None:
+        if self.rank != 0:
+            return
+        path = self._path("steps.csv")
+        new = not path.exists()
+        with open(path, "a") as f:
+            if new:
+                f.write(",".join(STEP_COLUMNS) + "\n")
+            vals = []
+            for k in STEP_COLUMNS:
+                v = row[k]
+                if isinstance(v, str):
+                    vals.append(v)
+                elif isinstance(v, (bool, int, np.integer)):
+                    vals.append(str(int(v)))
+                else:
+                    vals.append(repr(float(v)))
+            f.write(",".join(vals) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _save_state(self, fg: Ferrogel, step: int, strain: float) -> None:
+        U, rot = fg.particle_state()
+        m = self._moments(fg)
+        F, T = fg.particle_reactions()
+        if self.rank == 0:
+            d = self._path("states")
+            d.mkdir(exist_ok=True)
+            tmp = d / f".step_{step:05d}.tmp.npz"
+            np.savez(tmp, strain=strain, centers=fg.centers, U=U, rot=rot, moments=m, F=F, T=T)
+            os.replace(tmp, d / f"step_{step:05d}.npz")
+            R = np.array([fg.rotation(p) for p in range(fg.N)]).reshape(-1, 3, 3)
+            ps = self._path("particles_series")
+            ps.mkdir(exist_ok=True)
+            io.write_particles_vtk(ps / f"particles_{step:05d}.vtk", fg.centers, U, R, m)
+            self._write_pvd(step)
+
+    def _write_pvd(self, last: int) -> None:
+        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">',
+                 "<Collection>"]
+        for k in range(last + 1):
+            lines.append(f'<DataSet timestep="{k}" file="particles_series/particles_{k:05d}.vtk"/>')
+        lines += ["</Collection>", "</VTKFile>"]
+        io.atomic_write_text(self._path("particles.pvd"), "\n".join(lines) + "\n")
+
+    @staticmethod
+    def _moments(fg: Ferrogel) -> np.ndarray:
+        for t in fg.terms:
+            if hasattr(t, "moments"):
+                return t.moments(fg.q_aug())
+        return np.zeros((fg.N, 3))
+
+    # ------------------------------------------------------------------ checkpoints
+    def _partition_key(self, fg: Ferrogel) -> str:
+        coords = fg.V.tabulate_dof_coordinates()[:fg.n_nodes]
+        local = f"{fg.n_free}:{float(np.round(coords, 10).sum()):.10e}"
+        return "|".join(self.comm.allgather(local))
+
+    def _checkpoint(self, fg: Ferrogel, prog: Progress) -> None:
+        """Write checkpoint/ atomically: a new directory renamed over the old one."""
+        tmp = self._path(".checkpoint.tmp")
+        final = self._path("checkpoint")
+        if self.rank == 0:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+        self.comm.barrier()
+        np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
+        from .magnetics import FreeMoments
+
+        terms = []
+        for t in fg.terms:
+            terms.append({"kind": "free" if isinstance(t, FreeMoments) else "cov",
+                          "a": t.a.tolist(), "moment": t.moment, "field": t.field.tolist()})
+        saved = asdict(prog)
+        saved["wall_s"] = prog.wall_s + time.perf_counter() - self.t0
+        meta = {"format": CHECKPOINT_FORMAT, "scene_hash": self.scene.scene_hash(),
+                "ranks": self.comm.size, "partition": self._partition_key(fg),
+                "progress": saved, "terms": terms, "field": fg.field.tolist(),
+                "fix_moments_pending": fg.fix_moments_pending,
+                "constraints_rhs": list(fg.constraints.rhs)}
+        self.comm.barrier()
+        if self.rank == 0:
+            io.write_json(tmp / "meta.json", meta)
+            old = self._path(".checkpoint.old")
+            shutil.rmtree(old, ignore_errors=True)
+            if final.exists():
+                os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        self.comm.barrier()
+
+    def _load_checkpoint(self, fg: Ferrogel) -> Progress:
+        from .magnetics import CovMagnetics
+
+        final = self._path("checkpoint")
+        meta = None
+        if self.rank == 0 and (final / "meta.json").exists():
+            meta = json.loads((final / "meta.json").read_text())
+        meta = self.comm.bcast(meta, root=0)
+        if meta is None:
+            raise RuntimeError(f"--resume: no checkpoint in {final}")
+        if meta["scene_hash"] != self.scene.scene_hash():
+            raise RuntimeError("--resume: the checkpoint belongs to a different scene "
+                               f"(hash {meta['scene_hash']} vs {self.scene.scene_hash()})")
+        if meta["ranks"] != self.comm.size:
+            raise RuntimeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
+                               f"resume with mpirun -n {meta['ranks']}")
+        # the terms as they were (cov-alternating: moments already fixed), then the clamps
+        if fg.fix_moments_pending and not meta["fix_moments_pending"]:
+            t = meta["terms"][0]
+            fg.terms = [CovMagnetics(fg.centers, np.array(t["a"]), t["moment"])]
+            fg.fix_moments_pending = False
+            fg._setup_reduced()
+        prog = Progress(**meta["progress"])
+        if prog.step > 0 or prog.L0 > 0:
+            fg.fix_clamps()
+        if self._partition_key(fg) != meta["partition"]:
+            raise RuntimeError("--resume: the mesh partition differs from the checkpoint's")
+        for t, saved in zip(fg.terms, meta["terms"], strict=True):
+            if saved["kind"] == "free":
+                t.set_reference(np.array(saved["a"]))
+        for i, v in enumerate(meta["constraints_rhs"]):
+            fg.constraints.set_rhs(i, v)
+        fg.set_field(np.array(meta["field"]))
+        arr = np.load(final / f"z_rank{self.rank}.npy")
+        fg.z.getArray()[:] = arr
+        fg.z.assemble()
+        fg.set_state(fg.z)
+        # steps.csv and states beyond the checkpoint are recomputed
+        if self.rank == 0:
+            path = self._path("steps.csv")
+            if path.exists():
+                lines = path.read_text().splitlines()
+                io.atomic_write_text(path, "\n".join(lines[:prog.step + 2]) + "\n")
+        self.comm.barrier()
+        return prog
+
+    # ------------------------------------------------------------------ one state
+    def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict) -> dict:
+        x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
+        m = self._moments(fg)
+        if not np.any(m):
+            # unmag: the particle axes that carry the moment in the cov systems
+            m = np.array([fg.rotation(p)[:, 0] for p in range(fg.N)])
+        order = observables.order_parameters(x, m)
+        forces = fg.clamp_forces()
+        energies = {"energy_elastic": fg.forms.assemble_energy(), "energy_dipole": 0.0,
+                    "energy_zeeman": 0.0, "energy_wca": 0.0}
+        for t in fg.terms:
+            for k, v in t.energy_parts(fg.q_aug()).items():
+                energies[f"energy_{k}"] += v
+        row = {"step": prog.step, "cycle": prog.cycle, "phase": phase, "strain": prog.strain,
+               "force": 0.5 * (forces["right"] - forces["left"]),
+               "force_left": forces["left"], "force_right": forces["right"],
+               **energies, **order, "newton_its": its, "stable": int(stab["stable"]),
+               "negative_eigs": stab["negative_before"], "escaped": int(stab["tries"] > 0),
+               "min_J": fg.min_det_F(), "step_size": prog.h, "energy_total": fg.energy(),
+               "wall_s": prog.wall_s + time.perf_counter() - self.t0}
+        if not all(np.isfinite(v) for v in row.values() if not isinstance(v, str)):
+            raise SolveError(f"non-finite observable in step {prog.step}: {row}")
+        return row
+
+    def _verify(self, fg: Ferrogel) -> dict:
+        if not self.check_stability:
+            return {"stable": True, "negative_before": -1, "tries": 0}
+        rec = stability.escape(fg)
+        if rec["tries"]:
+            log.warning("step state was a saddle (%d negative eigenvalues): escaped in %d "
+                        "tries, energy %.8g -> %.8g", rec["negative_before"], rec["tries"],
+                        rec["energy_saddle"], rec["energy_after"])
+        return rec
+
+    def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int) -> None:
+        stab = self._verify(fg)
+        row = self._record(fg, prog, phase, its, stab)
+        self._write_row(row)
+        self._save_state(fg, prog.step, prog.strain)
+        if prog.step % self.matrix_every == 0:
+            self._matrix.write(float(prog.step))
+        if self.rank == 0:
+            log.info("%s", self._progress_line(row, prog))
+
+    def _progress_line(self, row: dict, prog: Progress) -> str:
+        total = 2 * self.scene.load.max_strain * self.scene.load.cycles
+        done = (prog.cycle - 1) * 2 * self.scene.load.max_strain + (
+            prog.strain if prog.phase == "load" else 2 * self.scene.load.max_strain - prog.strain)
+        elapsed = row["wall_s"]
+        eta = elapsed * (total - done) / done if done > 0 else float("nan")
+        return (f"step {prog.step:4d} cycle {prog.cycle} {row['phase']:>11s} "
+                f"strain {prog.strain:7.4f}  F {row['force']:+.5e}  Newton {row['newton_its']:2d}"
+                f"  h {prog.h:.3g}  stable {row['stable']}  {elapsed:7.1f} s  ETA {eta:6.0f} s")
+
+    # ------------------------------------------------------------------ the protocol
+    def run(self) -> dict:
+        """Run (or resume) the protocol; return the summary (also in summary.json)."""
+        sc, comm = self.scene, self.comm
+        if self.rank == 0:
+            self.out.mkdir(parents=True, exist_ok=True)
+            if not self.resume:
+                for name in ("steps.csv", "particles.pvd"):
+                    self._path(name).unlink(missing_ok=True)
+                for name in ("states", "particles_series", "checkpoint"):
+                    shutil.rmtree(self._path(name), ignore_errors=True)
+            io.atomic_write_text(self._path("scene.toml"), sc.to_toml())
+        comm.barrier()
+        fg = Ferrogel(sc, comm)
+        summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
+                   "geometry_hash": sc.geometry_hash(), "kind": "stretch",
+                   "mesh": {"cells": fg.mesh_info.cells, "vertices": fg.mesh_info.vertices,
+                            "quality_min": fg.mesh_info.quality_min},
+                   "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM),
+                            "reduced": fg.N_z, "particle": fg.n_w}}
+        self._matrix = io.MatrixWriter(self._path("matrix_series.xdmf"), fg.u) \
+            if not self.resume else io.MatrixWriter(
+                self._path(f"matrix_series_resumed_{int(time.time())}.xdmf"), fg.u)
+        clamps = sc.clamps
+        try:
+            if self.resume:
+                prog = self._load_checkpoint(fg)
+                log.info("resuming at step %d (%s, strain %.4f)", prog.step, prog.phase,
+                            prog.strain)
+            else:
+                prog = self._equilibrate(fg, clamps)
+            status = self._loop(fg, prog)
+        except SolveError as err:
+            status = f"stopped: {err}"
+            log.error("%s", status)
+        except BaseException:
+            self._matrix.close()
+            fg.destroy()
+            raise
+        self._matrix.close()
+        summary["status"] = status
+        summary["L0"] = getattr(self, "_prog", Progress()).L0
+        summary["steps"] = getattr(self, "_prog", Progress()).step
+        summary["wall_s"] = time.perf_counter() - self.t0
+        summary["timings"] = fg.timings
+        summary["newton_its"] = sum(r.iterations for r in fg.records)
+        if self.rank == 0:
+            io.write_json(self._path("summary.json"), summary)
+        fg.destroy()
+        return summary
+
+    def _equilibrate(self, fg: Ferrogel, clamps) -> Progress:
+        fg.equilibrate()
+        x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
+        L0 = float(np.min(x[clamps["right"], 0]) - np.max(x[clamps["left"], 0]))
+        if L0 <= 0:
+            raise SolveError(f"clamps overlap in x after the equilibration (L0 = {L0})")
+        fg.fix_clamps()
+        cx = fg.clamp_x()
+        prog = Progress(step=0, cycle=1, phase="load", strain=0.0, h=self.scene.load.step,
+                        L0=L0, x0_left=cx["left"], x0_right=cx["right"])
+        self._prog = prog
+        its = sum(r.iterations for r in fg.records)
+        self._accept(fg, prog, "equilibrate", its)
+        self._checkpoint(fg, prog)
+        log.info("equilibrated: L0 = %.6g R", L0)
+        return prog
+
+    def _clamp_values(self, fg: Ferrogel, prog: Progress, strain: float) -> np.ndarray:
+        d = np.array(fg.constraints.rhs, dtype=float)
+        half = 0.5 * strain * prog.L0
+        d[fg.clamp_rows["left"]] = prog.x0_left - half
+        d[fg.clamp_rows["right"]] = prog.x0_right + half
+        return d
+
+    def _loop(self, fg: Ferrogel, prog: Progress) -> str:
+        load = self.scene.load
+        self._prog = prog
+        h_nom = load.step
+        h_min = h_nom / MIN_STEP_DIVISOR
+        since_ckpt = 0
+        while prog.phase != "done":
+            if self.stop_after is not None and prog.step >= self.stop_after:
+                return f"interrupted after step {prog.step} (stop_after)"
+            sign = 1.0 if prog.phase == "load" else -1.0
+            goal = load.max_strain if prog.phase == "load" else 0.0
+            h = min(prog.h, abs(goal - prog.strain))
+            # the turning point and zero are hit exactly, never skipped
+            last = abs(goal - prog.strain) - h <= 1e-12 * h_nom
+            target = goal if last else prog.strain + sign * h
+            try:
+                rec = fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target))
+            except SolveError as err:
+                if prog.h / 2 < h_min:
+                    self._checkpoint(fg, prog)
+                    raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
+                                     f"({prog.phase}): {err}") from err
+                prog.h /= 2
+                log.info("step to strain %.5g failed (%s); step %.3g", target, err, prog.h)
+                continue
+            prog.step += 1
+            prog.strain = target
+            its = rec.iterations
+            self._accept(fg, prog, prog.phase, its)
+            if its > HARD_ITS:
+                prog.h /= 2
+            elif its <= EASY_ITS:
+                prog.h = min(2 * prog.h, h_nom)
+            if target == goal:
+                if prog.phase == "load":
+                    prog.phase = "unload"
+                elif prog.cycle < load.cycles:
+                    prog.cycle += 1
+                    prog.phase = "load"
+                else:
+                    prog.phase = "done"
+            since_ckpt += 1
+            if since_ckpt >= self.checkpoint_every or prog.phase == "done":
+                self._checkpoint(fg, prog)
+                since_ckpt = 0
+        return "completed"
+
+
+def run_stretch(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, **options) -> dict:
+    """Run the stretch protocol of `scene` into `out` (see `StretchRun` for the options)."""
+    return StretchRun(scene, out, comm, **options).run()

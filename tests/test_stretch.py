@@ -1,0 +1,96 @@
+"""The stretch protocol: reversibility without magnetism, energy–force consistency, restart."""
+
+import csv
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from ferrofem.protocol import STEP_COLUMNS, run_stretch
+from ferrofem.scene import load_scene
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def small_stretch(**load):
+    sc = load_scene(SCENES / "two_chains.toml")
+    return sc.replace(mesh={"size": 0.5, "far_size": 1.0},
+                      load={"kind": "stretch", "max_strain": 0.1, "step": 0.025, "cycles": 1,
+                            **load})
+
+
+def read_steps(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0].keys()) == list(STEP_COLUMNS)
+    return rows
+
+
+def column(rows, name):
+    return np.array([float(r[name]) for r in rows])
+
+
+def run(tmp_path, name, sc, comm=MPI.COMM_WORLD, **opts):
+    out = tmp_path / name
+    return run_stretch(sc, out, comm, **opts), out
+
+
+def test_unmag_cycle_is_reversible_and_force_is_the_energy_slope(tmp_path):
+    """unmag: loading and unloading coincide; F = dE/dΔL; the initial slope is positive.
+
+    Without magnetism the equilibrium is unique, so unloading retraces loading to the solver
+    tolerance (1e-7 relative). The clamp force is the derivative of the total energy with
+    respect to the clamp separation ΔL = εL0: the central difference of the recorded
+    energies over ±0.025 strain agrees with F to O(h²) — measured 0.1 %, required 1 %.
+    """
+    summary, out = run(tmp_path, "u", small_stretch())
+    assert summary["status"] == "completed"
+    rows = read_steps(out / "steps.csv")
+    phase = [r["phase"] for r in rows]
+    eps, F, E = column(rows, "strain"), column(rows, "force"), column(rows, "energy_total")
+    assert phase[0] == "equilibrate" and phase.count("load") == 4 and phase.count("unload") == 4
+    assert np.allclose(eps, [0, 0.025, 0.05, 0.075, 0.1, 0.075, 0.05, 0.025, 0.0])
+    assert np.all(column(rows, "stable") == 1)
+    load, unload = F[1:5], F[[7, 6, 5, 4]]  # both at strains 0.025, 0.05, 0.075, 0.1
+    assert np.allclose(load, unload, rtol=1e-7)
+    assert F[1] > 0 and np.all(np.diff(F[:5]) > 0)
+    L0 = summary["L0"]
+    dE = (E[2:5] - E[0:3]) / (0.05 * L0)  # central differences at 0.025, 0.05, 0.075
+    assert np.allclose(dE, F[1:4], rtol=0.01), (dE, F[1:4])
+    # the run leaves its outputs
+    assert (out / "states" / "step_00008.npz").exists()
+    assert (out / "particles.pvd").exists() and (out / "matrix_series.xdmf").exists()
+
+
+def test_resume_reproduces_an_uninterrupted_run(tmp_path):
+    """Stopped after 3 steps (checkpoints every 2) and resumed: the same steps.csv.
+
+    Everything but the wall time agrees to 1e-12 relative (same operations in the same order:
+    bit-identical in practice).
+    """
+    sc = small_stretch()
+    full, out_full = run(tmp_path, "full", sc, checkpoint_every=2)
+    part, out = run(tmp_path, "part", sc, checkpoint_every=2, stop_after=3)
+    assert part["status"].startswith("interrupted")
+    assert len(read_steps(out / "steps.csv")) == 4  # steps 0..3 written before the stop
+    again, _ = run(tmp_path, "part", sc, checkpoint_every=2, resume=True)
+    assert again["status"] == "completed"
+    a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        for k in STEP_COLUMNS:
+            if k == "wall_s":
+                continue
+            if k == "phase":
+                assert ra[k] == rb[k]
+            else:
+                assert float(rb[k]) == pytest.approx(float(ra[k]), rel=1e-12, abs=1e-14), k
+
+
+def test_resume_refuses_another_scene(tmp_path):
+    sc = small_stretch()
+    run(tmp_path, "x", sc, stop_after=1)
+    with pytest.raises(RuntimeError, match="different scene"):
+        run_stretch(small_stretch(max_strain=0.2), tmp_path / "x", MPI.COMM_WORLD, resume=True)
