@@ -104,8 +104,12 @@ class ParticleConstraints:
         if any(abs(v) > 1e-12 for v in rot.values()):
             self.add(rot, 0.0, "no rigid rotation about x")
         else:
-            log.info("clamps hold a single particle column each: the x-rotation is fixed by the"
-                     " particle rotations' stiffness only")
+            # one particle column per clamp (a single chain): a rigid rotation of everything
+            # about the line through the clamps costs no energy. Fix it through the x rotation
+            # of the first left clamp particle; by the rotation symmetry its reaction torque
+            # vanishes in equilibrium, so this removes the zero mode and nothing else.
+            self.add({6 * firsts[0] + 3: 1.0}, 0.0, "no rigid rotation about x (via the "
+                     f"x rotation of particle {firsts[0]})")
         if not x_rows:
             xrow["sum"] = self.add({6 * firsts[0]: 1.0, 6 * firsts[1]: 1.0}, 0.0,
                                    "clamps: x_left + x_right = 0")

@@ -131,7 +131,14 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
             record["stable"] = True
             break
         record["tries"] += 1
-        v, rho = unstable_direction(fg, seed=record["tries"])
+        try:
+            v, rho = unstable_direction(fg, seed=record["tries"])
+        except RuntimeError as err:
+            # the negative count comes from eigenvalues too close to zero to resolve (a near
+            # null mode): keep the state, report it as not verified
+            log.warning("inertia reports %d negative eigenvalues but %s; state kept, "
+                        "marked unstable", ine.negative, err)
+            break
         v.scale(amplitude / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
         saddle = fg.snapshot()
         best = None

@@ -53,3 +53,40 @@ def test_serial_and_parallel_agree(degree, coupling):
         a, b = np.atleast_1d(a), np.atleast_1d(b)
         scale = np.abs(b).max()
         assert np.abs(a - b).max() <= 1e-8 * scale, name
+
+
+def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory):
+    """steps.csv of a small stretch: 2 ranks = serial to 1e-8 relative (not the wall time)."""
+    import csv
+    from pathlib import Path
+
+    from ferrofem.protocol import STEP_COLUMNS, run_stretch
+    from ferrofem.scene import load_scene
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    base = world.bcast(str(tmp_path_factory.mktemp("stretch")) if world.rank == 0 else None)
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
+    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
+                    magnetics={"coupling": "cov-aligned", "moment": 2.0},
+                    load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
+    run_stretch(sc, Path(base) / "par", world)
+    if world.rank == 0:
+        run_stretch(sc, Path(base) / "ser", MPI.COMM_SELF)
+    world.barrier()
+
+    def rows(name):
+        with open(Path(base) / name / "steps.csv") as f:
+            return list(csv.DictReader(f))
+
+    a, b = rows("par"), rows("ser")
+    assert len(a) == len(b) == 5
+    assert [r["phase"] for r in a] == [r["phase"] for r in b]
+    for k in STEP_COLUMNS:
+        if k in ("wall_s", "phase"):
+            continue
+        x = np.array([float(r[k]) for r in a])
+        y = np.array([float(r[k]) for r in b])
+        # relative to the column's scale (forces are 0 at the equilibration, ~1e-14 there)
+        assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)

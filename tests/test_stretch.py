@@ -94,3 +94,39 @@ def test_resume_refuses_another_scene(tmp_path):
     run(tmp_path, "x", sc, stop_after=1)
     with pytest.raises(RuntimeError, match="different scene"):
         run_stretch(small_stretch(max_strain=0.2), tmp_path / "x", MPI.COMM_WORLD, resume=True)
+
+
+BASE = """[matrix]
+size = [12.5, 6.4, 5.2]
+[[particle]]
+center = [3.0, 3.0, 2.6]
+[[particle]]
+center = [6.0, 3.0, 2.6]
+"""
+STRETCH = '[load]\nkind = "stretch"\n'
+
+
+@pytest.mark.parametrize("text, words", [
+    (BASE.replace("6.0, 3.0", "4.0, 3.0"), ["overlap"]),
+    (BASE.replace("6.0, 3.0, 2.6", "12.0, 3.0, 2.6"), ["outside the box"]),
+    (BASE.replace("3.0, 3.0, 2.6", "1.05, 3.0, 2.6"), ["too close to wall"]),
+    ("[matrix]\nsize = [10.0, 5.0, 5.0]\n[chains]\ncount = 12\nlength = 8\n", ["x extent"]),
+    (BASE.replace("[matrix]\n", "[matrix]\npoisson_ratio = 0.5\n"), ["poisson_ratio", "< 0.5"]),
+    (BASE.replace("[matrix]\n", "[matrix]\nyoungs_modulus = 0.0\n"), ["youngs_modulus"]),
+    (BASE + STRETCH + "max_strain = 0.0\n", ["load.max_strain", "> 0"]),
+    (BASE + STRETCH + "step = 0.0\n", ["load.step", "> 0"]),
+    (BASE + STRETCH + "max_strain = 0.5\nstep = 0.6\n", ["load.step", "max_strain"]),
+    (BASE + "[mesh]\nsize = 1.0\n", ["mesh.size", "radius"]),
+    (BASE + '[magnetics]\ncoupling = "foo"\n', ["magnetics.coupling", "one of"]),
+    (BASE + "[magnetics]\nfield = [1.0, 0.0]\n", ["magnetics.field", "3 numbers"]),
+    (BASE + STRETCH + "kinds = 1\n", ["load.kinds", "unknown key"]),
+    (BASE.split("[[particle]]")[0] + STRETCH, ["needs particles in both"]),
+])
+def test_bad_stretch_input_is_named_before_any_work(text, words):
+    """Issue 4's list of bad inputs: each one fails in the scene loader, naming the problem."""
+    from ferrofem.scene import SceneError, load_scene_string
+
+    with pytest.raises(SceneError) as err:
+        load_scene_string(text)
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
