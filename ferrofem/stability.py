@@ -66,43 +66,84 @@ def inertia(fg) -> Inertia:
     return Inertia(int(neg), int(zero), int(pos))
 
 
-def unstable_direction(fg, iterations: int = 40, seed: int = 0) -> tuple[PETSc.Vec, float]:
+def _count_below(A: PETSc.Mat, sigma: float, comm) -> int:
+    """Return the number of eigenvalues of A below sigma (inertia of A − σI)."""
+    B = A.duplicate(copy=True)
+    B.shift(-sigma)
+    B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    ksp = _factor(B, comm, cholesky=True)
+    try:
+        return int(ksp.getPC().getFactorMatrix().getInertia()[0])
+    finally:
+        ksp.destroy()
+        B.destroy()
+
+
+def _inverse_iteration(A: PETSc.Mat, sigma: float, x: PETSc.Vec, y: PETSc.Vec, comm,
+                       iterations: int) -> float:
+    """Run inverse iteration on A − σI from x (in place); return the Rayleigh quotient xᵀAx."""
+    B = A.duplicate(copy=True) if sigma else A
+    if sigma:
+        B.shift(-sigma)
+    ksp = _factor(B, comm, cholesky=False)
+    try:
+        for _ in range(iterations):
+            ksp.solve(x, y)
+            y.copy(x)
+            x.normalize()
+    finally:
+        ksp.destroy()
+        if sigma:
+            B.destroy()
+    A.mult(x, y)
+    return float(x.dot(y))
+
+
+def unstable_direction(fg, iterations: int = 30, seed: int = 0) -> tuple[PETSc.Vec, float]:
     """Return a unit direction v (reduced space) with vᵀ K v < 0 and its Rayleigh quotient.
 
-    Inverse iteration x ← K⁻¹x converges to the eigenvector whose eigenvalue is nearest zero;
-    near a snap-through that is the unstable one. If its Rayleigh quotient ρ is positive the
-    unstable eigenvalue lies below −ρ: inverse iteration on K − σI with σ = −2ρ, −8ρ, −32ρ
-    targets it. Raises RuntimeError if no direction of negative curvature is found.
+    First inverse iteration on K itself (the eigenvalue nearest zero, which near a
+    snap-through is the unstable one). If that one is positive, the smallest eigenvalue λ_min
+    is bracketed by inertia counts of K − σI (σ = −ρ·4^j until no eigenvalue lies below σ,
+    then bisection to 5 %), and inverse iteration with σ inside the bracket targets it.
+    Raises RuntimeError if no direction of negative curvature is found.
     """
     fg.set_state(fg.z)
     fg.residual(fg.r)
     A = fg.jacobian()
     x, y = fg.z.duplicate(), fg.z.duplicate()
     rng = np.random.default_rng(seed + fg.comm.rank)
-    rho = 0.0
+
+    def start():
+        x.getArray()[:] = rng.normal(size=x.getLocalSize())
+        x.assemble()
+        x.normalize()
+
     try:
-        for shift in (0.0, 2.0, 8.0, 32.0):
-            if shift:
-                B = A.duplicate(copy=True)
-                B.shift(shift * abs(rho))
+        start()
+        rho = _inverse_iteration(A, 0.0, x, y, fg.comm, iterations)
+        log.debug("inverse iteration: Rayleigh quotient %.3e", rho)
+        if rho < 0:
+            return x.copy(), rho
+        # bracket λ_min: count(σ) = #eigenvalues below σ; count(0) > 0 here
+        hi, lo = 0.0, -max(abs(rho), 1e-12)
+        for _ in range(60):
+            if _count_below(A, lo, fg.comm) == 0:
+                break
+            hi, lo = lo, 4.0 * lo
+        else:
+            raise RuntimeError("no lower bound for the smallest eigenvalue")
+        while hi - lo > 0.05 * abs(hi):  # λ_min ∈ [lo, hi)
+            mid = 0.5 * (lo + hi)
+            if _count_below(A, mid, fg.comm) == 0:
+                lo = mid
             else:
-                B = A
-            ksp = _factor(B, fg.comm, cholesky=False)
-            x.getArray()[:] = rng.normal(size=x.getLocalSize())
-            x.assemble()
-            x.normalize()
-            for _ in range(iterations):
-                ksp.solve(x, y)
-                y.copy(x)
-                x.normalize()
-            ksp.destroy()
-            if shift:
-                B.destroy()
-            A.mult(x, y)
-            rho = x.dot(y)
-            log.debug("inverse iteration (shift %g): Rayleigh quotient %.3e", shift, rho)
-            if rho < 0:
-                return x.copy(), float(rho)
+                hi = mid
+        start()
+        rho = _inverse_iteration(A, 0.5 * (lo + hi), x, y, fg.comm, iterations)
+        log.debug("inverse iteration at σ = %.3e: Rayleigh quotient %.3e", 0.5 * (lo + hi), rho)
+        if rho < 0:
+            return x.copy(), rho
         raise RuntimeError("no direction of negative curvature found by inverse iteration")
     finally:
         x.destroy()

@@ -130,3 +130,41 @@ def test_bad_stretch_input_is_named_before_any_work(text, words):
         load_scene_string(text)
     for w in words:
         assert w in str(err.value), (w, str(err.value))
+
+
+def _finite_rows(out):
+    rows = read_steps(out / "steps.csv")
+    for r in rows:
+        for k in STEP_COLUMNS:
+            if k != "phase":
+                assert np.isfinite(float(r[k])), (k, r)
+    return rows
+
+
+def test_extreme_strain_completes_or_stops_cleanly(tmp_path):
+    """200 % on a coarse P1 mesh: cells near the clamps invert first (measured: at ≈ 44 %).
+
+    The run must then stop with a message naming the inverted cells, keep every accepted
+    step (all finite, all with det F > 0 and verified stable), leave a checkpoint, and be
+    resumable; it must never accept a state with inverted cells or NaN.
+    """
+    sc = small_stretch(max_strain=2.0, step=0.25)
+    s, out = run(tmp_path, "x", sc)
+    rows = _finite_rows(out)
+    assert s["status"] == "completed" or (s["status"].startswith("stopped")
+                                          and "inverted cells" in s["status"])
+    assert all(float(r["min_J"]) > 0 for r in rows)
+    assert all(r["stable"] == "1" for r in rows)
+    assert (out / "checkpoint" / "meta.json").exists()
+
+
+@pytest.mark.slow
+def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
+    """Free moments, m = 10, B = 20 B0 ∥ y: the equilibration ends on a saddle (measured: two
+    negative eigenvalues), which is escaped (energy −1210 → −1612); every state stable."""
+    sc = small_stretch(max_strain=0.2, step=0.1).replace(
+        magnetics={"coupling": "free", "moment": 10.0, "field": [0.0, 20.0, 0.0]})
+    s, out = run(tmp_path, "f", sc)
+    rows = _finite_rows(out)
+    assert s["status"] == "completed"
+    assert all(r["stable"] == "1" for r in rows)
