@@ -103,11 +103,16 @@ def main(argv: list[str] | None = None) -> int:
         if scene.load.kind == "relax":
             s = run_relax(scene, args.out, comm)
         else:
-            from .protocol import run_stretch
+            from .protocol import ResumeError, run_stretch
 
-            s = run_stretch(scene, args.out, comm, resume=args.resume,
-                            checkpoint_every=args.checkpoint_every,
-                            matrix_every=args.matrix_every)
+            try:
+                s = run_stretch(scene, args.out, comm, resume=args.resume,
+                                checkpoint_every=args.checkpoint_every,
+                                matrix_every=args.matrix_every)
+            except ResumeError as err:
+                if comm.rank == 0:
+                    print(f"ferrofem: {err}", file=sys.stderr)
+                return 2
             if comm.rank == 0 and not args.quiet:
                 print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['steps']} "
                       f"steps, L0 = {s['L0']:.6g}, {s['dofs']['reduced']} unknowns, "

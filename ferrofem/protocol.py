@@ -48,6 +48,10 @@ MIN_STEP_DIVISOR = 64
 CHECKPOINT_FORMAT = 1
 
 
+class ResumeError(RuntimeError):
+    """A checkpoint is missing or does not fit the scene, the rank count or the mesh."""
+
+
 @dataclass
 class Progress:
     """Where the protocol is (saved in checkpoints)."""
@@ -196,12 +200,12 @@ class StretchRun:
             meta = json.loads((final / "meta.json").read_text())
         meta = self.comm.bcast(meta, root=0)
         if meta is None:
-            raise RuntimeError(f"--resume: no checkpoint in {final}")
+            raise ResumeError(f"--resume: no checkpoint in {final}")
         if meta["scene_hash"] != self.scene.scene_hash():
-            raise RuntimeError("--resume: the checkpoint belongs to a different scene "
+            raise ResumeError("--resume: the checkpoint belongs to a different scene "
                                f"(hash {meta['scene_hash']} vs {self.scene.scene_hash()})")
         if meta["ranks"] != self.comm.size:
-            raise RuntimeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
+            raise ResumeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
                                f"resume with mpirun -n {meta['ranks']}")
         # the terms as they were (cov-alternating: moments already fixed), then the clamps
         if fg.fix_moments_pending and not meta["fix_moments_pending"]:
@@ -213,7 +217,7 @@ class StretchRun:
         if prog.step > 0 or prog.L0 > 0:
             fg.fix_clamps()
         if self._partition_key(fg) != meta["partition"]:
-            raise RuntimeError("--resume: the mesh partition differs from the checkpoint's")
+            raise ResumeError("--resume: the mesh partition differs from the checkpoint's")
         for t, saved in zip(fg.terms, meta["terms"], strict=True):
             if saved["kind"] == "free":
                 t.set_reference(np.array(saved["a"]))

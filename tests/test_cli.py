@@ -94,3 +94,19 @@ def test_magnetic_run_reports_moments_and_energies(tmp_path):
     assert s["energy_wca"] == 0.0  # gap 0.8 R: outside the WCA range
     total = s["energy_elastic"] + s["energy_dipole"] + s["energy_zeeman"] + s["energy_wca"]
     assert s["energy_total"] == pytest.approx(total, rel=1e-12)
+
+
+def test_stretch_from_the_command_line(tmp_path, capsys):
+    """A tiny stretch: exit 0 and its files; --resume of an empty directory: exit 2, named."""
+    scene = tmp_path / "stretch.toml"
+    scene.write_text(PUSHED.split("[[load.particle]]")[0].replace(
+        "center = [4.0, 4.0, 4.0]", "center = [2.6, 4.0, 4.0]\n[[particle]]\n"
+        "center = [5.4, 4.0, 4.0]").replace('outer = "fixed"', 'outer = "free"')
+        + '[load]\nkind = "stretch"\nmax_strain = 0.02\nstep = 0.01\n')
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    rows = (out / "steps.csv").read_text().splitlines()
+    assert rows[0].startswith("step,cycle,phase,strain,force,") and len(rows) == 1 + 5
+    assert main(["run", str(scene), "--out", str(tmp_path / "empty"), "--resume",
+                 "--quiet"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err

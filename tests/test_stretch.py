@@ -160,8 +160,11 @@ def test_extreme_strain_completes_or_stops_cleanly(tmp_path):
 
 @pytest.mark.slow
 def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
-    """Free moments, m = 10, B = 20 B0 ∥ y: the equilibration ends on a saddle (measured: two
-    negative eigenvalues), which is escaped (energy −1210 → −1612); every state stable."""
+    """Free moments, m = 10, B = 20 B0 ∥ y: a saddle at the equilibration is escaped.
+
+    Measured: two negative eigenvalues, escaped with the energy going from −1210 to −1612;
+    every accepted state is then stable.
+    """
     sc = small_stretch(max_strain=0.2, step=0.1).replace(
         magnetics={"coupling": "free", "moment": 10.0, "field": [0.0, 20.0, 0.0]})
     s, out = run(tmp_path, "f", sc)
