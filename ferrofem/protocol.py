@@ -7,7 +7,8 @@
    symmetrically, ΔL = ε L0: loading to `max_strain`, unloading to 0, `cycles` times. After
    each step the sample is re-equilibrated (tangent predictor + Newton) and the clamp force
    recorded, F = (F_right − F_left)/2 in F0.
-3. Steps adapt: halve on failure or after more than `HARD_ITS` Newton iterations, double
+3. Steps adapt: halve on failure (no convergence, inverted cells, or a saddle that could
+   not be escaped) or after more than `HARD_ITS` Newton iterations, double
    (up to `load.step`) after at most `EASY_ITS`, and are clipped so that the turning point
    and the return to zero are hit exactly. Below `load.step / MIN_STEP_DIVISOR` the run stops
    cleanly, keeping everything computed.
@@ -272,8 +273,7 @@ class StretchRun:
                         rec["energy_saddle"], rec["energy_after"])
         return rec
 
-    def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int) -> None:
-        stab = self._verify(fg)
+    def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict) -> None:
         row = self._record(fg, prog, phase, its, stab)
         self._write_row(row)
         self._save_state(fg, prog.step, prog.strain)
@@ -355,7 +355,11 @@ class StretchRun:
                         L0=L0, x0_left=cx["left"], x0_right=cx["right"])
         self._prog = prog
         its = sum(r.iterations for r in fg.records)
-        self._accept(fg, prog, "equilibrate", its)
+        stab = self._verify(fg)
+        if not stab["stable"]:
+            log.warning("the equilibrated state could not be verified as a minimum "
+                        "(stable = 0 in steps.csv)")
+        self._accept(fg, prog, "equilibrate", its, stab)
         self._checkpoint(fg, prog)
         log.info("equilibrated: L0 = %.6g R", L0)
         return prog
@@ -382,9 +386,17 @@ class StretchRun:
             # the turning point and zero are hit exactly, never skipped
             last = abs(goal - prog.strain) - h <= 1e-12 * h_nom
             target = goal if last else prog.strain + sign * h
+            before = fg.snapshot()
             try:
                 rec = fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target))
+                stab = self._verify(fg)
+                if not stab["stable"]:
+                    fg.restore(before)
+                    raise SolveError(f"no verified minimum at strain {target:.5g} "
+                                     f"({stab['negative_before']} negative eigenvalues, "
+                                     "escape failed)")
             except SolveError as err:
+                fg.drop(before)
                 if prog.h / 2 < h_min:
                     self._checkpoint(fg, prog)
                     raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
@@ -392,10 +404,11 @@ class StretchRun:
                 prog.h /= 2
                 log.info("step to strain %.5g failed (%s); step %.3g", target, err, prog.h)
                 continue
+            fg.drop(before)
             prog.step += 1
             prog.strain = target
             its = rec.iterations
-            self._accept(fg, prog, prog.phase, its)
+            self._accept(fg, prog, prog.phase, its, stab)
             if its > HARD_ITS:
                 prog.h /= 2
             elif its <= EASY_ITS:

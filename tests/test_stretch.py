@@ -42,8 +42,8 @@ def test_unmag_cycle_is_reversible_and_force_is_the_energy_slope(tmp_path):
 
     Without magnetism the equilibrium is unique, so unloading retraces loading to the solver
     tolerance (1e-7 relative). The clamp force is the derivative of the total energy with
-    respect to the clamp separation ΔL = εL0: the central difference of the recorded
-    energies over ±0.025 strain agrees with F to O(h²) — measured 0.1 %, required 1 %.
+    respect to the clamp separation ΔL = εL0, checked through the work of the clamps (the
+    central difference of the energy against Simpson's rule of the force: 5e-4 allowed).
     """
     summary, out = run(tmp_path, "u", small_stretch())
     assert summary["status"] == "completed"
@@ -56,9 +56,14 @@ def test_unmag_cycle_is_reversible_and_force_is_the_energy_slope(tmp_path):
     load, unload = F[1:5], F[[7, 6, 5, 4]]  # both at strains 0.025, 0.05, 0.075, 0.1
     assert np.allclose(load, unload, rtol=1e-7)
     assert F[1] > 0 and np.all(np.diff(F[:5]) > 0)
+    # work of the clamps: E(ε+h) − E(ε−h) = ∫F dΔL over ΔL = εL0, by Simpson's rule from the
+    # recorded forces (error O(h⁵)); a wrong sign or factor, or a force that is not the
+    # reaction of the energy, shows at O(1); a first-order slip at O(h)
     L0 = summary["L0"]
-    dE = (E[2:5] - E[0:3]) / (0.05 * L0)  # central differences at 0.025, 0.05, 0.075
-    assert np.allclose(dE, F[1:4], rtol=0.01), (dE, F[1:4])
+    h = 0.025 * L0
+    work = E[2:5] - E[0:3]
+    simpson = (F[0:3] + 4 * F[1:4] + F[2:5]) / 6 * 2 * h
+    assert np.allclose(work, simpson, rtol=5e-4), (work, simpson)  # measured 2e-5
     # the run leaves its outputs
     assert (out / "states" / "step_00008.npz").exists()
     assert (out / "particles.pvd").exists() and (out / "matrix_series.xdmf").exists()
