@@ -176,3 +176,53 @@ def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
     rows = _finite_rows(out)
     assert s["status"] == "completed"
     assert all(r["stable"] == "1" for r in rows)
+
+
+def test_near_incompressible_limit_converges_stable(tmp_path):
+    """ν = 0.4999 (λ/μ = 5000): every step converges to a verified minimum, with J ≈ 1.
+
+    The P1 forces there are locked (measured: ~20× those at ν = 0.495 at 10 %; the README
+    says to use P2 near the limit) — this checks the numerics survive, not the modulus.
+    """
+    sc = small_stretch(max_strain=0.1, step=0.05)
+    sc = sc.replace(matrix={"size": list(sc.matrix.size), "poisson_ratio": 0.4999})
+    s, out = run(tmp_path, "nu", sc)
+    rows = _finite_rows(out)
+    assert s["status"] == "completed"
+    assert all(r["stable"] == "1" for r in rows)
+    assert all(0.0 < float(r["min_J"]) for r in rows)
+    F = column(rows, "force")
+    assert np.allclose(F[1:3], F[[3, 2]], rtol=1e-6)  # unloading retraces loading
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_to_the_same_steps(tmp_path):
+    """A real interruption: `ferrofem run` killed (SIGKILL) mid-run, then --resume."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sc = small_stretch(max_strain=0.1, step=0.0125)
+    scene = tmp_path / "s.toml"
+    scene.write_text(sc.to_toml())
+    full, out_full = run(tmp_path, "full", sc, checkpoint_every=2)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "ferrofem.cli", "run", str(scene), "--out", str(out),
+           "--quiet", "--checkpoint-every", "2"]
+    proc = subprocess.Popen(cmd)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        p = out / "steps.csv"
+        if p.exists() and len(p.read_text().splitlines()) >= 8:
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL  # it was still running: a real interruption
+    assert len(read_steps(out / "steps.csv")) < len(read_steps(out_full / "steps.csv"))
+    assert subprocess.run(cmd + ["--resume"]).returncode == 0
+    a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
+    assert [r["strain"] for r in a] == [r["strain"] for r in b]
+    for k in ("force", "energy_total", "S_r", "min_J"):
+        assert np.allclose(column(a, k), column(b, k), rtol=1e-12, atol=1e-14), k
