@@ -123,10 +123,6 @@ def main(argv: list[str] | None = None) -> int:
                           " continue with --resume)", file=sys.stderr)
                 return 1
             return 0
-    except NotImplementedError as err:
-        if comm.rank == 0:
-            print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
-        return 2
     except (SolveError, MeshError) as err:
         if comm.rank == 0:
             print(f"ferrofem: {err}", file=sys.stderr)

@@ -312,9 +312,10 @@ class StretchRun:
                             "quality_min": fg.mesh_info.quality_min},
                    "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM),
                             "reduced": fg.N_z, "particle": fg.n_w}}
-        self._matrix = io.MatrixWriter(self._path("matrix_series.xdmf"), fg.u) \
-            if not self.resume else io.MatrixWriter(
-                self._path(f"matrix_series_resumed_{int(time.time())}.xdmf"), fg.u)
+        # a resumed run starts its own matrix series (XDMF files cannot be appended to)
+        name = (f"matrix_series_resumed_{int(time.time())}.xdmf" if self.resume
+                else "matrix_series.xdmf")
+        self._matrix = io.MatrixWriter(self._path(name), fg.u)
         clamps = sc.clamps
         try:
             if self.resume:

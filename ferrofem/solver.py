@@ -42,9 +42,6 @@ log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
 
-#: Magnetic couplings the Newton system models (all of the paper's).
-SUPPORTED_COUPLINGS = ("unmag", "cov-aligned", "cov-alternating", "free")
-
 #: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
 #: of the resultant loads, however distributed), Newton finishes with full steps (at most
 #: POLISH_STEPS) because the energy can no longer resolve the line search (see `solve`).
