@@ -406,8 +406,9 @@ class FreeMoments(_RotatingMoments):
 
     def rebase(self, q) -> None:
         """Make the current directions (at q_aug) the reference: afterwards s = 0 means them."""
-        self.set_reference(self.moments(q) / max(self.moment, 1e-300) if self.moment > 0
-                           else self.a)
+        _, phi = self._split(q)  # directions without the moment size (m may be 0)
+        self.set_reference(np.stack([rotations.expm(t) @ a
+                                     for t, a in zip(phi, self.a, strict=True)]))
 
     def _split(self, q):
         q = np.asarray(q, dtype=float)

@@ -124,7 +124,7 @@ class StretchRun:
 
     def _save_state(self, fg: Ferrogel, step: int, strain: float) -> None:
         U, rot = fg.particle_state()
-        m = self._moments(fg)
+        m = fg.moments()
         F, T = fg.particle_reactions()
         if self.rank == 0:
             d = self._path("states")
@@ -145,13 +145,6 @@ class StretchRun:
             lines.append(f'<DataSet timestep="{k}" file="particles_series/particles_{k:05d}.vtk"/>')
         lines += ["</Collection>", "</VTKFile>"]
         io.atomic_write_text(self._path("particles.pvd"), "\n".join(lines) + "\n")
-
-    @staticmethod
-    def _moments(fg: Ferrogel) -> np.ndarray:
-        for t in fg.terms:
-            if hasattr(t, "moments"):
-                return t.moments(fg.q_aug())
-        return np.zeros((fg.N, 3))
 
     # ------------------------------------------------------------------ checkpoints
     def _partition_key(self, fg: Ferrogel) -> str:
@@ -241,17 +234,13 @@ class StretchRun:
     # ------------------------------------------------------------------ one state
     def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict) -> dict:
         x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
-        m = self._moments(fg)
+        m = fg.moments()
         if not np.any(m):
             # unmag: the particle axes that carry the moment in the cov systems
             m = np.array([fg.rotation(p)[:, 0] for p in range(fg.N)])
         order = observables.order_parameters(x, m)
         forces = fg.clamp_forces()
-        energies = {"energy_elastic": fg.forms.assemble_energy(), "energy_dipole": 0.0,
-                    "energy_zeeman": 0.0, "energy_wca": 0.0}
-        for t in fg.terms:
-            for k, v in t.energy_parts(fg.q_aug()).items():
-                energies[f"energy_{k}"] += v
+        energies = {f"energy_{k}": v for k, v in fg.energy_parts().items()}
         row = {"step": prog.step, "cycle": prog.cycle, "phase": phase, "strain": prog.strain,
                "force": 0.5 * (forces["right"] - forces["left"]),
                "force_left": forces["left"], "force_right": forces["right"],

@@ -27,10 +27,7 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
     U, rot = fg.particle_state()
     F, Tq = fg.particle_reactions()
     R = np.array([fg.rotation(p) for p in range(fg.N)]).reshape(-1, 3, 3)
-    moments = np.zeros((fg.N, 3))
-    for t in fg.terms:
-        if hasattr(t, "moments"):
-            moments = t.moments(fg.q_aug())
+    moments = fg.moments()
     min_J = fg.min_det_F()
     if comm.rank == 0:
         io.write_particles_csv(out / "particles.csv",
@@ -40,12 +37,8 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
         w = io.MatrixWriter(out / "matrix.xdmf", fg.u)
         w.write(0.0)
         w.close()
-    state = {"energy_total": fg.energy(), "energy_elastic": fg.forms.assemble_energy(),
-             "energy_dipole": 0.0, "energy_zeeman": 0.0, "energy_wca": 0.0, "min_J": min_J}
-    for t in fg.terms:
-        if hasattr(t, "energy_parts"):
-            for k, v in t.energy_parts(fg.q_aug()).items():
-                state[f"energy_{k}"] += v
+    state = {"energy_total": fg.energy(), "min_J": min_J,
+             **{f"energy_{k}": v for k, v in fg.energy_parts().items()}}
     if extra:
         state.update(extra)
     return state

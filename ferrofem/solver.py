@@ -396,11 +396,7 @@ class Ferrogel:
         (`particle_reactions`) plus the magnetic force gradient ∂E_mag/∂U_x.
         """
         F, _ = self.particle_reactions()
-        g = np.zeros(6 * self.N + self.n_extra)
-        qa = self.q_aug()
-        for t in self.terms:
-            g += t.gradient(qa)
-        gU = g[:6 * self.N].reshape(-1, 6)[:, 0]
+        gU = self.term_gradient()[:6 * self.N].reshape(-1, 6)[:, 0]
         return {side: float(np.sum(F[idx, 0] + gU[idx]))
                 for side, idx in self.scene.clamps.items()}
 
@@ -516,14 +512,35 @@ class Ferrogel:
         dolfinx.fem.petsc.assemble_vector(self.b, self.forms.residual)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
-    def _particle_q_gradient(self) -> np.ndarray:
-        """Return ∂Π_ext/∂q_aug (6N + n_extra)."""
+    def term_gradient(self) -> np.ndarray:
+        """Return ∂/∂q_aug of the particle terms (magnetics) alone (6N + n_extra)."""
         g = np.zeros(6 * self.N + self.n_extra)
-        g[:6 * self.N] = -self.f_ext
         qa = self.q_aug()
         for t in self.terms:
             g += t.gradient(qa)
         return g
+
+    def _particle_q_gradient(self) -> np.ndarray:
+        """Return ∂Π_ext/∂q_aug (6N + n_extra): applied loads plus particle terms."""
+        g = self.term_gradient()
+        g[:6 * self.N] -= self.f_ext
+        return g
+
+    def moments(self) -> np.ndarray:
+        """Return the magnetic moments (N, 3); zeros for unmag."""
+        for t in self.terms:
+            if hasattr(t, "moments"):
+                return t.moments(self.q_aug())
+        return np.zeros((self.N, 3))
+
+    def energy_parts(self) -> dict[str, float]:
+        """Return the energies: elastic, dipole, Zeeman, WCA (zeros without magnetics)."""
+        parts = {"elastic": self.forms.assemble_energy(), "dipole": 0.0, "zeeman": 0.0,
+                 "wca": 0.0}
+        for t in self.terms:
+            for k, v in t.energy_parts(self.q_aug()).items():
+                parts[k] += v
+        return parts
 
     def residual(self, r: PETSc.Vec) -> None:
         """Assemble the reduced residual r_z = ∂Π/∂z at the current state into r."""

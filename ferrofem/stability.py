@@ -52,31 +52,32 @@ def _factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
     return ksp
 
 
-def inertia(fg) -> Inertia:
-    """Return the inertia of the reduced Hessian of `fg` at its current state (collective)."""
-    fg.set_state(fg.z)
-    fg.residual(fg.r)
-    A = fg.jacobian()
-    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp = _factor(A, fg.comm, cholesky=True)
+def _inertia_of(A: PETSc.Mat, comm, sigma: float = 0.0) -> Inertia:
+    """Return the inertia of A − σI (σ = 0: of A itself) from an LDLᵀ factorisation."""
+    B = A.duplicate(copy=True) if sigma else A
+    if sigma:
+        B.shift(-sigma)
+    B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    ksp = _factor(B, comm, cholesky=True)
     try:
         neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
     finally:
         ksp.destroy()
+        if sigma:
+            B.destroy()
     return Inertia(int(neg), int(zero), int(pos))
+
+
+def inertia(fg) -> Inertia:
+    """Return the inertia of the reduced Hessian of `fg` at its current state (collective)."""
+    fg.set_state(fg.z)
+    fg.residual(fg.r)
+    return _inertia_of(fg.jacobian(), fg.comm)
 
 
 def _count_below(A: PETSc.Mat, sigma: float, comm) -> int:
     """Return the number of eigenvalues of A below sigma (inertia of A − σI)."""
-    B = A.duplicate(copy=True)
-    B.shift(-sigma)
-    B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp = _factor(B, comm, cholesky=True)
-    try:
-        return int(ksp.getPC().getFactorMatrix().getInertia()[0])
-    finally:
-        ksp.destroy()
-        B.destroy()
+    return _inertia_of(A, comm, sigma).negative
 
 
 def _inverse_iteration(A: PETSc.Mat, sigma: float, x: PETSc.Vec, y: PETSc.Vec, comm,

@@ -357,6 +357,7 @@ def test_cov_alternating_fixes_equilibrated_moments():
     fg.relax()
     m_free = fg.terms[0].moments(fg.q_aug())
     E_free = fg.energy()
+    R_fix = [fg.rotation(p) for p in range(2)]
     fg.fix_moments_to_frames()
     assert fg.n_extra == 0 and not fg.fix_moments_pending
     assert fg.energy() == pytest.approx(E_free, rel=1e-13)
@@ -367,7 +368,9 @@ def test_cov_alternating_fixes_equilibrated_moments():
     # now the field turns the particles themselves (the moments are anchored)
     rot = fg.particle_state()[1]
     assert np.all(rot[:, 2] > 1e-4)
+    # anchored: each moment turned with its particle, m_p = R_p R_p,fixᵀ m_p,fix
     m = fg.terms[0].moments(fg.q)
-    assert np.allclose(m, np.stack([fg.rotation(p) @ fg.rotation(p).T @ m[p]
-                                    for p in range(2)]))
+    rode = np.stack([fg.rotation(p) @ R_fix[p].T @ m_free[p] for p in range(2)])
+    assert np.allclose(m, rode, atol=1e-12)
+    assert np.abs(m - m_free).max() > 1e-4  # and they did turn
     fg.destroy()
