@@ -163,6 +163,40 @@ def test_extreme_strain_completes_or_stops_cleanly(tmp_path):
     assert (out / "checkpoint" / "meta.json").exists()
 
 
+def test_magnetised_chain_shows_detachment_drops(tmp_path):
+    """cov-aligned chain, m = 10 (scenes/detachment.toml): the clamp force drops on loading.
+
+    The moments pre-compress both gaps (0.5R → ≈0.1R). Stretching first works against the
+    attraction (steep rise), then a gap detaches and the middle particle later snaps from one
+    neighbour to the other: the force falls while the strain grows. Measured on P1 size 0.25:
+    drops of 0.27 % at 12 % strain (first gap detaches) and 1.3 % at 20 % (the snap, one gap
+    closing by 0.16R in that step). Required: a drop above 1e-3 relative (the forces converge
+    to 1e-8, so it is not noise), the largest drop coinciding with a gap that closes by more
+    than 0.05R while the clamps move apart (a snap, not a rounding wiggle), and every accepted
+    state a verified minimum with det F > 0.
+    """
+    sc = load_scene(SCENES / "detachment.toml")
+    sc = sc.replace(load={"kind": "stretch", "max_strain": 0.3, "step": 0.02, "cycles": 1})
+    s, out = run(tmp_path, "d", sc)
+    rows = _finite_rows(out)
+    assert s["status"] == "completed"
+    assert all(r["stable"] == "1" and r["negative_eigs"] == "0" for r in rows)
+    assert all(float(r["min_J"]) > 0 for r in rows)
+    load = [i for i, r in enumerate(rows) if r["phase"] in ("equilibrate", "load")]
+    eps, F = column(rows, "strain")[load], column(rows, "force")[load]
+    assert np.all(np.diff(eps) > 0)
+    assert F[1] > 0 and F[2] > F[1]
+    drops = -np.diff(F) / F[1:]
+    k = int(np.argmax(drops))
+    assert drops[k] > 1e-3, drops
+    gaps = []
+    for i in (load[k], load[k + 1]):
+        st = np.load(out / "states" / f"step_{i:05d}.npz")
+        x = (st["centers"] + st["U"])[:, 0]
+        gaps.append(np.diff(np.sort(x)) - 2.0)
+    assert np.min(gaps[1] - gaps[0]) < -0.05, gaps
+
+
 @pytest.mark.slow
 def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
     """Free moments, m = 10, B = 20 B0 ∥ y: a saddle at the equilibration is escaped.
