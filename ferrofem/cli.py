@@ -1,4 +1,4 @@
-"""Command line: ``ferrofem run | mesh | check SCENE.toml``.
+"""Command line: ``ferrofem run | mesh | check | study SCENE.toml``.
 
 PETSc options for ferrofem's solver can follow the other arguments, with the prefix, e.g.
 ``ferrofem run scene.toml --out out -ferrofem_snes_monitor -ferrofem_ksp_type cg``; they
@@ -64,7 +64,21 @@ def main(argv: list[str] | None = None) -> int:
     p_mesh.add_argument("--force", action="store_true", help="rebuild even if cached")
     p_chk = sub.add_parser("check", help="validate a scene and print it resolved")
     p_chk.add_argument("scene", type=Path)
-    for p in (p_run, p_mesh, p_chk):
+    p_st = sub.add_parser("study", help="accuracy against cost over mesh size, degree, "
+                          "grading, tolerance and load step (stretch scenes)")
+    p_st.add_argument("scene", type=Path)
+    p_st.add_argument("--out", type=Path, required=True, help="study directory (reused)")
+    p_st.add_argument("--sizes", default="0.7,0.5,0.35,0.25",
+                      help="element sizes at the particles, in R (default %(default)s)")
+    p_st.add_argument("--degrees", default="1,2", help="element degrees (default %(default)s)")
+    p_st.add_argument("--far-sizes", default="", help="far sizes to try at the scene's mesh")
+    p_st.add_argument("--atols", default="", help="Newton atol values to try")
+    p_st.add_argument("--steps", default="", help="load steps to try")
+    p_st.add_argument("--max-strain", type=float, default=None,
+                      help="override load.max_strain of the scene")
+    p_st.add_argument("--timeout", type=float, default=None, metavar="S",
+                      help="give up a variant after S seconds")
+    for p in (p_run, p_mesh, p_chk, p_st):
         p.add_argument("--quiet", action="store_true", help="warnings and errors only")
         p.add_argument("--log", metavar="FILE", help="also log (debug level) to FILE")
     args, rest = ap.parse_known_args(argv)
@@ -80,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
         return 2
     comm = MPI.COMM_WORLD
+    if args.cmd == "study":
+        return _study(scene, args)
     if args.cmd == "check":
         if comm.rank == 0:
             print(scene.to_toml())
@@ -132,6 +148,37 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['dofs']['reduced']} "
               f"unknowns, {its} Newton iterations, {s['wall_s']:.1f} s")
     return 0
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
+
+
+def _study(scene, args) -> int:
+    from . import study
+    from .scene import SceneError
+
+    if MPI.COMM_WORLD.size > 1:
+        print("ferrofem study: run it serially (each variant is its own process)",
+              file=sys.stderr)
+        return 2
+    try:
+        if args.max_strain is not None:
+            load = {**scene.to_dict()["load"], "max_strain": args.max_strain}
+            load["step"] = min(load["step"], args.max_strain)
+            scene = scene.replace(load=load)
+        vs, skipped = study.variants(scene, _floats(args.sizes),
+                            tuple(int(d) for d in _floats(args.degrees)),
+                            _floats(args.far_sizes), _floats(args.atols), _floats(args.steps))
+    except (SceneError, ValueError) as err:
+        print(f"ferrofem study: {err}", file=sys.stderr)
+        return 2
+    for name, why in skipped:
+        print(f"ferrofem study: skipping {name}: {why}", file=sys.stderr)
+    results = study.study(scene, args.out, vs, timeout=args.timeout, skipped=skipped)
+    if not args.quiet:
+        print((args.out / "study.md").read_text())
+    return 0 if any(r["status"] == "completed" for r in results) else 1
 
 
 if __name__ == "__main__":

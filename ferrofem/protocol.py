@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import resource
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -42,7 +43,8 @@ log = logging.getLogger(__name__)
 
 STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
-                "step_size,energy_total,negative_eigs,escaped,force_left,force_right").split(",")
+                "step_size,energy_total,negative_eigs,escaped,force_left,force_right,"
+                "residuals,jacobians").split(",")
 EASY_ITS = 3
 HARD_ITS = 8
 MIN_STEP_DIVISOR = 64
@@ -232,7 +234,8 @@ class StretchRun:
         return prog
 
     # ------------------------------------------------------------------ one state
-    def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict) -> dict:
+    def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,
+                counts: dict) -> dict:
         x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
         m = fg.moments()
         if not np.any(m):
@@ -247,7 +250,9 @@ class StretchRun:
                **energies, **order, "newton_its": its, "stable": int(stab["stable"]),
                "negative_eigs": stab["negative_before"], "escaped": int(stab["tries"] > 0),
                "min_J": fg.min_det_F(), "step_size": prog.h, "energy_total": fg.energy(),
-               "wall_s": prog.wall_s + time.perf_counter() - self.t0}
+               "wall_s": prog.wall_s + time.perf_counter() - self.t0,
+               "residuals": fg.counts["residual"] - counts["residual"],
+               "jacobians": fg.counts["jacobian"] - counts["jacobian"]}
         if not all(np.isfinite(v) for v in row.values() if not isinstance(v, str)):
             raise SolveError(f"non-finite observable in step {prog.step}: {row}")
         return row
@@ -262,8 +267,10 @@ class StretchRun:
                         rec["energy_saddle"], rec["energy_after"])
         return rec
 
-    def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict) -> None:
-        row = self._record(fg, prog, phase, its, stab)
+    def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,
+                counts: dict) -> None:
+        """Record an accepted state; `counts` are fg.counts at the start of its step."""
+        row = self._record(fg, prog, phase, its, stab, counts)
         self._write_row(row)
         self._save_state(fg, prog.step, prog.strain)
         if prog.step % self.matrix_every == 0:
@@ -328,6 +335,8 @@ class StretchRun:
         summary["wall_s"] = time.perf_counter() - self.t0
         summary["timings"] = fg.timings
         summary["newton_its"] = sum(r.iterations for r in fg.records)
+        summary["peak_rss_gib"] = comm.allreduce(
+            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX) / 2**20
         if self.rank == 0:
             io.write_json(self._path("summary.json"), summary)
         fg.destroy()
@@ -349,7 +358,7 @@ class StretchRun:
         if not stab["stable"]:
             log.warning("the equilibrated state could not be verified as a minimum "
                         "(stable = 0 in steps.csv)")
-        self._accept(fg, prog, "equilibrate", its, stab)
+        self._accept(fg, prog, "equilibrate", its, stab, {"residual": 0, "jacobian": 0})
         self._checkpoint(fg, prog)
         log.info("equilibrated: L0 = %.6g R", L0)
         return prog
@@ -366,6 +375,7 @@ class StretchRun:
         self._prog = prog
         h_nom = load.step
         h_min = h_nom / MIN_STEP_DIVISOR
+        fire = self.scene.solver.method == "fire"
         since_ckpt = 0
         while prog.phase != "done":
             if self.stop_after is not None and prog.step >= self.stop_after:
@@ -377,6 +387,7 @@ class StretchRun:
             last = abs(goal - prog.strain) - h <= 1e-12 * h_nom
             target = goal if last else prog.strain + sign * h
             before = fg.snapshot()
+            counts = dict(fg.counts)
             try:
                 rec = fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target))
                 stab = self._verify(fg)
@@ -398,8 +409,10 @@ class StretchRun:
             prog.step += 1
             prog.strain = target
             its = rec.iterations
-            self._accept(fg, prog, prog.phase, its, stab)
-            if its > HARD_ITS:
+            self._accept(fg, prog, prog.phase, its, stab, counts)
+            if fire:  # FIRE's step counts say nothing about the load step: cut on failure only
+                pass
+            elif its > HARD_ITS:
                 prog.h /= 2
             elif its <= EASY_ITS:
                 prog.h = min(2 * prog.h, h_nom)

@@ -447,6 +447,11 @@ class Solver:
         max_it: Maximum number of Newton iterations.
         rtol: Relative tolerance of the residual.
         atol: Absolute tolerance of the reduced residual.
+        method: "newton" (PETSc SNES, the default) or "fire" (the FIRE minimiser of Bitzek
+            et al. 2006 on the same reduced energy and gradient, as the paper used; slow,
+            for comparison). Both stop at the same tolerances rtol/atol on ‖r_z‖₂.
+        fire_dt_max: FIRE's largest time step (the paper's Δt_max = 0.01; unit masses).
+        fire_max_steps: FIRE steps per solve before it gives up.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
@@ -454,12 +459,18 @@ class Solver:
     max_it: int = 50
     rtol: float = 1e-9
     atol: float = 1e-10
+    method: str = "newton"
+    fire_dt_max: float = 0.01
+    fire_max_steps: int = 200000
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
         _check(self.max_it >= 1, "solver.max_it", self.max_it, "must be >= 1")
         _check(self.rtol >= 0, "solver.rtol", self.rtol, "must be >= 0")
         _check(self.atol >= 0, "solver.atol", self.atol, "must be >= 0")
+        _check(self.fire_dt_max > 0, "solver.fire_dt_max", self.fire_dt_max, "must be > 0")
+        _check(self.fire_max_steps >= 1, "solver.fire_max_steps", self.fire_max_steps,
+               "must be >= 1")
         _check(
             self.rtol > 0 or self.atol > 0,
             "solver.atol",
@@ -499,7 +510,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
            "face": _table_array(FaceLoad), "max_strain": _float, "step": _float, "cycles": _int,
            "clamped": _bool, "clamp_displacement": _optional(_pair)},
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
-             "rtol": _float, "atol": _float},
+             "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
+             "fire_dt_max": _float, "fire_max_steps": _int},
 }
 # fmt: on
 

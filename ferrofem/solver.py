@@ -35,7 +35,7 @@ import dolfinx.fem.petsc
 
 import numpy as np
 
-from . import elasticity, rigid, rotations
+from . import elasticity, fire, rigid, rotations
 from .meshing import FACE_TAGS, load_mesh, particle_tag
 
 log = logging.getLogger(__name__)
@@ -105,6 +105,8 @@ class SolveRecord:
     iterations: int
     residual_norms: list[float] = field(default_factory=list)
     seconds: float = 0.0
+    residuals: int = 0  # gradient (residual) assemblies
+    jacobians: int = 0  # Jacobian assemblies
 
 
 def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) -> dict[str, str]:
@@ -227,6 +229,7 @@ class Ferrogel:
         self._zwork: tuple = ()
         self._nns: list[PETSc.Vec] = []
         self.records: list[SolveRecord] = []
+        self.counts = {"residual": 0, "jacobian": 0}
         self._setup_reduced()
         self.timings["setup"] = time.perf_counter() - t0
         log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
@@ -544,6 +547,7 @@ class Ferrogel:
 
     def residual(self, r: PETSc.Vec) -> None:
         """Assemble the reduced residual r_z = ∂Π/∂z at the current state into r."""
+        self.counts["residual"] += 1
         self._assemble_b()
         self._scale = max(self.b.norm(PETSc.NormType.NORM_1), float(np.abs(self.f_ext).sum()))
         self.P.multTranspose(self.b, r)
@@ -577,6 +581,7 @@ class Ferrogel:
 
     def jacobian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
         """Assemble the reduced Jacobian K_z at the current state (requires b from `residual`)."""
+        self.counts["jacobian"] += 1
         self.K.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(self.K, self.forms.jacobian)
         self.K.assemble()
@@ -667,9 +672,11 @@ class Ferrogel:
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(PREFIX)
         snes.setFunction(self._snes_F, self.r)
+        counts = dict(self.counts)  # set-up work is not a step's (resumed runs match)
         self.set_state(self.z)
         self.residual(self.r)
         A = self.jacobian()
+        self.counts = counts
         snes.setJacobian(self._snes_J, A)
         snes.setObjective(self._snes_obj)
         snes.setConvergenceTest(self._converged)
@@ -797,13 +804,69 @@ class Ferrogel:
         if self.snes is None:
             self.snes = self._make_snes()
         t0 = time.perf_counter()
+        n0 = dict(self.counts)
+        z_start = self._zstart
+        self.z.copy(z_start)
+        refs_start = self._term_refs()  # moment references move with `_rebase_moments`
+        if self.scene.solver.method == "fire":
+            reason, its = self._fire()
+        else:
+            reason, its = self._newton()
+        self.set_state(self.z)
+        rec = SolveRecord(_REASONS.get(reason, str(reason)), its, list(self._res_norms),
+                          time.perf_counter() - t0,
+                          self.counts["residual"] - n0["residual"],
+                          self.counts["jacobian"] - n0["jacobian"])
+        self.records.append(rec)
+        if reason <= 0:
+            self._set_term_refs(refs_start)
+            z_start.copy(self.z)
+            self.set_state(self.z)
+            norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
+            raise SolveError(f"{self.scene.solver.method} did not converge: {rec.reason} after "
+                             f"{its} iterations (residual norms {norms})", reason, its)
+        bad = None
+        if not np.isfinite(self.energy()):
+            bad = "non-finite energy after the solve"
+        else:
+            n_inv, where = self._detF.inverted()
+            if n_inv:
+                pts = "; ".join(np.array2string(p, precision=3) for p in where)
+                bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
+                       f"reference points {pts}: refine the mesh there or reduce the load")
+        if bad is not None:
+            self._set_term_refs(refs_start)
+            z_start.copy(self.z)
+            self.set_state(self.z)
+            raise SolveError(bad, reason, its)
+        self._rebase_moments()
+        return rec
+
+    def _fire(self) -> tuple[int, int]:
+        """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps)."""
+        sc = self.scene.solver
+        rtol, atol, _, _ = self.snes.getTolerances()  # as for Newton, options included
+
+        def evaluate(z, r):
+            self.set_state(z)
+            self.residual(r)
+
+        res = fire.minimise(evaluate, self.z, self.r, rtol=rtol, atol=atol,
+                            dt_max=sc.fire_dt_max, max_steps=sc.fire_max_steps)
+        self._res_norms = res.residual_norms
+        R = PETSc.SNES.ConvergedReason
+        reason = {"atol": R.CONVERGED_FNORM_ABS, "rtol": R.CONVERGED_FNORM_RELATIVE,
+                  "max_steps": R.DIVERGED_MAX_IT, "nan": R.DIVERGED_FNORM_NAN}[res.converged]
+        log.debug("FIRE: %s after %d steps (final Δt %.2e)", res.converged, res.steps,
+                  res.dt_final)
+        return reason, res.steps
+
+    def _newton(self) -> tuple[int, int]:
+        """SNES Newton in two phases (see `solve`); (reason, iterations)."""
         self._res_norms = []
         self._r_first = None
         self._r_phase2 = np.inf
         self._r_last = np.inf
-        z_start = self._zstart
-        self.z.copy(z_start)
-        refs_start = self._term_refs()  # moment references move with `_rebase_moments`
         # phase 1: energy line search; where the Newton direction is no descent direction
         # (indefinite Hessian near a saddle or snap-through) retry with K_z + μI, μ growing
         self._phase = 1
@@ -848,33 +911,7 @@ class Ferrogel:
             its += self.snes.getIterationNumber()
             if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:  # not expected in phase 2
                 reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
-        self.set_state(self.z)
-        rec = SolveRecord(_REASONS.get(reason, str(reason)), its, list(self._res_norms),
-                          time.perf_counter() - t0)
-        self.records.append(rec)
-        if reason <= 0:
-            self._set_term_refs(refs_start)
-            z_start.copy(self.z)
-            self.set_state(self.z)
-            norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
-            raise SolveError(f"SNES did not converge: {rec.reason} after {its} iterations "
-                             f"(residual norms {norms})", reason, its)
-        bad = None
-        if not np.isfinite(self.energy()):
-            bad = "non-finite energy after the solve"
-        else:
-            n_inv, where = self._detF.inverted()
-            if n_inv:
-                pts = "; ".join(np.array2string(p, precision=3) for p in where)
-                bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
-                       f"reference points {pts}: refine the mesh there or reduce the load")
-        if bad is not None:
-            self._set_term_refs(refs_start)
-            z_start.copy(self.z)
-            self.set_state(self.z)
-            raise SolveError(bad, reason, its)
-        self._rebase_moments()
-        return rec
+        return reason, its
 
     def _term_refs(self) -> list:
         return [t.reference() if hasattr(t, "reference") else None for t in self.terms]

@@ -1,0 +1,388 @@
+"""The speed–accuracy study: ``ferrofem study SCENE.toml --out DIR`` (issue 6).
+
+A stretch scene is run in several discretisation *variants*, each as its own process (so
+its peak memory is its own), and quantities of interest (QoIs) from each `steps.csv` are
+compared against a reference:
+
+- the grid: element size at the particles (``--sizes``, default 0.7, 0.5, 0.35, 0.25 R) ×
+  element degree (``--degrees``, default 1, 2);
+- one factor at a time around the scene's own mesh: the far size (``--far-sizes``, the
+  grading), the Newton tolerance (``--atols``) and the load step (``--steps``).
+
+QoIs (from the first cycle; NaN where the run did not get there):
+
+- ``modulus``: the initial secant modulus F(ε₁)/ε₁ in F0 (ε₁ the first load step);
+- ``F10, F30, F50, F100``: the clamp force at 10, 30, 50, 100 % strain on loading (linear
+  interpolation between accepted steps);
+- ``plateau``: the mean loading force over 10–50 % strain (needs 50 % reached);
+- ``hysteresis``: ∫F dε on loading minus ∫F dε on unloading (trapezoidal rule per branch).
+
+Reference: for every QoI, Richardson extrapolation in the element size over the three finest
+completed sizes of the highest degree, Q(h) = Q* + C h^p, when the differences are monotone
+and the fitted order p lies in [0.5, 6]; otherwise the finest completed variant's value. Each
+variant's error is |Q − Q_ref| / |Q_ref|, and its summary error is the largest error over
+the loading curve's QoIs it has (modulus, F10 … F100, plateau).
+
+Outputs in DIR: one sub-directory per variant (its scene and run, reused when the study is
+run again: finished variants are not recomputed), ``study.csv``, ``study.md`` (the table and
+how the reference was formed) and ``pareto.png`` (summary error against wall time).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import io
+from .scene import Scene, SceneError
+
+log = logging.getLogger(__name__)
+
+QOIS = ("modulus", "F10", "F30", "F50", "F100", "plateau", "hysteresis")
+#: The QoIs that make a variant's summary error (the loading curve; the hysteresis area can
+#: be ~0, where a relative error means nothing).
+FORCE_QOIS = ("modulus", "F10", "F30", "F50", "F100", "plateau")
+STRAINS = {"F10": 0.1, "F30": 0.3, "F50": 0.5, "F100": 1.0}
+PLATEAU = (0.1, 0.5)
+DEFAULT_SIZES = (0.7, 0.5, 0.35, 0.25)
+DEFAULT_DEGREES = (1, 2)
+RICHARDSON_ORDERS = (0.5, 6.0)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One discretisation of the scene."""
+
+    size: float
+    far_size: float
+    degree: int
+    atol: float
+    step: float
+    group: str  # "grid" or the factor varied ("far_size", "atol", "step")
+
+    @property
+    def name(self) -> str:
+        """The variant's directory name, e.g. ``P1_h0.35_far1_atol1e-10_step0.02``."""
+        return (f"P{self.degree}_h{self.size:g}_far{self.far_size:g}_atol{self.atol:g}"
+                f"_step{self.step:g}")
+
+    def scene(self, base: Scene) -> Scene:
+        """The base scene with this variant's mesh, tolerance and load step (validated)."""
+        mesh = {**base.to_dict()["mesh"], "size": self.size, "far_size": self.far_size,
+                "degree": self.degree, "geometry_order": self.degree}
+        solver = {**base.to_dict()["solver"], "atol": self.atol}
+        load = {**base.to_dict()["load"], "step": self.step}
+        return base.replace(mesh=mesh, solver=solver, load=load)
+
+
+def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_sizes=(),
+             atols=(), steps=()) -> tuple[list[Variant], list[tuple[str, str]]]:
+    """The grid (sizes × degrees) and the one-factor variations around the scene's mesh.
+
+    Returns:
+        The valid variants and the skipped ones as (name, why): a variant that is no valid
+        scene (e.g. a size larger than the particle gaps) is skipped before any run.
+
+    Raises:
+        SceneError: when no variant is valid.
+    """
+    m, sv, ld = base.mesh, base.solver, base.load
+    if ld.kind != "stretch":
+        raise SceneError(f"study: load.kind = {ld.kind!r}: the study needs a stretch scene")
+    out: list[Variant] = []
+    for d in degrees:
+        for h in sizes:
+            out.append(Variant(h, max(m.far_size, h), d, sv.atol, ld.step, "grid"))
+    for f in far_sizes:
+        out.append(Variant(m.size, f, m.degree, sv.atol, ld.step, "far_size"))
+    for a in atols:
+        out.append(Variant(m.size, m.far_size, m.degree, a, ld.step, "atol"))
+    for s in steps:
+        out.append(Variant(m.size, m.far_size, m.degree, sv.atol, s, "step"))
+    seen, unique = set(), []
+    for v in out:
+        key = (v.size, v.far_size, v.degree, v.atol, v.step)
+        if key not in seen:
+            seen.add(key)
+            unique.append(v)
+    valid, skipped = [], []
+    for v in unique:
+        try:
+            v.scene(base)  # validates (mesh.size < R and < the gaps, step <= max_strain, ...)
+        except SceneError as err:
+            skipped.append((v.name, str(err)))
+            continue
+        valid.append(v)
+    if not valid:
+        raise SceneError("study: no valid variant: " + "; ".join(f"{n}: {e}" for n, e in skipped))
+    return valid, skipped
+
+
+# ------------------------------------------------------------------ QoIs of one run
+def branches(rows: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Loading (ε, F) and unloading (ε, F) of the first cycle, both by increasing ε.
+
+    The turning point belongs to both; the unloading branch is complete when it reaches 0.
+    """
+    first = [r for r in rows if int(r["cycle"]) == 1]
+    load = [r for r in first if r["phase"] in ("equilibrate", "load")]
+    unload = [r for r in first if r["phase"] == "unload"]
+    el = np.array([float(r["strain"]) for r in load])
+    Fl = np.array([float(r["force"]) for r in load])
+    if unload:
+        eu = np.array([float(r["strain"]) for r in unload] + [el[-1]])
+        Fu = np.array([float(r["force"]) for r in unload] + [Fl[-1]])
+        order = np.argsort(eu)
+        eu, Fu = eu[order], Fu[order]
+    else:
+        eu = Fu = np.zeros(0)
+    complete = bool(unload) and abs(eu[0]) < 1e-12
+    return el, Fl, eu, Fu, complete
+
+
+def qois(rows: list[dict]) -> dict[str, float]:
+    """The QoIs of one run's steps.csv rows (NaN where the run did not get there)."""
+    out = {k: math.nan for k in QOIS}
+    el, Fl, eu, Fu, complete = branches(rows)
+    if len(el) < 2:
+        return out
+    out["modulus"] = float(Fl[1] / el[1])
+    for k, e in STRAINS.items():
+        if el[-1] >= e - 1e-12:
+            out[k] = float(np.interp(e, el, Fl))
+    a, b = PLATEAU
+    if el[-1] >= b - 1e-12:
+        grid = np.linspace(a, b, 201)
+        out["plateau"] = float(np.trapz(np.interp(grid, el, Fl), grid) / (b - a))
+    if complete:
+        out["hysteresis"] = float(np.trapz(Fl, el) - np.trapz(Fu, eu))
+    return out
+
+
+# ------------------------------------------------------------------ reference
+def richardson(h: np.ndarray, q: np.ndarray) -> tuple[float, float] | None:
+    """Extrapolate Q(h) = Q* + C h^p from three sizes h (any ratios); (Q*, p) or None.
+
+    None when the differences are not monotone (no asymptotic range) or p falls outside
+    `RICHARDSON_ORDERS`.
+    """
+    order = np.argsort(h)[::-1]
+    (h1, h2, h3), (q1, q2, q3) = h[order], q[order]
+    d12, d23 = q1 - q2, q2 - q3
+    if d23 == 0 or d12 * d23 <= 0:
+        return None
+    target = d12 / d23
+
+    def ratio(p):  # (h1^p − h2^p) / (h2^p − h3^p), increasing in p for h1 > h2 > h3
+        return (h1**p - h2**p) / (h2**p - h3**p)
+
+    lo, hi = RICHARDSON_ORDERS
+    if not ratio(lo) <= target <= ratio(hi):
+        return None
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ratio(mid) < target else (lo, mid)
+    p = 0.5 * (lo + hi)
+    C = d23 / (h2**p - h3**p)
+    return float(q3 - C * h3**p), float(p)
+
+
+def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
+    """Per QoI: {"value", "how"} from the grid variants (see the module docstring)."""
+    grid = [r for r in results if r["group"] == "grid" and r["status"] == "completed"]
+    ref: dict[str, dict[str, Any]] = {}
+    if not grid:
+        return {k: {"value": math.nan, "how": "no completed grid variant"} for k in QOIS}
+    top = max(r["degree"] for r in grid)
+    series = sorted((r for r in grid if r["degree"] == top), key=lambda r: -r["size"])
+    for k in QOIS:
+        have = [r for r in series if np.isfinite(r[k])]
+        if not have:
+            have_any = [r for r in grid if np.isfinite(r[k])]
+            if not have_any:
+                ref[k] = {"value": math.nan, "how": "not reached"}
+                continue
+            best = min(have_any, key=lambda r: (-r["degree"], r["size"]))
+            ref[k] = {"value": best[k], "how": f"finest: {best['name']}"}
+            continue
+        if len(have) >= 3:
+            last = have[-3:]
+            ex = richardson(np.array([r["size"] for r in last]), np.array([r[k] for r in last]))
+            if ex is not None:
+                sizes = ", ".join(f"{r['size']:g}" for r in last)
+                ref[k] = {"value": ex[0],
+                          "how": f"Richardson, P{top} h = {sizes}, order {ex[1]:.2f}"}
+                continue
+        ref[k] = {"value": have[-1][k], "how": f"finest: {have[-1]['name']}"}
+    return ref
+
+
+def add_errors(results: list[dict], ref: dict[str, dict[str, Any]]) -> None:
+    """Add ``err_<qoi>`` and the summary ``error`` to every result."""
+    for r in results:
+        errs = []
+        for k in QOIS:
+            q, qr = r[k], ref[k]["value"]
+            e = abs(q - qr) / abs(qr) if np.isfinite(q) and np.isfinite(qr) and qr else math.nan
+            r[f"err_{k}"] = e
+            if k in FORCE_QOIS and np.isfinite(e):
+                errs.append(e)
+        r["error"] = max(errs) if errs else math.nan
+
+
+# ------------------------------------------------------------------ running
+def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
+                extra_args: tuple[str, ...] = ()) -> dict:
+    """Run one variant in its own process (skipped when already completed); its result."""
+    d = out / v.name
+    d.mkdir(parents=True, exist_ok=True)
+    sc = v.scene(base)
+    summary_path = d / "summary.json"
+    done = False
+    if summary_path.exists():
+        s = json.loads(summary_path.read_text())
+        done = s.get("scene_hash") == sc.scene_hash() and "status" in s
+    if not done:
+        io.atomic_write_text(d / "variant.toml", sc.to_toml())
+        cmd = [sys.executable, "-m", "ferrofem", "run", str(d / "variant.toml"), "--out",
+               str(d), "--quiet", "--matrix-every", "1000000", "--log", str(d / "run.log"),
+               *extra_args]
+        log.info("study: running %s", v.name)
+        t0 = time.perf_counter()
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            code = proc.returncode
+        except subprocess.TimeoutExpired:
+            code = "timeout"
+        if not summary_path.exists() or code == "timeout":
+            status = (f"timed out after {timeout:g} s" if code == "timeout"
+                      else f"failed (exit {code}): {proc.stderr.strip()[-300:]}")
+            io.write_json(summary_path, {"scene_hash": sc.scene_hash(), "status": status,
+                                         "wall_s": time.perf_counter() - t0})
+        log.info("study: %s done in %.1f s", v.name, time.perf_counter() - t0)
+    s = json.loads(summary_path.read_text())
+    rows = []
+    if (d / "steps.csv").exists():
+        with open(d / "steps.csv") as f:
+            rows = list(csv.DictReader(f))
+    status = s.get("status", "?")
+    res = {"name": v.name, "group": v.group, "size": v.size, "far_size": v.far_size,
+           "degree": v.degree, "atol": v.atol, "step": v.step,
+           "status": "completed" if status == "completed" else status.split(":")[0],
+           "max_strain_reached": max((float(r["strain"]) for r in rows), default=math.nan),
+           "dofs": s.get("dofs", {}).get("reduced", 0),
+           "cells": s.get("mesh", {}).get("cells", 0),
+           "wall_s": float(s.get("wall_s", math.nan)),
+           "s_per_step": (float(s.get("wall_s", math.nan)) / max(len(rows) - 1, 1)),
+           "newton_per_step": (np.mean([int(r["newton_its"]) for r in rows[1:]])
+                               if len(rows) > 1 else math.nan),
+           "peak_gib": float(s.get("peak_rss_gib", math.nan)),
+           "detail": status}
+    res.update(qois(rows))
+    return res
+
+
+def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = None,
+          extra_args: tuple[str, ...] = (), skipped: list[tuple[str, str]] = ()) -> list[dict]:
+    """Run (or reuse) every variant, then write study.csv, study.md and pareto.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for i, v in enumerate(vs):
+        log.info("study: variant %d/%d %s", i + 1, len(vs), v.name)
+        results.append(run_variant(v, base, out, timeout, extra_args))
+    ref = reference(results)
+    add_errors(results, ref)
+    write_tables(results, ref, out, base, skipped)
+    plot_pareto(results, out / "pareto.png")
+    return results
+
+
+# ------------------------------------------------------------------ outputs
+COLUMNS = ("name", "group", "degree", "size", "far_size", "atol", "step", "status",
+           "max_strain_reached", "dofs", "cells", "wall_s", "s_per_step", "newton_per_step",
+           "peak_gib", *QOIS, *(f"err_{k}" for k in QOIS), "error", "detail")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        if not np.isfinite(v):
+            return "—"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
+                 skipped: list[tuple[str, str]] = ()) -> None:
+    """study.csv (every column) and study.md (the table readers want, and the reference)."""
+    with open(out / "study.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in results:
+            w.writerow({k: r.get(k, "") for k in COLUMNS})
+    lines = [f"# Accuracy and cost: {base.scene_hash()}", "",
+             f"Scene: {len(base.particles)} particles, coupling {base.magnetics.coupling}, "
+             f"ν = {base.matrix.poisson_ratio:g}, stretch to {base.load.max_strain:g}; "
+             f"{time.strftime('%Y-%m-%d')}.", "",
+             "| variant | group | unknowns | status (max ε) | wall s | s/step | Newton/step "
+             "| peak GiB | F10 | F30 | F50 | plateau | hysteresis | modulus | error |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(results, key=lambda r: (r["group"] != "grid", r["group"], r["degree"],
+                                            -r["size"])):
+        lines.append(
+            f"| {r['name']} | {r['group']} | {r['dofs']} | {r['status']} "
+            f"({_fmt(r['max_strain_reached'])}) | {_fmt(r['wall_s'])} | {_fmt(r['s_per_step'])}"
+            f" | {_fmt(r['newton_per_step'])} | {_fmt(r['peak_gib'])} | {_fmt(r['F10'])} | "
+            f"{_fmt(r['F30'])} | {_fmt(r['F50'])} | {_fmt(r['plateau'])} | "
+            f"{_fmt(r['hysteresis'])} | {_fmt(r['modulus'])} | {_fmt(r['error'])} |")
+    lines += ["", "Reference values:", ""]
+    for k in QOIS:
+        lines.append(f"- {k}: {_fmt(ref[k]['value'])} ({ref[k]['how']})")
+    if skipped:
+        lines += ["", "Skipped (not valid scenes):", ""]
+        lines += [f"- {n}: {why}" for n, why in skipped]
+    lines += ["", "error: the largest relative error of the modulus, F10, F30, F50, F100 and "
+              "the plateau against the reference (forces in F0, on the loading branch).", ""]
+    (out / "study.md").write_text("\n".join(lines))
+
+
+def plot_pareto(results: list[dict], path: Path) -> None:
+    """Summary error against wall time, one marker per degree, labelled by size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    markers = {1: "o", 2: "s"}
+    for d in sorted({r["degree"] for r in results}):
+        pts = [r for r in results if r["degree"] == d and np.isfinite(r["error"])
+               and r["error"] > 0]
+        if not pts:
+            continue
+        ax.scatter([r["wall_s"] for r in pts], [r["error"] for r in pts],
+                   marker=markers.get(d, "^"), label=f"P{d}")
+        for r in pts:
+            label = f"h {r['size']:g}" if r["group"] == "grid" else r["group"]
+            ax.annotate(label, (r["wall_s"], r["error"]), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time of the run (s)")
+    ax.set_ylabel("largest relative force error")
+    ax.set_title("accuracy against cost")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,105 @@
+"""FIRE (ferrofem.fire, `solver.method = "fire"`) against known minima and against Newton."""
+
+import csv
+from pathlib import Path
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+import pytest
+
+from ferrofem import fire
+from ferrofem.protocol import run_stretch
+from ferrofem.scene import load_scene
+from ferrofem.solver import Ferrogel
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def _vec(values):
+    v = PETSc.Vec().createSeq(len(values), comm=MPI.COMM_SELF)
+    v.setArray(np.asarray(values, dtype=float))
+    return v
+
+
+def test_fire_finds_the_minimum_of_a_stiff_quadratic():
+    """E = ½ Σ k_i x_i² − b·x with stiffnesses over three decades: x* = b/k.
+
+    Stopping at ‖∇E‖ ≤ atol puts x within atol/k_min of x*; FIRE must get there, and the
+    number of steps must stay far below plain gradient descent at the stable step
+    (≈ k_max/k_min · ln(1/tol) ≈ 2e4), which it beats by its inertia.
+    """
+    k = np.logspace(0, 3, 20)
+    b = np.linspace(-1.0, 1.0, 20)
+
+    def evaluate(z, r):
+        r.setArray(k * z.getArray() - b)
+
+    z, r = _vec(np.zeros(20)), _vec(np.zeros(20))
+    res = fire.minimise(evaluate, z, r, rtol=0.0, atol=1e-10, dt_max=0.05, max_steps=100000)
+    assert res.converged == "atol"
+    assert np.abs(z.getArray() - b / k).max() <= 1e-10 / k.min()
+    assert res.evaluations == res.steps + 1
+    assert res.steps < 5000, res.steps
+
+
+def test_fire_reports_failure():
+    """Too few steps: "max_steps", and the gradient norm is not below the tolerance."""
+    k = np.logspace(0, 3, 5)
+
+    def evaluate(z, r):
+        r.setArray(k * (z.getArray() - 1.0))
+
+    z, r = _vec(np.zeros(5)), _vec(np.zeros(5))
+    res = fire.minimise(evaluate, z, r, rtol=0.0, atol=1e-12, dt_max=0.05, max_steps=10)
+    assert res.converged == "max_steps" and res.steps == 10
+    assert r.norm() > 1e-12
+
+
+def _pair(method):
+    sc = load_scene(SCENES / "magnetic_pair.toml")
+    return sc.replace(mesh={"size": 0.5, "far_size": 2.0, "grading_distance": 4.0},
+                      solver={"method": method, "atol": 1e-9, "rtol": 0.0})
+
+
+def test_fire_and_newton_reach_the_same_equilibrium():
+    """Magnetic pair (cov-aligned, m = 5) relaxed in the matrix by Newton and by FIRE.
+
+    Same mesh (cached by geometry), same reduced energy, same stop ‖r_z‖ ≤ 1e-9: the particle
+    positions agree to 1e-6 R and the forces the matrix exerts on the particles (which balance
+    the dipole attraction) to 1e-4 relative (issue 6). Measured: 1e-9 R and 1e-8.
+    """
+    out = {}
+    for method in ("newton", "fire"):
+        fg = Ferrogel(_pair(method), MPI.COMM_WORLD)
+        recs = fg.relax()
+        F, _ = fg.particle_reactions()
+        out[method] = (fg.particle_state()[0], F, recs, fg.energy())
+        fg.destroy()
+    (Un, Fn, _, En), (Uf, Ff, rf, Ef) = out["newton"], out["fire"]
+    assert all(r.jacobians == 0 for r in rf) and sum(r.residuals for r in rf) > 100
+    assert np.abs(Un).max() > 1e-3  # the particles moved
+    assert np.abs(Un - Uf).max() <= 1e-6
+    assert np.abs(Fn - Ff).max() <= 1e-4 * np.abs(Fn).max()
+    assert abs(En - Ef) <= 1e-8 * abs(En)
+
+
+@pytest.mark.slow
+def test_fire_stretch_step_matches_newton(tmp_path):
+    """One stretch step of scenes/detachment.toml: clamp forces agree to 1e-4 relative.
+
+    Measured: 2e-9 relative, positions 1e-8 R; FIRE took ~3e4 gradient evaluations per
+    step against Newton's 3 iterations (benchmarks/fire_vs_newton.py). About 4 minutes.
+    """
+    forces = {}
+    for method in ("newton", "fire"):
+        sc = load_scene(SCENES / "detachment.toml").replace(
+            load={"kind": "stretch", "max_strain": 0.02, "step": 0.02},
+            solver={"method": method, "atol": 1e-8, "rtol": 0.0})
+        s = run_stretch(sc, tmp_path / method, MPI.COMM_WORLD, check_stability=False)
+        assert s["status"] == "completed"
+        with open(tmp_path / method / "steps.csv") as f:
+            forces[method] = np.array([float(r["force"]) for r in csv.DictReader(f)])
+    assert forces["newton"][1] > 1.0
+    assert np.allclose(forces["fire"][1:], forces["newton"][1:], rtol=1e-4)

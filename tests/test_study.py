@@ -1,0 +1,102 @@
+"""The accuracy study: its QoIs, its Richardson reference, and the command on a tiny scene."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ferrofem import study
+from ferrofem.cli import main
+from ferrofem.scene import SceneError, load_scene
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def _rows(eps_load, F_load, eps_unload, F_unload):
+    rows = [{"cycle": "1", "phase": "equilibrate" if i == 0 else "load", "strain": e,
+             "force": f} for i, (e, f) in enumerate(zip(eps_load, F_load, strict=True))]
+    rows += [{"cycle": "1", "phase": "unload", "strain": e, "force": f}
+             for e, f in zip(eps_unload, F_unload, strict=True)]
+    return rows
+
+
+def test_qois_of_a_known_curve():
+    """Loading F = 10ε + 2ε², unloading F = 10ε + 2ε³: every QoI has a closed form.
+
+    Steps of 0.01 to 100 %: the interpolated forces are exact at grid strains, the plateau
+    mean (10–50 %) and the hysteresis area ∫(2ε² − 2ε³) dε = 1/6 are off by the
+    trapezoidal error only (h² |f'(b) − f'(a)|/12: < 1e-4 here).
+    """
+    e = np.round(np.arange(0, 1.0 + 1e-9, 0.01), 10)
+    rows = _rows(e, 10 * e + 2 * e**2, e[-2::-1], 10 * e[-2::-1] + 2 * e[-2::-1] ** 3)
+    q = study.qois(rows)
+    assert q["modulus"] == pytest.approx(10 + 2 * 0.01)
+    for k, x in (("F10", 0.1), ("F30", 0.3), ("F50", 0.5), ("F100", 1.0)):
+        assert q[k] == pytest.approx(10 * x + 2 * x**2, rel=1e-12)
+    plateau = (5 * (0.25 - 0.01) + 2 / 3 * (0.125 - 0.001)) / 0.4
+    assert q["plateau"] == pytest.approx(plateau, abs=1e-4)
+    assert q["hysteresis"] == pytest.approx(1 / 6, abs=1e-4)
+
+
+def test_qois_not_reached_are_nan():
+    """A run that stopped at 20 % and never unloaded has F10 only (and the modulus)."""
+    e = np.array([0.0, 0.05, 0.1, 0.15, 0.2])
+    q = study.qois(_rows(e, 3 * e, [], []))
+    assert q["F10"] == pytest.approx(0.3)
+    assert all(np.isnan(q[k]) for k in ("F30", "F50", "F100", "plateau", "hysteresis"))
+
+
+def test_richardson_recovers_order_and_limit():
+    """Q = 2 + 3 h^1.5 at h = 0.5, 0.35, 0.25: Q* = 2 and p = 1.5 exactly; no fit for noise."""
+    h = np.array([0.5, 0.35, 0.25])
+    Qs, p = study.richardson(h, 2 + 3 * h**1.5)
+    assert Qs == pytest.approx(2.0, abs=1e-9) and p == pytest.approx(1.5, abs=1e-8)
+    assert study.richardson(h, np.array([1.0, 1.2, 1.1])) is None  # not monotone
+
+
+def test_reference_uses_richardson_on_the_highest_degree():
+    res = [{"name": f"P{d}_{h}", "group": "grid", "status": "completed", "degree": d,
+            "size": h, **{k: np.nan for k in study.QOIS}} for d in (1, 2)
+           for h in (0.5, 0.35, 0.25)]
+    for r in res:
+        r["F10"] = (5.0 if r["degree"] == 2 else 7.0) + r["size"] ** 2
+    ref = study.reference(res)
+    assert ref["F10"]["value"] == pytest.approx(5.0, abs=1e-9)
+    assert "Richardson, P2" in ref["F10"]["how"]
+    study.add_errors(res, ref)
+    r = next(r for r in res if r["degree"] == 2 and r["size"] == 0.25)
+    assert r["error"] == pytest.approx(0.0625 / 5.0)
+
+
+def test_study_of_a_non_stretch_scene_is_refused():
+    with pytest.raises(SceneError, match="stretch"):
+        study.variants(load_scene(SCENES / "single_sphere.toml"))
+
+
+def test_study_command_on_a_tiny_scene(tmp_path, capsys):
+    """``ferrofem study`` on detachment.toml to 4 %: two sizes and a load-step variant.
+
+    Checks the table's rows and the plot, that a size wider than the gaps is skipped with
+    its reason, that the finest completed P1 run is the reference (error 0) and the others
+    have finite errors, and that a second call reuses the runs (no summary rewritten).
+    """
+    out = tmp_path / "st"
+    argv = ["study", str(SCENES / "detachment.toml"), "--out", str(out), "--sizes",
+            "0.7,0.5,0.4", "--degrees", "1", "--steps", "0.04", "--max-strain", "0.04",
+            "--quiet"]
+    assert main(argv) == 0
+    assert "skipping P1_h0.7" in capsys.readouterr().err
+    import csv
+    with open(out / "study.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["group"] for r in rows] == ["grid", "grid", "step"]
+    assert all(r["status"] == "completed" for r in rows)
+    assert all(np.isfinite(float(r["modulus"])) and float(r["modulus"]) > 0 for r in rows)
+    err = {r["name"]: float(r["error"]) for r in rows}
+    assert err["P1_h0.4_far1_atol1e-10_step0.02"] == 0.0
+    assert 0 < err["P1_h0.5_far1_atol1e-10_step0.02"] < 1
+    assert (out / "study.md").read_text().count("| P1_h") == 3
+    assert (out / "pareto.png").stat().st_size > 1000
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/summary.json")}
+    assert main(argv) == 0
+    assert stamps == {p: p.stat().st_mtime_ns for p in out.glob("*/summary.json")}
