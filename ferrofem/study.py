@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import io
+from .ensemble import branches
 from .scene import Scene, SceneError
 
 log = logging.getLogger(__name__)
@@ -129,31 +130,10 @@ def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_size
 
 
 # ------------------------------------------------------------------ QoIs of one run
-def branches(rows: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Loading (ε, F) and unloading (ε, F) of the first cycle, both by increasing ε.
-
-    The turning point belongs to both; the unloading branch is complete when it reaches 0.
-    """
-    first = [r for r in rows if int(r["cycle"]) == 1]
-    load = [r for r in first if r["phase"] in ("equilibrate", "load")]
-    unload = [r for r in first if r["phase"] == "unload"]
-    el = np.array([float(r["strain"]) for r in load])
-    Fl = np.array([float(r["force"]) for r in load])
-    if unload:
-        eu = np.array([float(r["strain"]) for r in unload] + [el[-1]])
-        Fu = np.array([float(r["force"]) for r in unload] + [Fl[-1]])
-        order = np.argsort(eu)
-        eu, Fu = eu[order], Fu[order]
-    else:
-        eu = Fu = np.zeros(0)
-    complete = bool(unload) and abs(eu[0]) < 1e-12
-    return el, Fl, eu, Fu, complete
-
-
 def qois(rows: list[dict]) -> dict[str, float]:
     """The QoIs of one run's steps.csv rows (NaN where the run did not get there)."""
     out = {k: math.nan for k in QOIS}
-    el, Fl, eu, Fu, complete = branches(rows)
+    el, Fl, eu, Fu, complete = branches(rows, "force")
     if len(el) < 2:
         return out
     out["modulus"] = float(Fl[1] / el[1])

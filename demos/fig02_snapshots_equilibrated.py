@@ -1,0 +1,79 @@
+# %% [markdown]
+# # Fig. 2 — equilibrated samples, free and cov⇉
+#
+# The same particle placement equilibrated with free moments (a) and with moments anchored
+# along +x (cov⇉, b), with a cut perpendicular to the chains (inset: y–z positions coloured
+# by the sign of m_x). The paper's statements checked here: in the free system the moments
+# point along the chains, head to tail within a chain (one sign per chain), and different
+# chains can be aligned oppositely; in cov⇉ every moment points along +x.
+#
+# Run: `python demos/fig02_snapshots_equilibrated.py` (quick), `--full`, `--tiny` (tests).
+# The ParaView files of every run (particles.pvd, matrix_series.xdmf) are in the ensemble
+# directory for renderings with the matrix.
+
+"""Fig. 2 — equilibrated samples, free and cov⇉."""
+
+# %%
+import sys
+
+import numpy as np
+from figures_common import Demo, cross_section, parser, pyplot, snapshot
+
+
+def chain_signs(st, gap_tol=1.0):
+    """Per chain (particles sharing y, z in the reference), the signs of m_x."""
+    c = st["centers"]
+    keys = {}
+    for p in range(len(c)):
+        key = (round(float(c[p, 1]), 6), round(float(c[p, 2]), 6))
+        keys.setdefault(key, []).append(p)
+    m = np.asarray(st["moments"])
+    return [np.sign(m[idx, 0]) for idx in keys.values()]
+
+
+def main(argv=None) -> int:
+    """Compute (or reuse) the runs, write data and figure, check; the exit code."""
+    args = parser(__doc__).parse_args(argv)
+    demo = Demo("fig02", args)
+    demo.run(demo.members(["free", "cov-aligned"]))
+    box = demo.mode.scene.matrix.size
+    states = {s: demo.state(s, 0.0) for s in ("free", "cov-aligned")}
+    if any(v is None for v in states.values()):
+        demo.check("equilibrated states exist", False, "missing runs")
+        return demo.finish()
+    if demo.comm.rank == 0:
+        for s, st in states.items():
+            x = st["centers"] + st["U"]
+            np.savetxt(demo.out / f"fig02_{s}.csv", np.hstack([x, st["moments"], st["rot"]]),
+                       delimiter=",", header="x,y,z,mx,my,mz,rx,ry,rz", comments="")
+
+    plt = pyplot()
+    fig = plt.figure(figsize=(9, 4))
+    for k, (s, title) in enumerate((("free", "(a) free"), ("cov-aligned", "(b) cov ⇉"))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        snapshot(ax, states[s], f"{title}, equilibrated", box=box)
+        inset = fig.add_axes([0.05 + 0.5 * k, 0.68, 0.12, 0.25])
+        cross_section(inset, states[s])
+    fig.suptitle(f"Fig. 2 ({demo.mode.name})", fontsize=9)
+    demo.save_figure(fig, "fig02_snapshots_equilibrated")
+
+    mf = np.asarray(states["free"]["moments"])
+    nx = np.abs(mf[:, 0]) / np.linalg.norm(mf, axis=1)
+    demo.check("free: moments along the chains (|n_x| > 0.9)", bool(nx.min() > 0.9),
+               f"smallest |n_x| {nx.min():.3f}")
+    signs = chain_signs(states["free"])
+    uniform = all(abs(sg.sum()) == len(sg) for sg in signs)
+    demo.check("free: head to tail within each chain (one sign of m_x per chain)", uniform,
+               f"{len(signs)} chains, signs {[int(sg[0]) for sg in signs]}")
+    both = len({int(sg[0]) for sg in signs}) == 2
+    demo.check("free: chains aligned oppositely occur", both if len(signs) >= 2 else None,
+               f"chain signs {[int(sg[0]) for sg in signs]}")
+    mc = np.asarray(states["cov-aligned"]["moments"])
+    demo.check("cov⇉: every moment along +x (n_x > 0.9)",
+               bool((mc[:, 0] / np.linalg.norm(mc, axis=1)).min() > 0.9),
+               f"smallest n_x {(mc[:, 0] / np.linalg.norm(mc, axis=1)).min():.3f}")
+    return demo.finish()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

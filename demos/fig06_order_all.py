@@ -1,0 +1,79 @@
+# %% [markdown]
+# # Fig. 6 — nematic order parameters S_m and S_r of the four systems
+#
+# Paper Eq. 4: the largest eigenvalue of Q = (1/N) Σ (3/2 n̂⊗n̂ − ½ I) for the moment
+# directions (S_m; for unmag the particle axes) and the nearest-neighbour vectors (S_r).
+# The paper's statements checked here: (a) unmag, cov⇉ and cov⇆ keep high magnetic order at
+# low strain (S_m close to 1 up to ≈ 35 %); (b) the free system's S_m falls lowest (flip
+# events); (c) S_r starts high everywhere and its minimum comes later in the magnetised
+# systems than in unmag (the chains hold together).
+#
+# Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
+
+"""Fig. 6 — nematic order parameters S_m and S_r of the four systems."""
+
+# %%
+import sys
+
+import numpy as np
+from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
+
+SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
+
+
+def main(argv=None) -> int:
+    """Compute (or reuse) the runs, write data and figure, check; the exit code."""
+    args = parser(__doc__).parse_args(argv)
+    demo = Demo("fig06", args)
+    demo.run(demo.members(SYSTEMS))
+    grid = demo.grid()
+    table = {(s, c): demo.curves(s, c, grid=grid) for s in SYSTEMS for c in ("S_m", "S_r")}
+    demo.save_curves("fig06_order_all", {f"{LABELS[s]} {c}": v for (s, c), v in table.items()})
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.4), sharey=True)
+    for ax, c in zip(axes, ("S_m", "S_r"), strict=True):
+        for s in SYSTEMS:
+            plot_branches(ax, *table[(s, c)], LABELS[s], COLOURS[s], band=False)
+        ax.set_xlabel("strain ΔL / L0")
+        ax.set_title({"S_m": "magnetic order S_m", "S_r": "structural order S_r"}[c],
+                     fontsize=9)
+    axes[0].set_ylabel("nematic order parameter")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Fig. 6 ({demo.mode.name})", fontsize=9)
+    fig.tight_layout()
+    demo.save_figure(fig, "fig06_order_all")
+
+    top = demo.mode.scene.load.max_strain
+    upto = min(0.3, top)
+    for s in ("unmag", "cov-aligned", "cov-alternating"):
+        lo = table[(s, "S_m")][0]
+        sel = lo.strain <= upto + 1e-12
+        low = float(np.nanmin(lo.mean[sel]))
+        demo.check(f"{LABELS[s]}: high magnetic order up to {upto:g} strain (S_m > 0.9)",
+                   bool(low > 0.9), f"lowest S_m {low:.3f}")
+    mins = {s: float(np.nanmin(table[(s, "S_m")][0].mean)) for s in SYSTEMS}
+    demo.check("free has the lowest S_m (flip events)",
+               bool(mins["free"] < min(mins[s] for s in SYSTEMS if s != "free"))
+               if top >= 0.3 else None,
+               ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in mins.items()))
+    first = {s: float(table[(s, "S_r")][0].mean[0]) for s in SYSTEMS}
+    demo.check("S_r starts high in every system (> 0.8)", all(v > 0.8 for v in first.values()),
+               ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in first.items()))
+
+    def argmin_strain(s):
+        lo = table[(s, "S_r")][0]
+        ok = np.isfinite(lo.mean)
+        return float(lo.strain[ok][int(np.argmin(lo.mean[ok]))])
+
+    where = {s: argmin_strain(s) for s in SYSTEMS}
+    later = all(where[s] > where["unmag"] for s in SYSTEMS if s != "unmag")
+    reached = where["unmag"] < top - 1e-9
+    demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)
+               if (top >= 0.3 and reached) else None,
+               ", ".join(f"{LABELS[s]} {v:.2f}" for s, v in where.items()))
+    return demo.finish()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

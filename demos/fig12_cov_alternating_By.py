@@ -1,0 +1,47 @@
+# %% [markdown]
+# # Fig. 12 — cov⇆, field perpendicular to the chains (B_y = 0, 2, 4, 6, 8, 10 B0)
+#
+# The paper: both polarities rotate towards y (clockwise and counter-clockwise), the
+# plateau is gradually removed as for cov⇉, and for B_y ≳ 8 B0 the y direction is preferred
+# already unstretched, so S_m grows with strain from the start. Checked: the plateau is
+# removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), and S_m at
+# 10 % exceeds S_m at 0 for the largest field.
+#
+# Run: `python demos/fig12_cov_alternating_By.py` (quick), `--full` (the paper's fields
+# and ensemble), `--tiny` (tests: zero and the weakest field only).
+
+"""Fig. 12 — cov⇆, field perpendicular to the chains (B_y = 0, 2, 4, 6, 8, 10 B0)."""
+
+# %%
+import sys
+
+import numpy as np
+from figures_common import FIELDS_COV, field_figure, plateau_ratio
+
+
+def checks(demo, table, fields):
+    """The paper's statements for this figure, in numbers."""
+    ratios = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
+    r0, r1 = ratios[fields[0]], ratios[fields[-1]]
+    known = np.isfinite(r0) and np.isfinite(r1)
+    demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
+               bool(r1 > r0 and r1 >= 1 / 3) if known else None,
+               ", ".join(f"{b:g}: {r:.3f}" for b, r in ratios.items()))
+    lo = table[(fields[-1], "S_m")][0]
+    ok = np.isfinite(lo.mean)
+    if lo.strain[ok].max() >= 0.1:
+        s0, s1 = lo.mean[0], float(np.interp(0.1, lo.strain[ok], lo.mean[ok]))
+        demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", bool(s1 > s0),
+                   f"S_m {s0:.3f} -> {s1:.3f} at 10 %")
+    else:
+        demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", None, "10 % not reached")
+
+
+def main(argv=None) -> int:
+    """Compute (or reuse) the runs, write data and figure, check; the exit code."""
+    return field_figure("fig12", "cov-alternating", "y", FIELDS_COV, (10.0, 0.35), __doc__, argv,
+                        checks)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,367 @@
+"""Shared machinery of the figure demos (demos/figNN_*.py): modes, ensembles, plots, checks.
+
+Every figure demo computes with `run` (an ensemble of stretch runs, resumable and shared
+between demos through the ensemble directory), saves its data as CSV, plots from those data,
+and checks the paper's statement for its figure in numbers (PASS / FAIL / SKIP when the
+mode cannot decide it). Modes:
+
+- ``quick`` (default): `scenes/quick_sample.toml`, 4 chains of 4, one sample, to 60 %;
+- ``--full``: `scenes/paper_stretch.toml`, the paper's 96 particles, lc 0.35 R, 20 samples,
+  to 150 % (a cluster job: ``mpirun -n N python demos/figNN_….py --full --ranks-per-member 2``
+  or a Slurm array, demos/cluster/);
+- ``--tiny``: a 6-particle cut of the quick sample to 6 %, for the test suite only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from ferrofem import ensemble, rotations
+from ferrofem.scene import Scene, load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+#: Colours of the four systems, as in the paper's legends.
+COLOURS = {"free": "tab:red", "cov-aligned": "tab:blue", "cov-alternating": "tab:green",
+           "unmag": "black"}
+LABELS = {"free": "free", "cov-aligned": "cov ⇉", "cov-alternating": "cov ⇆",
+          "unmag": "unmag"}
+#: Field strengths of Figs. 7–12 (in B0) as the paper's text gives them.
+FIELDS_FREE = (0.0, 1.0, 2.0, 3.0)
+FIELDS_COV = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+
+
+@dataclass
+class Mode:
+    """One size of the demos."""
+
+    name: str
+    scene: Scene
+    seeds: tuple[int, ...]
+    note: str
+
+
+def mode_of(args) -> Mode:
+    """The mode the command line asks for."""
+    if args.full:
+        sc = load_scene(SCENES / "paper_stretch.toml")
+        return Mode("full", sc, tuple(range(1, 21)), "paper sample, 20 seeds, 150 %")
+    sc = load_scene(SCENES / "quick_sample.toml")
+    if args.tiny:
+        d = sc.to_dict()
+        d["matrix"]["size"] = [10.0, 3.0, 6.0]
+        d["chains"].update(count=2, length=3)
+        d["mesh"].update(size=0.5, far_size=1.0)
+        d["load"].update(max_strain=0.06, step=0.03)
+        sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"],
+                        load=d["load"])
+        return Mode("tiny", sc, (1,), "test size: 2 chains of 3, to 6 %")
+    return Mode("quick", sc, (1,), "quick sample: 4 chains of 4, one seed, to 60 %")
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    """The command line every figure demo shares."""
+    ap = argparse.ArgumentParser(description=description,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--full", action="store_true", help="the paper's parameters (cluster)")
+    size.add_argument("--tiny", action="store_true", help="test size (CI)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="output folder (default out/<figure>); runs go to its parent's "
+                         "ensemble_<mode>/ and are shared by all demos")
+    ap.add_argument("--ensemble", type=Path, default=None,
+                    help="ensemble directory (default <out>/../ensemble_<mode>)")
+    ap.add_argument("--ranks-per-member", type=int, default=1,
+                    help="MPI ranks per run; mpirun -n N runs N/this members at once")
+    ap.add_argument("--task", type=int, default=0, help="Slurm array: this task's index")
+    ap.add_argument("--tasks", type=int, default=1, help="Slurm array: number of tasks")
+    ap.add_argument("--plot-only", action="store_true",
+                    help="do not run members; plot what the ensemble has")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    return ap
+
+
+@dataclass
+class Demo:
+    """One figure demo's context: mode, folders, checks."""
+
+    figure: str
+    args: argparse.Namespace
+    mode: Mode = None
+    out: Path = None
+    runs: Path = None
+    checks: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.mode = mode_of(self.args)
+        self.out = self.args.out or (ROOT / "out" / self.figure)
+        self.runs = self.args.ensemble or (self.out.parent / f"ensemble_{self.mode.name}")
+        self.comm = MPI.COMM_WORLD
+        if self.comm.rank == 0:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self.runs.mkdir(parents=True, exist_ok=True)
+        level = logging.WARNING if (self.args.quiet or self.comm.rank) else logging.INFO
+        logging.basicConfig(level=level, format="%(asctime)s %(name)s: %(message)s",
+                            datefmt="%H:%M:%S", stream=sys.stderr)
+        for noisy in ("UFL", "FFCX", "root"):
+            logging.getLogger(noisy).setLevel(logging.WARNING)
+        self.say(f"{self.figure}: {self.mode.note}; data and figure in {self.out}, runs in "
+                 f"{self.runs}")
+
+    def say(self, text: str) -> None:
+        """Print on rank 0."""
+        if self.comm.rank == 0:
+            print(text, flush=True)
+
+    # -------------------------------------------------------------- computing
+    def members(self, systems, fields=((0.0, 0.0, 0.0),)) -> list[ensemble.Member]:
+        """Members of this mode for the systems and fields (all seeds)."""
+        return ensemble.members(systems, fields, self.mode.seeds)
+
+    def run(self, ms: list[ensemble.Member]) -> dict[str, str]:
+        """Run (or reuse) the members; report the ones that did not complete."""
+        if self.args.plot_only:
+            return {}
+        status = ensemble.run_members(self.mode.scene, ms, self.runs, self.comm,
+                                      ranks_per_member=self.args.ranks_per_member,
+                                      task=self.args.task, tasks=self.args.tasks)
+        for name, s in status.items():
+            if not s.startswith("completed"):
+                self.say(f"  member {name}: {s}")
+        return status
+
+    def dirs(self, system: str, field=(0.0, 0.0, 0.0)) -> list[Path]:
+        """The run directories of one (system, field) over the seeds."""
+        return [self.runs / m.name for m in self.members([system], [field])]
+
+    def curves(self, system: str, column: str, field=(0.0, 0.0, 0.0), grid=None):
+        """Averaged (loading, unloading) of `column` for one system and field."""
+        return ensemble.average(self.dirs(system, field), column, grid)
+
+    def grid(self) -> np.ndarray:
+        """The common strain grid: the load step up to the mode's maximum strain."""
+        ld = self.mode.scene.load
+        n = int(round(ld.max_strain / ld.step))
+        return np.linspace(0.0, ld.max_strain, n + 1)
+
+    def state(self, system: str, strain: float, field=(0.0, 0.0, 0.0), seed=None,
+              phase: str = "load"):
+        """The saved particle state nearest to `strain` on the first loading (seed 1)."""
+        d = self.runs / ensemble.Member(system, tuple(field), seed or self.mode.seeds[0]).name
+        rows = [r for r in ensemble.read_steps(d)
+                if int(r["cycle"]) == 1 and r["phase"] in ("equilibrate", phase)]
+        if not rows:
+            return None
+        r = min(rows, key=lambda r: abs(float(r["strain"]) - strain))
+        return np.load(d / "states" / f"step_{int(r['step']):05d}.npz")
+
+    # -------------------------------------------------------------- outputs
+    def save_curves(self, name: str, table: dict[str, tuple]) -> Path:
+        """Write {label: (loading, unloading)} of averaged curves to <out>/<name>.csv."""
+        path = self.out / f"{name}.csv"
+        if self.comm.rank:
+            return path
+        labels = list(table)
+        grid = table[labels[0]][0].strain
+        cols = ["strain"]
+        for lab in labels:
+            cols += [f"{lab}_load_mean", f"{lab}_load_std", f"{lab}_unload_mean",
+                     f"{lab}_unload_std", f"{lab}_members"]
+        with open(path, "w") as f:
+            f.write(",".join(cols) + "\n")
+            for i, e in enumerate(grid):
+                vals = [f"{e:.6g}"]
+                for lab in labels:
+                    lo, un = table[lab]
+                    vals += [f"{lo.mean[i]:.10g}", f"{lo.std[i]:.6g}", f"{un.mean[i]:.10g}",
+                             f"{un.std[i]:.6g}", str(int(lo.count[i]))]
+                f.write(",".join(vals) + "\n")
+        return path
+
+    def save_figure(self, fig, name: str) -> None:
+        """PNG (for the gallery) and PDF of a matplotlib figure."""
+        if self.comm.rank == 0:
+            fig.savefig(self.out / f"{name}.png", dpi=110)
+            fig.savefig(self.out / f"{name}.pdf")
+            self.say(f"  wrote {self.out / name}.png and .pdf")
+
+    def check(self, statement: str, passed: bool | None, detail: str) -> None:
+        """Record a check of the paper's statement: True PASS, False FAIL, None SKIP."""
+        word = {True: "PASS", False: "FAIL", None: "SKIP"}[passed]
+        self.checks.append({"statement": statement, "result": word, "detail": detail})
+        self.say(f"  {word}: {statement} ({detail})")
+
+    def finish(self) -> int:
+        """Write checks.json; exit code 0 (the checks are reported, not enforced)."""
+        if self.comm.rank == 0:
+            (self.out / "checks.json").write_text(json.dumps(
+                {"figure": self.figure, "mode": self.mode.name, "checks": self.checks},
+                indent=2) + "\n")
+        return 0
+
+
+# ------------------------------------------------------------------ plotting helpers
+def pyplot():
+    """matplotlib.pyplot with the file backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_branches(ax, loading, unloading, label, colour, band=True):
+    """Loading solid, unloading dotted (the paper's convention), ± one std as a band."""
+    ax.plot(loading.strain, loading.mean, "-", color=colour, label=label)
+    ax.plot(unloading.strain, unloading.mean, ":", color=colour)
+    if band and np.nanmax(loading.count, initial=0) > 1:
+        ax.fill_between(loading.strain, loading.mean - loading.std,
+                        loading.mean + loading.std, color=colour, alpha=0.15, lw=0)
+
+
+def snapshot(ax, st, title: str, box=None, axes: bool = False) -> None:
+    """3-D view of the particles of a saved state: spheres, moments (or particle axes)."""
+    x = st["centers"] + st["U"]
+    u, v = np.mgrid[0:2 * np.pi:14j, 0:np.pi:8j]
+    sphere = np.array([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)])
+    m = np.asarray(st["moments"])
+    if axes or not np.any(m):
+        m = np.array([rotations.expm(r)[:, 0] for r in st["rot"]])
+        arrows = "particle axes"
+    else:
+        arrows = "moments"
+    for p in range(len(x)):
+        ax.plot_surface(x[p, 0] + sphere[0], x[p, 1] + sphere[1], x[p, 2] + sphere[2],
+                        color="0.7", alpha=0.35, linewidth=0, shade=True)
+    n = m / np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    colour = np.where(n[:, 0] >= 0, "tab:red", "tab:blue")
+    ax.quiver(x[:, 0] - n[:, 0], x[:, 1] - n[:, 1], x[:, 2] - n[:, 2], 2 * n[:, 0],
+              2 * n[:, 1], 2 * n[:, 2], colors=colour, arrow_length_ratio=0.3, linewidth=1.2)
+    if box is not None:
+        ax.set_xlim(0, box[0])
+        ax.set_ylim(0, box[1])
+        ax.set_zlim(0, box[2])
+    try:
+        ax.set_box_aspect(tuple(np.ptp(np.vstack([x - 1, x + 1]), axis=0)))
+    except AttributeError:  # older matplotlib
+        pass
+    ax.set_title(f"{title}\n({arrows}; red: +x, blue: −x)", fontsize=8)
+    ax.set_xlabel("x / R")
+    ax.set_ylabel("y / R")
+    ax.set_zlabel("z / R")
+
+
+def cross_section(ax, st) -> None:
+    """Inset: the chains seen along x (y–z positions), coloured by the moment's x sign."""
+    x = st["centers"] + st["U"]
+    m = np.asarray(st["moments"])
+    sign = np.sign(m[:, 0]) if np.any(m) else np.ones(len(x))
+    for p in range(len(x)):
+        ax.add_patch(__import__("matplotlib").patches.Circle(
+            (x[p, 1], x[p, 2]), 1.0, fill=False,
+            color="tab:red" if sign[p] >= 0 else "tab:blue", lw=0.8))
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title("y–z", fontsize=7)
+
+
+def mean_slope(loading, a: float, b: float) -> float:
+    """Mean slope dF/dε of an averaged loading curve over [a, b] (secant)."""
+    e, F = loading.strain, loading.mean
+    ok = np.isfinite(F)
+    if not ok.any() or e[ok].max() < b - 1e-12:
+        return float("nan")
+    return float((np.interp(b, e[ok], F[ok]) - np.interp(a, e[ok], F[ok])) / (b - a))
+
+
+def hysteresis_area(loading, unloading) -> float:
+    """∫F dε on loading minus ∫F dε on unloading (averaged curves, common grid)."""
+    ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
+    if ok.sum() < 2:
+        return float("nan")
+    e = loading.strain[ok]
+    return float(np.trapz(loading.mean[ok] - unloading.mean[ok], e))
+
+
+# ------------------------------------------------------------------ Figs. 7–12
+def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: str,
+                 argv=None, checks=None) -> int:
+    """One of Figs. 7–12: a system under fields along x or y.
+
+    Panels: (a) stress–strain per field, (b) a snapshot at (field, strain) = `snapshot_at`,
+    (c) magnetic and (d) structural order against strain per field (S̃ for free, as the
+    paper, S for the cov systems). `checks(demo, table, fields)` checks the paper's
+    statements. In quick and tiny modes the field list is the `quick_fields` subset.
+    """
+    args = parser(doc).parse_args(argv)
+    demo = Demo(figure, args)
+    if demo.mode.name == "tiny":  # zero and the weakest nonzero field: cheap, no flips
+        fields = (fields[0], fields[1])
+    k = {"x": 0, "y": 1}[axis]
+
+    def vec(b):
+        v = [0.0, 0.0, 0.0]
+        v[k] = float(b)
+        return tuple(v)
+
+    demo.run(demo.members([system], [vec(b) for b in fields]))
+    grid = demo.grid()
+    order = ("S_m_tilde", "S_r_tilde") if system == "free" else ("S_m", "S_r")
+    table = {(b, c): demo.curves(system, c, vec(b), grid=grid) for b in fields
+             for c in ("force", *order)}
+    demo.save_curves(f"{figure}_curves", {f"B{axis}={b:g} {c}": v
+                                          for (b, c), v in table.items()})
+    plt = pyplot()
+    cmap = plt.get_cmap("viridis")
+    fig = plt.figure(figsize=(10, 7.5))
+    ax_f = fig.add_subplot(2, 2, 1)
+    ax_s = fig.add_subplot(2, 2, 2, projection="3d")
+    ax_m = fig.add_subplot(2, 2, 3)
+    ax_r = fig.add_subplot(2, 2, 4)
+    for i, b in enumerate(fields):
+        colour = cmap(i / max(len(fields) - 1, 1))
+        label = f"B_{axis} = {b:g} B0"
+        plot_branches(ax_f, *table[(b, "force")], label, colour, band=False)
+        plot_branches(ax_m, *table[(b, order[0])], label, colour, band=False)
+        plot_branches(ax_r, *table[(b, order[1])], label, colour, band=False)
+    ax_f.set_ylabel("force F / F0")
+    ax_f.legend(fontsize=7)
+    for ax, name in ((ax_f, "stress–strain"), (ax_m, order[0]), (ax_r, order[1])):
+        ax.set_xlabel("strain ΔL / L0")
+        ax.set_title(name, fontsize=9)
+    b_snap, e_snap = snapshot_at
+    b_snap = b_snap if b_snap in fields else fields[-1]
+    st = demo.state(system, min(e_snap, demo.mode.scene.load.max_strain), vec(b_snap))
+    if st is not None:
+        snapshot(ax_s, st, f"{LABELS[system]}, B_{axis} = {b_snap:g} B0 at "
+                 f"{float(st['strain']):.2f} strain")
+    fig.suptitle(f"{figure} ({demo.mode.name}): {LABELS[system]}, field along {axis}",
+                 fontsize=9)
+    fig.tight_layout()
+    demo.save_figure(fig, f"{figure}_{system}_B{axis}")
+    if checks is not None:
+        checks(demo, table, fields)
+    return demo.finish()
+
+
+def plateau_ratio(loading, window=(0.1, 0.5), initial=(0.0, 0.02)) -> float:
+    """Mean slope over `window` divided by the initial slope (< 1/3: a plateau)."""
+    ok = np.isfinite(loading.mean)
+    if not ok.any():
+        return float("nan")
+    b = min(window[1], float(loading.strain[ok].max()))
+    if b < 0.3:
+        return float("nan")
+    return mean_slope(loading, window[0], b) / mean_slope(loading, *initial)

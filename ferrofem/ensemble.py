@@ -1,0 +1,219 @@
+"""Ensembles of stretch runs (samples × systems × fields) and their averaged curves.
+
+The paper averages its curves over 20 random samples (Sec. II). An ensemble here is a list
+of `Member`s, each one stretch run of a base scene with its own chain seed, coupling and
+field. `run_members` runs them:
+
+- on a cluster, ``mpirun -n N`` splits the world communicator into ``N / ranks_per_member``
+  groups; group g runs members g, g + G, g + 2G, … each on its own sub-communicator;
+- on a Slurm job array, ``task`` / ``tasks`` give each array task its share of the members
+  (``demos/cluster/ensemble.sbatch``);
+- finished members (a ``summary.json`` with status ``completed`` and the member's scene hash)
+  are not recomputed; an interrupted member continues from its checkpoint.
+
+`average` interpolates one column of every member's ``steps.csv`` onto a common strain grid,
+loading and unloading separately (first cycle), and returns the mean, the standard deviation
+and the number of members that reached each strain.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from .scene import Scene
+
+log = logging.getLogger(__name__)
+
+#: The paper's four systems and their couplings.
+SYSTEMS = {"free": "free", "cov-aligned": "cov-aligned", "cov-alternating": "cov-alternating",
+           "unmag": "unmag"}
+
+
+@dataclass(frozen=True)
+class Member:
+    """One stretch run of an ensemble."""
+
+    system: str  # a key of SYSTEMS
+    field: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    seed: int = 1
+
+    @property
+    def name(self) -> str:
+        """Directory name, e.g. ``free_B0,0,0_s1``."""
+        b = ",".join(f"{x:g}" for x in self.field)
+        return f"{self.system}_B{b}_s{self.seed}"
+
+    def scene(self, base: Scene) -> Scene:
+        """The base scene with this member's coupling, field and (for chains) seed."""
+        if self.system not in SYSTEMS:
+            raise ValueError(f"unknown system {self.system!r}; expected one of "
+                             f"{', '.join(SYSTEMS)}")
+        d = base.to_dict()
+        mag = {**d["magnetics"], "coupling": SYSTEMS[self.system], "field": list(self.field)}
+        if self.system == "unmag":
+            mag["field"] = [0.0, 0.0, 0.0]
+        sections = {"magnetics": mag}
+        if base.chains is not None:
+            sections["chains"] = {**d["chains"], "seed": self.seed}
+        return base.replace(**sections)
+
+
+def members(systems, fields=((0.0, 0.0, 0.0),), seeds=(1,)) -> list[Member]:
+    """All combinations, seeds innermost (so a partial ensemble has whole systems first)."""
+    return [Member(s, tuple(float(x) for x in f), int(k)) for s in systems for f in fields
+            for k in seeds]
+
+
+def is_done(out: Path, scene: Scene) -> bool:
+    """Whether `out` holds a completed run of exactly this scene."""
+    p = out / "summary.json"
+    if not p.exists():
+        return False
+    s = json.loads(p.read_text())
+    return s.get("status") == "completed" and s.get("scene_hash") == scene.scene_hash()
+
+
+def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.COMM_WORLD,
+                ranks_per_member: int = 1, task: int = 0, tasks: int = 1, **run_opts
+                ) -> dict[str, str]:
+    """Run every member not yet done; return {member name: status} (on every rank).
+
+    Args:
+        base: The scene the members vary (a stretch scene).
+        ms: The members.
+        out: Ensemble directory; member m runs in ``out / m.name``.
+        comm: Split into groups of `ranks_per_member` ranks (leftover ranks idle).
+        ranks_per_member: Ranks per member run.
+        task: This job's share (Slurm arrays): members task, task + tasks, …
+        tasks: The number of jobs sharing the members.
+        **run_opts: Passed to `ferrofem.protocol.run_stretch` (e.g. checkpoint_every).
+    """
+    from .protocol import run_stretch
+
+    if ranks_per_member < 1 or comm.size < ranks_per_member:
+        raise ValueError(f"ranks_per_member = {ranks_per_member} does not fit {comm.size} ranks")
+    if not 0 <= task < tasks:
+        raise ValueError(f"task {task} not in 0..{tasks - 1}")
+    mine = [m for i, m in enumerate(ms) if i % tasks == task]
+    groups = comm.size // ranks_per_member
+    color = comm.rank // ranks_per_member
+    sub = comm.Split(color if color < groups else MPI.UNDEFINED, comm.rank)
+    status: dict[str, str] = {}
+    if sub != MPI.COMM_NULL:
+        for i, m in enumerate(mine):
+            if i % groups != color:
+                continue
+            sc = m.scene(base)
+            d = out / m.name
+            if is_done(d, sc):
+                status[m.name] = "completed (reused)"
+                continue
+            resume = (d / "checkpoint" / "meta.json").exists()
+            if sub.rank == 0:
+                log.info("ensemble: %s%s on %d rank(s)", m.name, " (resumed)" if resume else "",
+                         sub.size)
+            try:
+                s = run_stretch(sc, d, sub, resume=resume, **run_opts)
+            except Exception as err:  # noqa: BLE001 - a failed member must not stop the rest
+                s = {"status": f"failed: {type(err).__name__}: {err}"}
+                if sub.rank == 0:
+                    log.error("ensemble: %s failed: %s", m.name, err)
+            status[m.name] = s["status"]
+        sub.Free()
+    merged: dict[str, str] = {}
+    for part in comm.allgather(status):
+        merged.update(part)
+    return merged
+
+
+# ------------------------------------------------------------------ curves
+def read_steps(out: Path) -> list[dict]:
+    """The rows of ``out/steps.csv`` (empty when there is none)."""
+    p = out / "steps.csv"
+    if not p.exists():
+        return []
+    with open(p) as f:
+        return list(csv.DictReader(f))
+
+
+def branches(rows: list[dict], column: str = "force"):
+    """Loading (ε, y) and unloading (ε, y) of the first cycle, by increasing ε; complete.
+
+    The turning point belongs to both branches; unloading is complete when it reaches 0.
+    """
+    first = [r for r in rows if int(r["cycle"]) == 1]
+    load = [r for r in first if r["phase"] in ("equilibrate", "load")]
+    unload = [r for r in first if r["phase"] == "unload"]
+    el = np.array([float(r["strain"]) for r in load])
+    yl = np.array([float(r[column]) for r in load])
+    if unload and len(el):
+        eu = np.array([float(r["strain"]) for r in unload] + [el[-1]])
+        yu = np.array([float(r[column]) for r in unload] + [yl[-1]])
+        order = np.argsort(eu, kind="stable")
+        eu, yu = eu[order], yu[order]
+    else:
+        eu = yu = np.zeros(0)
+    complete = bool(len(eu)) and abs(eu[0]) < 1e-12
+    return el, yl, eu, yu, complete
+
+
+def _on_grid(e: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    out = np.full(grid.shape, np.nan)
+    if len(e) == 0:
+        return out
+    inside = (grid >= e.min() - 1e-12) & (grid <= e.max() + 1e-12)
+    out[inside] = np.interp(grid[inside], e, y)
+    return out
+
+
+@dataclass
+class Averaged:
+    """Mean, standard deviation and member count per grid strain, for one branch."""
+
+    strain: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    count: np.ndarray
+
+
+def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = None
+            ) -> tuple[Averaged, Averaged]:
+    """Average `column` over the members in `dirs`: (loading, unloading).
+
+    Each member's branch is interpolated linearly onto `grid` (default: 0 to the largest
+    strain reached, 101 points); strains a member did not reach do not count for it.
+    """
+    curves = [branches(read_steps(d), column) for d in dirs]
+    if grid is None:
+        top = max((float(c[0].max()) for c in curves if len(c[0])), default=0.0)
+        grid = np.linspace(0.0, top, 101)
+    result = []
+    for k in (0, 2):
+        Y = np.array([_on_grid(c[k], c[k + 1], grid) for c in curves]).reshape(len(curves), -1)
+        n = np.sum(np.isfinite(Y), axis=0)
+        with np.errstate(invalid="ignore"):
+            mean = np.where(n > 0, np.nansum(Y, axis=0) / np.maximum(n, 1), np.nan)
+            dev = np.where(np.isfinite(Y), Y - mean, 0.0)
+            std = np.where(n > 0, np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n, 1)), np.nan)
+        result.append(Averaged(grid, mean, std, n))
+    return result[0], result[1]
+
+
+def write_average(path: Path, loading: Averaged, unloading: Averaged, column: str) -> None:
+    """One CSV: strain, then mean/std/count of `column` on loading and on unloading."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["strain", f"{column}_load_mean", f"{column}_load_std", "load_count",
+                    f"{column}_unload_mean", f"{column}_unload_std", "unload_count"])
+        for i, e in enumerate(loading.strain):
+            w.writerow([f"{e:.6g}", repr(float(loading.mean[i])), repr(float(loading.std[i])),
+                        int(loading.count[i]), repr(float(unloading.mean[i])),
+                        repr(float(unloading.std[i])), int(unloading.count[i])])
