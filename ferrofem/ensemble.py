@@ -103,6 +103,7 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
     if not 0 <= task < tasks:
         raise ValueError(f"task {task} not in 0..{tasks - 1}")
     mine = [m for i, m in enumerate(ms) if i % tasks == task]
+    _build_meshes(base, mine, comm)
     groups = comm.size // ranks_per_member
     color = comm.rank // ranks_per_member
     sub = comm.Split(color if color < groups else MPI.UNDEFINED, comm.rank)
@@ -132,6 +133,29 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
     for part in comm.allgather(status):
         merged.update(part)
     return merged
+
+
+def _build_meshes(base: Scene, ms: list[Member], comm: MPI.Comm) -> None:
+    """Build each distinct mesh once, before the groups start (collective).
+
+    Members of one seed share a geometry. Were their groups to build it at the same time,
+    each would write its own (HXT is not bit-reproducible) and a group could read the other's
+    file: runs that should be identical would differ. Geometries are dealt out round-robin
+    to the ranks; mesh errors are left for the member runs to report.
+    """
+    from .meshing import MeshError, build_mesh
+
+    scenes = {}
+    for m in ms:
+        sc = m.scene(base)
+        scenes.setdefault(sc.geometry_hash(), sc)
+    for i, sc in enumerate(scenes[k] for k in sorted(scenes)):
+        if i % comm.size == comm.rank:
+            try:
+                build_mesh(sc)
+            except MeshError as err:
+                log.error("ensemble: mesh of %s failed: %s", sc.geometry_hash(), err)
+    comm.barrier()
 
 
 # ------------------------------------------------------------------ curves

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
                 "step_size,energy_total,negative_eigs,escaped,force_left,force_right,"
-                "residuals,jacobians").split(",")
+                "residuals,jacobians,inverted_cells").split(",")
 EASY_ITS = 3
 HARD_ITS = 8
 MIN_STEP_DIVISOR = 64
@@ -252,7 +252,8 @@ class StretchRun:
                "min_J": fg.min_det_F(), "step_size": prog.h, "energy_total": fg.energy(),
                "wall_s": prog.wall_s + time.perf_counter() - self.t0,
                "residuals": fg.counts["residual"] - counts["residual"],
-               "jacobians": fg.counts["jacobian"] - counts["jacobian"]}
+               "jacobians": fg.counts["jacobian"] - counts["jacobian"],
+               "inverted_cells": fg.inverted_cells()}
         if not all(np.isfinite(v) for v in row.values() if not isinstance(v, str)):
             raise SolveError(f"non-finite observable in step {prog.step}: {row}")
         return row

@@ -452,6 +452,11 @@ class Solver:
             for comparison). Both stop at the same tolerances rtol/atol on ‖r_z‖₂.
         fire_dt_max: FIRE's largest time step (the paper's Δt_max = 0.01; unit masses).
         fire_max_steps: FIRE steps per solve before it gives up.
+        allow_inverted: Accept converged states with inverted cells (det F ≤ 0), as the
+            paper did (Sec. II: "the inversion of individual tetrahedra" may occur in extreme
+            deformations; its energy, Eq. 1, stays finite there). Off by default: such a
+            state is refused and the step cut. When on, steps.csv counts them per step
+            (``inverted_cells``); non-finite states are refused either way.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
@@ -462,6 +467,7 @@ class Solver:
     method: str = "newton"
     fire_dt_max: float = 0.01
     fire_max_steps: int = 200000
+    allow_inverted: bool = False
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
@@ -511,7 +517,7 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
            "clamped": _bool, "clamp_displacement": _optional(_pair)},
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
-             "fire_dt_max": _float, "fire_max_steps": _int},
+             "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool},
 }
 # fmt: on
 

@@ -655,6 +655,10 @@ class Ferrogel:
         """Return the smallest det F in the matrix at the current state."""
         return self._detF.min()
 
+    def inverted_cells(self) -> int:
+        """Return the number of cells with det F ≤ 0 somewhere (global)."""
+        return self._detF.inverted()[0]
+
     # ------------------------------------------------------------------ SNES
     def _make_snes(self) -> PETSc.SNES:
         sc = self.scene.solver
@@ -830,7 +834,9 @@ class Ferrogel:
             bad = "non-finite energy after the solve"
         else:
             n_inv, where = self._detF.inverted()
-            if n_inv:
+            if n_inv and self.scene.solver.allow_inverted:
+                log.debug("accepted with %d inverted cells (solver.allow_inverted)", n_inv)
+            elif n_inv:
                 pts = "; ".join(np.array2string(p, precision=3) for p in where)
                 bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
                        f"reference points {pts}: refine the mesh there or reduce the load")

@@ -262,3 +262,30 @@ def test_killed_run_resumes_to_the_same_steps(tmp_path):
     assert [r["strain"] for r in a] == [r["strain"] for r in b]
     for k in ("force", "energy_total", "S_r", "min_J"):
         assert np.allclose(column(a, k), column(b, k), rtol=1e-12, atol=1e-14), k
+
+
+def test_inverted_cells_refused_unless_allowed(tmp_path):
+    """cov⇉ chains turned by B_y = 5 B0 on a coarse mesh: a gap cell inverts in the field ramp.
+
+    By default that state is refused (the run stops and names the cells, nothing accepted
+    with det F ≤ 0); with `solver.allow_inverted` (the paper's practice) the run completes,
+    counts the inverted cells per step and stays finite.
+    """
+    sc = load_scene(SCENES / "quick_sample.toml")
+    d = sc.to_dict()
+    d["matrix"]["size"] = [10.0, 3.0, 6.0]
+    d["chains"].update(count=2, length=3)
+    d["mesh"].update(size=0.5, far_size=1.0)
+    d["load"].update(max_strain=0.06, step=0.03)
+    d["magnetics"].update(coupling="cov-aligned", field=[0.0, 5.0, 0.0])
+    sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"], load=d["load"],
+                    magnetics=d["magnetics"])
+    s, out = run(tmp_path, "refused", sc)
+    assert s["status"].startswith("stopped") and "inverted cells" in s["status"]
+    assert all(float(r["min_J"]) > 0 for r in read_steps(out / "steps.csv")) if (
+        out / "steps.csv").exists() else True
+    s, out = run(tmp_path, "allowed", sc.replace(solver={"allow_inverted": True}))
+    assert s["status"] == "completed"
+    rows = _finite_rows(out)
+    assert max(int(r["inverted_cells"]) for r in rows) > 0
+    assert min(float(r["min_J"]) for r in rows) <= 0

@@ -1,0 +1,119 @@
+"""Ensembles: members, averaging on a common grid, resuming, MPI sub-communicators."""
+
+import shutil
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from ferrofem import ensemble
+from ferrofem.scene import load_scene
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def tiny():
+    """Two chains of 3 (quick sample cut down), to 4 % in two steps."""
+    sc = load_scene(SCENES / "quick_sample.toml")
+    d = sc.to_dict()
+    d["matrix"]["size"] = [10.0, 3.0, 6.0]
+    d["chains"].update(count=2, length=3)
+    d["mesh"].update(size=0.5, far_size=1.0)
+    d["load"].update(max_strain=0.04, step=0.02)
+    return sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"], load=d["load"])
+
+
+def test_members_and_their_scenes():
+    ms = ensemble.members(["free", "unmag"], [(0, 2, 0)], seeds=(1, 2))
+    assert [m.name for m in ms] == ["free_B0,2,0_s1", "free_B0,2,0_s2", "unmag_B0,2,0_s1",
+                                    "unmag_B0,2,0_s2"]
+    sc = ms[1].scene(tiny())
+    assert sc.magnetics.coupling == "free" and sc.magnetics.field == (0.0, 2.0, 0.0)
+    assert sc.chains.seed == 2
+    assert ms[2].scene(tiny()).magnetics.field == (0.0, 0.0, 0.0)  # unmag: no field
+    with pytest.raises(ValueError, match="unknown system"):
+        ensemble.Member("magnetic").scene(tiny())
+
+
+def _write_steps(d, eps, F, phases):
+    d.mkdir(parents=True)
+    with open(d / "steps.csv", "w") as f:
+        f.write("step,cycle,phase,strain,force\n")
+        for i, (e, x, p) in enumerate(zip(eps, F, phases, strict=True)):
+            f.write(f"{i},1,{p},{e},{x}\n")
+
+
+def test_average_of_identical_members_is_the_member(tmp_path):
+    """Two copies of one run average to it (zero spread); a shorter run counts where it got."""
+    eps = [0.0, 0.1, 0.2, 0.1, 0.0]
+    F = [0.0, 1.0, 1.5, 0.8, 0.0]
+    ph = ["equilibrate", "load", "load", "unload", "unload"]
+    for name in ("a", "b"):
+        _write_steps(tmp_path / name, eps, F, ph)
+    _write_steps(tmp_path / "short", [0.0, 0.1], [0.0, 3.0], ph[:2])
+    grid = np.array([0.0, 0.05, 0.1, 0.15, 0.2])
+    lo, un = ensemble.average([tmp_path / "a", tmp_path / "b"], "force", grid)
+    assert np.allclose(lo.mean, [0, 0.5, 1.0, 1.25, 1.5]) and np.all(lo.std == 0)
+    assert np.allclose(un.mean, [0, 0.4, 0.8, 1.15, 1.5]) and np.all(un.count == 2)
+    lo3, _ = ensemble.average([tmp_path / n for n in ("a", "b", "short")], "force", grid)
+    assert list(lo3.count) == [3, 3, 3, 2, 2]
+    assert lo3.mean[2] == pytest.approx((1 + 1 + 3) / 3)
+    assert lo3.std[2] == pytest.approx(np.std([1, 1, 3]))
+    assert lo3.mean[4] == pytest.approx(1.5)
+
+
+def test_resumed_ensemble_skips_finished_members(tmp_path):
+    """Second call: finished members are reused (files untouched); a deleted one is rerun."""
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("serial")
+    ms = ensemble.members(["unmag", "cov-aligned"])
+    st = ensemble.run_members(tiny(), ms, tmp_path)
+    assert set(st.values()) == {"completed"}
+    stamp = (tmp_path / ms[0].name / "summary.json").stat().st_mtime_ns
+    shutil.rmtree(tmp_path / ms[1].name)
+    st2 = ensemble.run_members(tiny(), ms, tmp_path)
+    assert st2 == {ms[0].name: "completed (reused)", ms[1].name: "completed"}
+    assert (tmp_path / ms[0].name / "summary.json").stat().st_mtime_ns == stamp
+    # another scene (a longer stretch) is not a finished member of this ensemble
+    assert not ensemble.is_done(tmp_path / ms[0].name,
+                                ms[0].scene(tiny().replace(load={"kind": "stretch",
+                                                                 "max_strain": 0.06,
+                                                                 "step": 0.02})))
+
+
+def test_task_split_covers_every_member_once(tmp_path, monkeypatch):
+    """Slurm-array shares: tasks 0..T-1 together run each member exactly once."""
+    ran = []
+    monkeypatch.setattr("ferrofem.protocol.run_stretch",
+                        lambda sc, d, comm, **kw: ran.append(d.name) or {"status": "completed"})
+    ms = ensemble.members(["free", "cov-aligned", "unmag"], seeds=(1, 2))
+    for task in range(4):
+        ensemble.run_members(tiny(), ms, tmp_path, MPI.COMM_SELF, task=task, tasks=4)
+    assert sorted(ran) == sorted(m.name for m in ms)
+    with pytest.raises(ValueError, match="task"):
+        ensemble.run_members(tiny(), ms, tmp_path, MPI.COMM_SELF, task=4, tasks=4)
+
+
+@pytest.mark.mpi
+def test_members_on_sub_communicators_match_serial(tmp_path_factory):
+    """mpirun -n 2, one rank per member: two members at once, each equal to a serial run."""
+    world = MPI.COMM_WORLD
+    if world.size != 2:
+        pytest.skip("needs mpirun -n 2")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp("ens")) if world.rank == 0 else None))
+    ms = ensemble.members(["unmag", "cov-aligned"])
+    st = ensemble.run_members(tiny(), ms, base / "par", world, ranks_per_member=1)
+    assert set(st.values()) == {"completed"}
+    # each rank reruns "the other" member alone, serially, and compares
+    m = ms[1 - world.rank]
+    from ferrofem.protocol import run_stretch
+
+    run_stretch(m.scene(tiny()), base / f"ser{world.rank}", MPI.COMM_SELF)
+    a = ensemble.read_steps(base / "par" / m.name)
+    b = ensemble.read_steps(base / f"ser{world.rank}")
+    assert len(a) == len(b) > 2
+    for ra, rb in zip(a, b, strict=True):
+        assert float(ra["force"]) == pytest.approx(float(rb["force"]), rel=1e-8, abs=1e-10)
+    world.barrier()
