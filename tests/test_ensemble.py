@@ -98,7 +98,7 @@ def test_task_split_covers_every_member_once(tmp_path, monkeypatch):
 
 @pytest.mark.mpi
 def test_members_on_sub_communicators_match_serial(tmp_path_factory):
-    """mpirun -n 2, one rank per member: two members at once, each equal to a serial run."""
+    """Two ranks, one per member: two members at once, each equal to a serial run."""
     world = MPI.COMM_WORLD
     if world.size != 2:
         pytest.skip("needs mpirun -n 2")
