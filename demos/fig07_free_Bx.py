@@ -7,8 +7,9 @@
 # 10–50 % below a third of the initial slope); (2) the hysteresis area at the largest field
 # is below that at zero field.
 #
-# Run: `python demos/fig07_free_Bx.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig07_free_Bx.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 7 — free system, field parallel to the chains (B_x = 0, 1, 2, 3 B0)."""
 

@@ -5,8 +5,9 @@
 # so the superelastic plateau remains at every field. Checked: the plateau (mean slope over
 # 10–50 % below a third of the initial slope) at every field.
 #
-# Run: `python demos/fig08_cov_aligned_Bx.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig08_cov_aligned_Bx.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 8 — cov⇉, field parallel to the chains (B_x = 0, 2, 4, 6, 8, 10 B0)."""
 

@@ -6,8 +6,9 @@
 # deactivated: the plateau is gone at B_x = 6 B0 (snapshot: B_x = 6 at 30 %). Checked: a
 # plateau at zero field, none at B_x = 6 (slope ratio ≥ 1/3).
 #
-# Run: `python demos/fig09_cov_alternating_Bx.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig09_cov_alternating_Bx.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 9 — cov⇆, field parallel to the chains (B_x = 0, 2, 4, 6, 8, 10 B0)."""
 

@@ -6,8 +6,9 @@
 # moments already flipped). Checked: (1) the initial slope falls with the field; (2) no
 # plateau at B_y = 3 (slope ratio ≥ 1/3).
 #
-# Run: `python demos/fig10_free_By.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig10_free_By.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 10 — free system, field perpendicular to the chains (B_y = 0, 1, 2, 3 B0)."""
 

@@ -5,8 +5,9 @@
 # attraction along the stretching axis, and the plateau is gradually removed. Checked: a
 # plateau at zero field, and the slope ratio grows with the field (gone at the largest).
 #
-# Run: `python demos/fig11_cov_aligned_By.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig11_cov_aligned_By.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 11 — cov⇉, field perpendicular to the chains (B_y = 0, 2, 4, 6, 8, 10 B0)."""
 

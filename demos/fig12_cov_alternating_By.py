@@ -7,8 +7,9 @@
 # removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), and S_m at
 # 10 % exceeds S_m at 0 for the largest field.
 #
-# Run: `python demos/fig12_cov_alternating_By.py` (quick), `--full` (the paper's fields
-# and ensemble), `--tiny` (tests: zero and the weakest field only).
+# Run: `python demos/fig12_cov_alternating_By.py`
+# (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
+# ensemble), `--tiny` (tests: zero and the weakest field only).
 
 """Fig. 12 — cov⇆, field perpendicular to the chains (B_y = 0, 2, 4, 6, 8, 10 B0)."""
 

@@ -38,6 +38,8 @@ LABELS = {"free": "free", "cov-aligned": "cov ⇉", "cov-alternating": "cov ⇆"
 #: Field strengths of Figs. 7–12 (in B0) as the paper's text gives them.
 FIELDS_FREE = (0.0, 1.0, 2.0, 3.0)
 FIELDS_COV = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+#: The quick mode's subset of those (zero, the values the paper's statements name, the top).
+QUICK_FIELDS = (0.0, 1.0, 3.0, 6.0, 10.0)
 
 
 @dataclass
@@ -110,7 +112,7 @@ class Demo:
             self.out.mkdir(parents=True, exist_ok=True)
             self.runs.mkdir(parents=True, exist_ok=True)
         level = logging.WARNING if (self.args.quiet or self.comm.rank) else logging.INFO
-        logging.basicConfig(level=level, format="%(asctime)s %(name)s: %(message)s",
+        logging.basicConfig(level=level, format="%(asctime)s %(name)s: %(message)s", force=True,
                             datefmt="%H:%M:%S", stream=sys.stderr)
         for noisy in ("UFL", "FFCX", "root"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -309,6 +311,8 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     demo = Demo(figure, args)
     if demo.mode.name == "tiny":  # zero and the weakest nonzero field: cheap, no flips
         fields = (fields[0], fields[1])
+    elif demo.mode.name == "quick":
+        fields = tuple(b for b in fields if b in QUICK_FIELDS)
     k = {"x": 0, "y": 1}[axis]
 
     def vec(b):
