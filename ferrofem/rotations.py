@@ -22,20 +22,21 @@ import math
 
 import numpy as np
 
-_NTERMS = 30
-_FACT = np.array([math.factorial(k) for k in range(2 * _NTERMS + 4)], dtype=float)
+_NTERMS = 16  # (2·16)! ≈ 2.6e35: the truncation error at s < 1 is far below round-off
+#: Power-series coefficients (−1)^n / (2n + shift)! for shift = 0, 1, 2 (plain floats: the
+#: Horner loops below run on scalars, where numpy calls would cost more than the sums).
+_SERIES = {shift: [(-1.0) ** n / math.factorial(2 * n + shift) for n in range(_NTERMS)]
+           for shift in (0, 1, 2)}
 
 
 def _series(s: float, shift: int) -> tuple[float, float, float]:
     """Return f, f', f'' (s-derivatives) of f(s) = Σ_n (−s)^n / (2n + shift)!."""
+    c = _SERIES[shift]
     f = df = d2f = 0.0
-    for n in range(_NTERMS):
-        c = (-1.0) ** n / _FACT[2 * n + shift]
-        f += c * s**n
-        if n >= 1:
-            df += c * n * s ** (n - 1)
-        if n >= 2:
-            d2f += c * n * (n - 1) * s ** (n - 2)
+    for n in range(_NTERMS - 1, -1, -1):  # Horner for f and, from it, f' and f''
+        d2f = d2f * s + 2.0 * df
+        df = df * s + f
+        f = f * s + c[n]
     return f, df, d2f
 
 
@@ -108,8 +109,11 @@ def jacobian(theta: np.ndarray, a: np.ndarray) -> np.ndarray:
     txa = np.cross(theta, a)  # θ × a, (n, 3)
     v = al1 * a + be1 * txa + ga1 * ta[:, None] * theta[None, :]  # (n, 3)
     J = 2.0 * v[:, :, None] * theta[None, None, :]
-    # −β [a]×: column k is β e_k × a
-    J += be * np.cross(np.eye(3)[None, :, :], a[:, None, :]).transpose(0, 2, 1)
+    # column k gets β e_k × a = −β [a]× e_k
+    Sa = np.zeros((len(a), 3, 3))
+    Sa[:, 0, 1], Sa[:, 0, 2], Sa[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+    Sa[:, 1, 0], Sa[:, 2, 0], Sa[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+    J -= be * Sa
     J += ga * (theta[None, :, None] * a[:, None, :])
     J += ga * ta[:, None, None] * np.eye(3)[None, :, :]
     return J
@@ -128,32 +132,22 @@ def second_contraction(theta: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Return G_kl = Σ_i f_i · ∂²(exp([θ]×) a_i)/∂θ_k∂θ_l given only M = Σ_i a_i ⊗ f_i.
 
     This is the geometric stiffness of a rotating rigid body whose surface nodes feel the
-    forces f_i (DESIGN.md §4). At θ = 0 it reduces to ½(M + Mᵀ) − tr(M) I.
+    forces f_i (DESIGN.md §4). Differentiating Rodrigues' formula twice (coefficients as
+    functions of s = |θ|², primes are d/ds) and contracting with M gives, with
+    C_j = ε_jdc M_dc, S₁ = α' tr M + β' θ·C + γ' θᵀMθ, S₂ = α'' tr M + β'' θ·C + γ'' θᵀMθ
+    and u = β' C + γ' (M + Mᵀ)θ,
+
+        G = 2 S₁ I + 4 S₂ θθᵀ + 2 (θuᵀ + uθᵀ) + γ (M + Mᵀ).
+
+    At θ = 0 it reduces to ½(M + Mᵀ) − tr(M) I.
     """
     theta = np.asarray(theta, dtype=float)
-    (al, be, ga), (al1, be1, ga1), (al2, be2, ga2) = coefficients(theta)
-    G = np.zeros((3, 3))
-    E = np.eye(3)
-    for d in range(3):
-        a = E[d]
-        f = M[d]  # the force paired with a = e_d
-        ta = float(theta @ a)
-        txa = np.cross(theta, a)
-        v = al1 * a + be1 * txa + ga1 * ta * theta
-        H = np.zeros((3, 3, 3))  # H[c, k, l]
-        for k in range(3):
-            for l in range(3):
-                dv_l = (
-                    2.0 * theta[l] * (al2 * a + be2 * txa + ga2 * ta * theta)
-                    + be1 * np.cross(E[l], a)
-                    + ga1 * (a[l] * theta + ta * E[l])
-                )
-                H[:, k, l] = (
-                    2.0 * (k == l) * v
-                    + 2.0 * theta[k] * dv_l
-                    + 2.0 * theta[l] * be1 * np.cross(E[k], a)
-                    + 2.0 * theta[l] * ga1 * (a[k] * theta + ta * E[k])
-                    + ga * (a[k] * E[l] + a[l] * E[k])
-                )
-        G += np.einsum("c,ckl->kl", f, H)
-    return G
+    M = np.asarray(M, dtype=float)
+    (_, _, ga), (al1, be1, ga1), (al2, be2, ga2) = coefficients(theta)
+    C = np.array([M[1, 2] - M[2, 1], M[2, 0] - M[0, 2], M[0, 1] - M[1, 0]])
+    tr, tC, tMt = np.trace(M), theta @ C, theta @ M @ theta
+    S1 = al1 * tr + be1 * tC + ga1 * tMt
+    S2 = al2 * tr + be2 * tC + ga2 * tMt
+    u = be1 * C + ga1 * (M + M.T) @ theta
+    return (2.0 * S1 * np.eye(3) + 4.0 * S2 * np.outer(theta, theta)
+            + 2.0 * (np.outer(theta, u) + np.outer(u, theta)) + ga * (M + M.T))
