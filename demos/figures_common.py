@@ -114,7 +114,7 @@ class Demo:
         level = logging.WARNING if (self.args.quiet or self.comm.rank) else logging.INFO
         logging.basicConfig(level=level, format="%(asctime)s %(name)s: %(message)s", force=True,
                             datefmt="%H:%M:%S", stream=sys.stderr)
-        for noisy in ("UFL", "FFCX", "root"):
+        for noisy in ("UFL", "FFCX"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
         self.say(f"{self.figure}: {self.mode.note}; data and figure in {self.out}, runs in "
                  f"{self.runs}")

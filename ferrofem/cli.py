@@ -30,7 +30,7 @@ def _configure_logging(quiet: bool, logfile: str | None) -> None:
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         root.addHandler(fh)
     root.setLevel(logging.DEBUG if logfile else level)
-    for noisy in ("UFL", "FFCX", "root"):
+    for noisy in ("UFL", "FFCX"):  # (getLogger("root") is the root logger itself)
         logging.getLogger(noisy).setLevel(logging.WARNING)
 
 
