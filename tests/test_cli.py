@@ -104,9 +104,13 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
         "center = [5.4, 4.0, 4.0]").replace('outer = "fixed"', 'outer = "free"')
         + '[load]\nkind = "stretch"\nmax_strain = 0.02\nstep = 0.01\n')
     out = tmp_path / "out"
-    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    log = tmp_path / "run.log"
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--log", str(log)]) == 0
     rows = (out / "steps.csv").read_text().splitlines()
     assert rows[0].startswith("step,cycle,phase,strain,force,") and len(rows) == 1 + 5
+    # --quiet keeps the terminal quiet, not the log: one progress line per accepted step
+    progress = [line for line in log.read_text().splitlines() if "ETA" in line]
+    assert len(progress) == 5, log.read_text()[-2000:]
     assert main(["run", str(scene), "--out", str(tmp_path / "empty"), "--resume",
                  "--quiet"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
