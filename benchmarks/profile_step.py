@@ -55,7 +55,12 @@ EVENTS = ("PCSetUp", "KSPSolve", "MatPtAPNumeric")
 
 
 def petsc_times() -> dict[str, float]:
-    return {e: PETSc.Log.Event(e).getPerfInfo().get("time", 0.0) for e in EVENTS}
+    out = {}
+    for e in EVENTS:
+        info = PETSc.Log.Event(e).getPerfInfo()
+        out[e] = info.get("time", 0.0)
+        out[f"{e} calls"] = info.get("count", 0)
+    return out
 
 
 def profiled(scene, steps, out):
@@ -68,7 +73,7 @@ def profiled(scene, steps, out):
     prof.disable()
     now = petsc_times()
     stats = cumulative(pstats.Stats(prof))
-    for e in EVENTS:
+    for e in now:
         stats[f"PETSc {e}"] = now[e] - t_petsc[e]
     return time.perf_counter() - t0, s, stats
 
@@ -95,7 +100,10 @@ def main():
     print("|---|---|---|")
     for label in a:
         x = (a[label] - e[label]) / n
-        print(f"| {label} | {x:.3f} | {100 * x / per:.0f} % |")
+        if label.endswith("calls"):
+            print(f"| {label} | {x:.2f} per step | |")
+        else:
+            print(f"| {label} | {x:.3f} | {100 * x / per:.0f} % |")
     print(f"| **whole step** | **{per:.3f}** | 100 % |")
 
 

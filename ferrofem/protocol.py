@@ -319,6 +319,8 @@ class StretchRun:
                 prog = self._load_checkpoint(fg)
                 log.info("resuming at step %d (%s, strain %.4f)", prog.step, prog.phase,
                             prog.strain)
+                if self.check_stability:  # as after an accepted step: the factorisation the
+                    stability.inertia(fg)  # next predictor reuses (same operations as before)
             else:
                 prog = self._equilibrate(fg, clamps)
             status = self._loop(fg, prog)

@@ -230,6 +230,7 @@ class Ferrogel:
         self._nns: list[PETSc.Vec] = []
         self.records: list[SolveRecord] = []
         self.counts = {"residual": 0, "jacobian": 0}
+        self._kept = None  # (KSP, key): a factorisation of K_z at a known state (predictor)
         self._setup_reduced()
         self.timings["setup"] = time.perf_counter() - t0
         log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
@@ -244,6 +245,7 @@ class Ferrogel:
         terms' own unknowns (moment directions). Called at set-up and when the terms change
         (cov-alternating: `fix_moments_to_frames`); then the state (u_full, q_aug) is carried over.
         """
+        self.drop_factorisation()
         comm = self.comm
         for obj in (self.snes, self.A, self.Kz, self.P, self.z, self.r, *self._zwork,
                     *self._nns):
@@ -402,6 +404,46 @@ class Ferrogel:
         gU = self.term_gradient()[:6 * self.N].reshape(-1, 6)[:, 0]
         return {side: float(np.sum(F[idx, 0] + gU[idx]))
                 for side, idx in self.scene.clamps.items()}
+
+    # ------------------------------------------------------------------ kept factorisation
+    def _state_key(self) -> tuple:
+        """What K_z depends on besides z: loads, field, term references (compared exactly)."""
+        dv, d = self.load_state()
+        refs = [None if r is None else np.asarray(r).tobytes() for r in self._term_refs()]
+        return (dv.tobytes(), d.tobytes(), self.field.tobytes(), tuple(refs))
+
+    def keep_factorisation(self, ksp: PETSc.KSP) -> None:
+        """Keep `ksp`, set up with K_z at the current state, for the next predictor solve.
+
+        The stability check factorises K_z of every accepted state (LDLᵀ); the next load
+        step's tangent predictor needs a solve with the same matrix. `step_load` uses the kept
+        factorisation only if z, the loads, the field and the moment references are exactly
+        those it was made at; anything else (a saddle escape, a new layout) drops it.
+        """
+        self.drop_factorisation()
+        ksp.getPC().setReusePreconditioner(True)  # K_z is reassembled, not changed
+        self._kept = (ksp, self.z.copy(), self._state_key())
+
+    def drop_factorisation(self) -> None:
+        """Free a kept factorisation (collective)."""
+        if getattr(self, "_kept", None) is not None:
+            self._kept[0].destroy()
+            self._kept[1].destroy()
+            self._kept = None
+
+    def _kept_ksp(self) -> PETSc.KSP | None:
+        """The kept factorisation if it belongs to the current state (collective)."""
+        if self._kept is None:
+            return None
+        ksp, z, key = self._kept
+        diff = self._dz
+        self.z.copy(diff)
+        diff.axpy(-1.0, z)
+        same = diff.norm(PETSc.NormType.NORM_INFINITY) == 0.0 and key == self._state_key()
+        if not self.comm.allreduce(same, op=MPI.LAND):
+            self.drop_factorisation()
+            return None
+        return ksp
 
     def set_field(self, B) -> None:
         """Apply the external field B (B0) to every magnetic term."""
@@ -979,6 +1021,7 @@ class Ferrogel:
         """
         if self.snes is None:  # before the load changes: set-up assembles at the current state
             self.snes = self._make_snes()
+        kept = self._kept_ksp()  # a factorisation of K_z at this state (stability check)
         z_old = self._zsave
         self.z.copy(z_old)
         old = self.load_state()
@@ -1019,8 +1062,12 @@ class Ferrogel:
             rarr[self.n_free:] += self.T_aug.T @ (Hq @ dqa)
         rhs.axpy(1.0, self.r)
         rhs.scale(-1.0)
-        ksp = self.snes.getKSP()
-        ksp.setOperators(A)
+        if kept is not None:
+            ksp = kept
+            self.counts["reused_factorisation"] = self.counts.get("reused_factorisation", 0) + 1
+        else:
+            ksp = self.snes.getKSP()
+            ksp.setOperators(A)
         dz = self._dz
         ksp.solve(rhs, dz)
         if ksp.getConvergedReason() <= 0:
@@ -1174,6 +1221,7 @@ class Ferrogel:
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
+        self.drop_factorisation()
         for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z, self._du,
                     self._Kdu, *self._zwork, *self._nns):
             if obj is not None:

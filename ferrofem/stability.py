@@ -69,10 +69,19 @@ def _inertia_of(A: PETSc.Mat, comm, sigma: float = 0.0) -> Inertia:
 
 
 def inertia(fg) -> Inertia:
-    """Return the inertia of the reduced Hessian of `fg` at its current state (collective)."""
+    """Return the inertia of the reduced Hessian of `fg` at its current state (collective).
+
+    The LDLᵀ factorisation is handed to `fg` (`Ferrogel.keep_factorisation`): the next load
+    step's predictor solves with it instead of factorising the same matrix again.
+    """
     fg.set_state(fg.z)
     fg.residual(fg.r)
-    return _inertia_of(fg.jacobian(), fg.comm)
+    A = fg.jacobian()
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    ksp = _factor(A, fg.comm, cholesky=True)
+    neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
+    fg.keep_factorisation(ksp)
+    return Inertia(int(neg), int(zero), int(pos))
 
 
 def _count_below(A: PETSc.Mat, sigma: float, comm) -> int:

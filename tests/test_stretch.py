@@ -265,11 +265,13 @@ def test_killed_run_resumes_to_the_same_steps(tmp_path):
 
 
 def test_inverted_cells_refused_unless_allowed(tmp_path):
-    """cov⇉ chains turned by B_y = 5 B0 on a coarse mesh: a gap cell inverts in the field ramp.
+    """cov⇉ chains turned by B_y = 8 B0 on a coarse mesh: gap cells invert in the field ramp.
 
     By default that state is refused (the run stops and names the cells, nothing accepted
     with det F ≤ 0); with `solver.allow_inverted` (the paper's practice) the run completes,
-    counts the inverted cells per step and stays finite.
+    counts the inverted cells per step and stays finite. Measured on four meshes: refused at
+    16–30 % of the field ramp (B = 2.4 B0 at most, so B = 8 is far from the threshold;
+    B = 2 and 5 were not: some meshes got through), 55–68 inverted cells when allowed.
     """
     sc = load_scene(SCENES / "quick_sample.toml")
     d = sc.to_dict()
@@ -277,9 +279,9 @@ def test_inverted_cells_refused_unless_allowed(tmp_path):
     d["chains"].update(count=2, length=3)
     d["mesh"].update(size=0.5, far_size=1.0)
     d["load"].update(max_strain=0.06, step=0.03)
-    d["magnetics"].update(coupling="cov-aligned", field=[0.0, 5.0, 0.0])
+    d["magnetics"].update(coupling="cov-aligned", field=[0.0, 8.0, 0.0])
     sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"], load=d["load"],
-                    magnetics=d["magnetics"])
+                    magnetics=d["magnetics"], solver={"allow_inverted": False})
     s, out = run(tmp_path, "refused", sc)
     assert s["status"].startswith("stopped") and "inverted cells" in s["status"]
     assert all(float(r["min_J"]) > 0 for r in read_steps(out / "steps.csv")) if (
