@@ -347,17 +347,21 @@ class StretchRun:
 
     def _equilibrate(self, fg: Ferrogel, clamps) -> Progress:
         fg.equilibrate()
+        # verified (and a saddle escaped) while the clamps are still free: escaping with the
+        # clamps fixed would leave the unstretched state under a clamp force
+        stab = self._verify(fg)
         x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
         L0 = float(np.min(x[clamps["right"], 0]) - np.max(x[clamps["left"], 0]))
         if L0 <= 0:
             raise SolveError(f"clamps overlap in x after the equilibration (L0 = {L0})")
         fg.fix_clamps()
+        if self.check_stability:  # the factorisation the first predictor reuses (as resumed
+            stability.inertia(fg)  # runs make it from the checkpoint: the same operations)
         cx = fg.clamp_x()
         prog = Progress(step=0, cycle=1, phase="load", strain=0.0, h=self.scene.load.step,
                         L0=L0, x0_left=cx["left"], x0_right=cx["right"])
         self._prog = prog
         its = sum(r.iterations for r in fg.records)
-        stab = self._verify(fg)
         if not stab["stable"]:
             log.warning("the equilibrated state could not be verified as a minimum "
                         "(stable = 0 in steps.csv)")

@@ -210,6 +210,11 @@ def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
     rows = _finite_rows(out)
     assert s["status"] == "completed"
     assert all(r["stable"] == "1" for r in rows)
+    # the saddle is escaped with the clamps free, so the unstretched state carries no clamp
+    # force (escaping after fixing the clamps left 11 F0 there in a quick-sample run)
+    assert int(rows[0]["escaped"]) == 1
+    F = column(rows, "force")
+    assert abs(F[0]) <= 1e-6 * np.abs(F).max(), F[:3]
 
 
 def test_near_incompressible_limit_converges_stable(tmp_path):
