@@ -7,22 +7,13 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from samples import tiny_sample
 
 from ferrofem import ensemble
-from ferrofem.scene import load_scene
-
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def tiny():
-    """Two chains of 3 (quick sample cut down), to 4 % in two steps."""
-    sc = load_scene(SCENES / "quick_sample.toml")
-    d = sc.to_dict()
-    d["matrix"]["size"] = [10.0, 3.0, 6.0]
-    d["chains"].update(count=2, length=3)
-    d["mesh"].update(size=0.5, far_size=1.0)
-    d["load"].update(max_strain=0.04, step=0.02)
-    return sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"], load=d["load"])
+    return tiny_sample()
 
 
 def test_members_and_their_scenes():

@@ -7,6 +7,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from samples import tiny_sample
 
 from ferrofem.protocol import STEP_COLUMNS, run_stretch
 from ferrofem.scene import load_scene
@@ -278,15 +279,8 @@ def test_inverted_cells_refused_unless_allowed(tmp_path):
     16–30 % of the field ramp (B = 2.4 B0 at most, so B = 8 is far from the threshold;
     B = 2 and 5 were not: some meshes got through), 55–68 inverted cells when allowed.
     """
-    sc = load_scene(SCENES / "quick_sample.toml")
-    d = sc.to_dict()
-    d["matrix"]["size"] = [10.0, 3.0, 6.0]
-    d["chains"].update(count=2, length=3)
-    d["mesh"].update(size=0.5, far_size=1.0)
-    d["load"].update(max_strain=0.06, step=0.03)
-    d["magnetics"].update(coupling="cov-aligned", field=[0.0, 8.0, 0.0])
-    sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"], load=d["load"],
-                    magnetics=d["magnetics"], solver={"allow_inverted": False})
+    sc = tiny_sample(max_strain=0.06, step=0.03, coupling="cov-aligned",
+                     field=[0.0, 8.0, 0.0]).replace(solver={"allow_inverted": False})
     s, out = run(tmp_path, "refused", sc)
     assert s["status"].startswith("stopped") and "inverted cells" in s["status"]
     assert all(float(r["min_J"]) > 0 for r in read_steps(out / "steps.csv")) if (
