@@ -18,7 +18,7 @@ QoIs (from the first cycle; NaN where the run did not get there):
 - ``hysteresis``: ∫F dε on loading minus ∫F dε on unloading (trapezoidal rule per branch).
 
 Reference: for every QoI, Richardson extrapolation in the element size over the three finest
-completed sizes of the highest degree, Q(h) = Q* + C h^p, when the differences are monotone
+sizes of the highest degree that reached it (a stopped run counts up to where it got), Q(h) = Q* + C h^p, when the differences are monotone
 and the fitted order p lies in [0.5, 6]; otherwise the finest completed variant's value. Each
 variant's error is |Q − Q_ref| / |Q_ref|, and its summary error is the largest error over
 the loading curve's QoIs it has (modulus, F10 … F100, plateau).
@@ -179,10 +179,11 @@ def richardson(h: np.ndarray, q: np.ndarray) -> tuple[float, float] | None:
 
 def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
     """Per QoI: {"value", "how"} from the grid variants (see the module docstring)."""
-    grid = [r for r in results if r["group"] == "grid" and r["status"] == "completed"]
+    # a run that stopped or timed out still has its QoIs up to where it got (NaN beyond)
+    grid = [r for r in results if r["group"] == "grid"]
     ref: dict[str, dict[str, Any]] = {}
     if not grid:
-        return {k: {"value": math.nan, "how": "no completed grid variant"} for k in QOIS}
+        return {k: {"value": math.nan, "how": "no grid variant"} for k in QOIS}
     top = max(r["degree"] for r in grid)
     series = sorted((r for r in grid if r["degree"] == top), key=lambda r: -r["size"])
     for k in QOIS:
