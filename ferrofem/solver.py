@@ -277,8 +277,9 @@ class Ferrogel:
         self._build_prolongation()
         self.r = self.z.duplicate()
         self._rhs, self._dz = self.z.duplicate(), self.z.duplicate()
+        self._zsave2 = self.z.duplicate()
         self._zsave, self._zstart = self.z.duplicate(), self.z.duplicate()
-        self._zwork = (self._rhs, self._dz, self._zsave, self._zstart)
+        self._zwork = (self._rhs, self._dz, self._zsave, self._zstart, self._zsave2)
         self._nns: list[PETSc.Vec] = []
         self.set_state(self.z)
 
@@ -947,6 +948,8 @@ class Ferrogel:
             self._rebase_moments()
             self._phase = 2
             self._r_last = np.inf
+            z_basin = self._zsave2
+            self.z.copy(z_basin)
             self._set_linesearch("basic")
             old_max = self.snes.getTolerances()[3]
             self.snes.setTolerances(max_it=POLISH_STEPS)
@@ -959,6 +962,19 @@ class Ferrogel:
             its += self.snes.getIterationNumber()
             if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:  # not expected in phase 2
                 reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+            if reason <= 0:
+                # phase 3: full steps left the basin (seen with inverted cells, where K_z can
+                # be indefinite near the minimum): back to where phase 2 started and on with
+                # the energy line search, now to the tolerances themselves
+                log.debug("full Newton steps diverged (%s): line search to the tolerance",
+                          _REASONS.get(reason, reason))
+                z_basin.copy(self.z)
+                self._phase = 3
+                self.snes.solve(None, self.z)
+                reason = self.snes.getConvergedReason()
+                its += self.snes.getIterationNumber()
+                if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
+                    reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         return reason, its
 
     def _term_refs(self) -> list:
