@@ -20,7 +20,7 @@ import numpy as np
 from figures_common import Demo, cross_section, parser, pyplot, snapshot
 
 
-def chain_signs(st, gap_tol=1.0):
+def chain_signs(st):
     """Per chain (particles sharing y, z in the reference), the signs of m_x."""
     c = st["centers"]
     keys = {}

@@ -265,11 +265,13 @@ def snapshot(ax, st, title: str, box=None, axes: bool = False) -> None:
 
 def cross_section(ax, st) -> None:
     """Inset: the chains seen along x (y–z positions), coloured by the moment's x sign."""
+    from matplotlib.patches import Circle
+
     x = st["centers"] + st["U"]
     m = np.asarray(st["moments"])
     sign = np.sign(m[:, 0]) if np.any(m) else np.ones(len(x))
     for p in range(len(x)):
-        ax.add_patch(__import__("matplotlib").patches.Circle(
+        ax.add_patch(Circle(
             (x[p, 1], x[p, 2]), 1.0, fill=False,
             color="tab:red" if sign[p] >= 0 else "tab:blue", lw=0.8))
     ax.set_aspect("equal")

@@ -32,16 +32,15 @@ from .scene import Scene
 
 log = logging.getLogger(__name__)
 
-#: The paper's four systems and their couplings.
-SYSTEMS = {"free": "free", "cov-aligned": "cov-aligned", "cov-alternating": "cov-alternating",
-           "unmag": "unmag"}
+#: The paper's four systems (each is the scene's `magnetics.coupling` of that name).
+SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 
 
 @dataclass(frozen=True)
 class Member:
     """One stretch run of an ensemble."""
 
-    system: str  # a key of SYSTEMS
+    system: str  # one of SYSTEMS
     field: tuple[float, float, float] = (0.0, 0.0, 0.0)
     seed: int = 1
 
@@ -57,7 +56,7 @@ class Member:
             raise ValueError(f"unknown system {self.system!r}; expected one of "
                              f"{', '.join(SYSTEMS)}")
         d = base.to_dict()
-        mag = {**d["magnetics"], "coupling": SYSTEMS[self.system], "field": list(self.field)}
+        mag = {**d["magnetics"], "coupling": self.system, "field": list(self.field)}
         if self.system == "unmag":
             mag["field"] = [0.0, 0.0, 0.0]
         sections = {"magnetics": mag}

@@ -417,11 +417,10 @@ class StretchRun:
             prog.strain = target
             its = rec.iterations
             self._accept(fg, prog, prog.phase, its, stab, counts)
-            if fire:  # FIRE's step counts say nothing about the load step: cut on failure only
-                pass
-            elif its > HARD_ITS:
+            # FIRE's step counts say nothing about the load step: it is cut on failure only
+            if not fire and its > HARD_ITS:
                 prog.h /= 2
-            elif its <= EASY_ITS:
+            elif not fire and its <= EASY_ITS:
                 prog.h = min(2 * prog.h, h_nom)
             if target == goal:
                 if prog.phase == "load":
