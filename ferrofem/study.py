@@ -18,8 +18,9 @@ QoIs (from the first cycle; NaN where the run did not get there):
 - ``hysteresis``: ∫F dε on loading minus ∫F dε on unloading (trapezoidal rule per branch).
 
 Reference: for every QoI, Richardson extrapolation in the element size over the three finest
-sizes of the highest degree that reached it (a stopped run counts up to where it got), Q(h) = Q* + C h^p, when the differences are monotone
-and the fitted order p lies in [0.5, 6]; otherwise the finest completed variant's value. Each
+sizes of the highest degree that reached it (a stopped run counts up to where it got),
+Q(h) = Q* + C h^p, when the differences are monotone and the fitted order p lies in
+[0.5, 6]; otherwise the finest such variant's value. Each
 variant's error is |Q − Q_ref| / |Q_ref|, and its summary error is the largest error over
 the loading curve's QoIs it has (modulus, F10 … F100, plateau).
 
