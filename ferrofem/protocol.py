@@ -5,7 +5,8 @@
    between the innermost clamped particles.
 2. The clamps' x translations are fixed (`Ferrogel.fix_clamps`) and moved apart
    symmetrically, ΔL = ε L0: loading to `max_strain`, unloading to 0, `cycles` times. After
-   each step the sample is re-equilibrated (tangent predictor + Newton) and the clamp force
+   each step the sample is re-equilibrated (tangent predictor, chord iterations with the
+   last stability check's factorisation, Newton if they stall) and the clamp force
    recorded, F = (F_right − F_left)/2 in F0.
 3. Steps adapt: halve on failure (no convergence, inverted cells, or a saddle that could
    not be escaped) or after more than `HARD_ITS` Newton iterations, double
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
                 "step_size,energy_total,negative_eigs,escaped,force_left,force_right,"
-                "residuals,jacobians,inverted_cells").split(",")
+                "residuals,jacobians,inverted_cells,chord_its").split(",")
 EASY_ITS = 3
 HARD_ITS = 8
 MIN_STEP_DIVISOR = 64
@@ -235,7 +236,7 @@ class StretchRun:
 
     # ------------------------------------------------------------------ one state
     def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,
-                counts: dict) -> dict:
+                counts: dict, chord_its: int = 0) -> dict:
         x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
         m = fg.moments()
         if not np.any(m):
@@ -253,7 +254,7 @@ class StretchRun:
                "wall_s": prog.wall_s + time.perf_counter() - self.t0,
                "residuals": fg.counts["residual"] - counts["residual"],
                "jacobians": fg.counts["jacobian"] - counts["jacobian"],
-               "inverted_cells": fg.inverted_cells()}
+               "inverted_cells": fg.inverted_cells(), "chord_its": chord_its}
         if not all(np.isfinite(v) for v in row.values() if not isinstance(v, str)):
             raise SolveError(f"non-finite observable in step {prog.step}: {row}")
         return row
@@ -269,9 +270,9 @@ class StretchRun:
         return rec
 
     def _accept(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,
-                counts: dict) -> None:
+                counts: dict, chord_its: int = 0) -> None:
         """Record an accepted state; `counts` are fg.counts at the start of its step."""
-        row = self._record(fg, prog, phase, its, stab, counts)
+        row = self._record(fg, prog, phase, its, stab, counts, chord_its)
         self._write_row(row)
         self._save_state(fg, prog.step, prog.strain)
         if prog.step % self.matrix_every == 0:
@@ -416,7 +417,7 @@ class StretchRun:
             prog.step += 1
             prog.strain = target
             its = rec.iterations
-            self._accept(fg, prog, prog.phase, its, stab, counts)
+            self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
             # FIRE's step counts say nothing about the load step: it is cut on failure only
             if not fire and its > HARD_ITS:
                 prog.h /= 2

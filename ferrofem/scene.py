@@ -457,6 +457,13 @@ class Solver:
             deformations; its energy, Eq. 1, stays finite there). Off by default: such a
             state is refused and the step cut. When on, steps.csv counts them per step
             (``inverted_cells``); non-finite states are refused either way.
+        chord_max_it: Chord iterations per load step before full Newton: Newton steps with
+            the factorisation of K_z that the stability check made at the last accepted
+            state, instead of a fresh assembly and factorisation each. They stop at the same
+            rtol/atol, so the equilibrium is the same; they hand over to Newton when the
+            residual falls by less than 30 % in an iteration or, at the rate seen, would not
+            reach the tolerance within chord_max_it. One costs a residual and a triangular
+            solve, some 1/20 of a Newton iteration. 0: Newton only.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
@@ -468,6 +475,7 @@ class Solver:
     fire_dt_max: float = 0.01
     fire_max_steps: int = 200000
     allow_inverted: bool = False
+    chord_max_it: int = 50
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
@@ -475,6 +483,7 @@ class Solver:
         _check(self.rtol >= 0, "solver.rtol", self.rtol, "must be >= 0")
         _check(self.atol >= 0, "solver.atol", self.atol, "must be >= 0")
         _check(self.fire_dt_max > 0, "solver.fire_dt_max", self.fire_dt_max, "must be > 0")
+        _check(self.chord_max_it >= 0, "solver.chord_max_it", self.chord_max_it, "must be >= 0")
         _check(self.fire_max_steps >= 1, "solver.fire_max_steps", self.fire_max_steps,
                "must be >= 1")
         _check(
@@ -517,7 +526,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
            "clamped": _bool, "clamp_displacement": _optional(_pair)},
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
-             "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool},
+             "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool,
+             "chord_max_it": _int},
 }
 # fmt: on
 

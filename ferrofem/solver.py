@@ -64,6 +64,10 @@ SHIFT_TRIES = 12
 ROUNDOFF_FLOOR = 1e-11
 ROUNDOFF_DROP = 1e-3
 ROUNDOFF_ABS = 64 * np.finfo(float).eps
+#: A chord iteration (Newton step with the kept factorisation, `solver.chord_max_it`) must cut
+#: the residual by at least CHORD_RATE; else full Newton takes over from the best iterate.
+#: Also when, at the rate seen, the remaining iterations would not fit into chord_max_it.
+CHORD_RATE = 0.7
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
@@ -107,6 +111,7 @@ class SolveRecord:
     seconds: float = 0.0
     residuals: int = 0  # gradient (residual) assemblies
     jacobians: int = 0  # Jacobian assemblies
+    chord_iterations: int = 0  # steps with the kept factorisation before Newton (if any)
 
 
 def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) -> dict[str, str]:
@@ -123,7 +128,9 @@ def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) ->
         "snes_max_funcs": "100000",
     }
     if linear == "direct":
-        opts.update({"ksp_type": "preonly", "pc_type": "lu",
+        # K_z is the Hessian of the energy, symmetric (to round-off, tested) and indefinite
+        # near saddles: LDLᵀ with MUMPS's symmetric pivoting, half the work of LU
+        opts.update({"ksp_type": "preonly", "pc_type": "cholesky",
                      "pc_factor_mat_solver_type": "mumps"})
     elif linear == "iterative":
         # CG with smoothed aggregation AMG; the near-nullspace (rigid body modes in z) is set
@@ -226,11 +233,14 @@ class Ferrogel:
         self._petsc_options = petsc_options
         self.snes = self.A = self.Kz = self.P = self.z = self.r = None
         self._shift = self._shift_max = 0.0
+        self._chord_its = 0
         self._zwork: tuple = ()
         self._nns: list[PETSc.Vec] = []
         self.records: list[SolveRecord] = []
         self.counts = {"residual": 0, "jacobian": 0}
-        self._kept = None  # (KSP, key): a factorisation of K_z at a known state (predictor)
+        self._kept = None  # (z, key, Jacobian serial) of the factorisation in _ldlt
+        self._ldlt = None  # the persistent LDLᵀ KSP of `factorise`
+        self._jac_serial = 0  # counts every Jacobian assembly (never reset)
         self._setup_reduced()
         self.timings["setup"] = time.perf_counter() - t0
         log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
@@ -245,7 +255,7 @@ class Ferrogel:
         terms' own unknowns (moment directions). Called at set-up and when the terms change
         (cov-alternating: `fix_moments_to_frames`); then the state (u_full, q_aug) is carried over.
         """
-        self.drop_factorisation()
+        self._destroy_factorisation()
         comm = self.comm
         for obj in (self.snes, self.A, self.Kz, self.P, self.z, self.r, *self._zwork,
                     *self._nns):
@@ -413,30 +423,61 @@ class Ferrogel:
         refs = [None if r is None else np.asarray(r).tobytes() for r in self._term_refs()]
         return (dv.tobytes(), d.tobytes(), self.field.tobytes(), tuple(refs))
 
-    def keep_factorisation(self, ksp: PETSc.KSP) -> None:
-        """Keep `ksp`, set up with K_z at the current state, for the next predictor solve.
+    def factorise(self) -> PETSc.KSP:
+        """Factorise K_z at the current state (LDLᵀ, MUMPS) and keep the factorisation.
 
-        The stability check factorises K_z of every accepted state (LDLᵀ); the next load
-        step's tangent predictor needs a solve with the same matrix. `step_load` uses the kept
-        factorisation only if z, the loads, the field and the moment references are exactly
-        those it was made at; anything else (a saddle escape, a new layout) drops it.
+        The stability check factorises K_z of every accepted state; its factors then serve the
+        next load step twice: its tangent predictor (a solve with exactly this matrix) and its
+        chord iterations (`solver.chord_max_it`: Newton steps with this matrix instead of a
+        fresh one). `step_load` uses them only if z, the loads, the field and the moment
+        references are exactly those they were made at; anything else drops them. The
+        KSP persists: MUMPS's analysis (ordering, symbolic factorisation) is done once per
+        layout, later calls refactorise numerically. Returns the KSP (its factor matrix holds
+        the inertia: ICNTL(13) = 1 exact in parallel, ICNTL(24) = 1 null pivots).
         """
+        self.set_state(self.z)
+        self.residual(self.r)
+        A = self.jacobian()
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.drop_factorisation()
-        ksp.getPC().setReusePreconditioner(True)  # K_z is reassembled, not changed
-        self._kept = (ksp, self.z.copy(), self._state_key())
+        if self._ldlt is None:
+            ksp = PETSc.KSP().create(self.comm)
+            ksp.setOperators(A)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            pc.setFactorSetUpSolverType()
+            F = pc.getFactorMatrix()
+            F.setMumpsIcntl(13, 1)
+            F.setMumpsIcntl(24, 1)
+            self._ldlt = ksp
+        ksp = self._ldlt
+        ksp.getPC().setReusePreconditioner(False)  # A was reassembled: factorise it again
+        ksp.setOperators(A)
+        ksp.setUp()
+        # until the next call the factors stay as they are, whatever happens to A
+        ksp.getPC().setReusePreconditioner(True)
+        self._kept = (self.z.copy(), self._state_key(), self._jac_serial)
+        return ksp
 
     def drop_factorisation(self) -> None:
-        """Free a kept factorisation (collective)."""
+        """Forget the kept factorisation (collective); the KSP itself is reused."""
         if getattr(self, "_kept", None) is not None:
             self._kept[0].destroy()
-            self._kept[1].destroy()
             self._kept = None
+
+    def _destroy_factorisation(self) -> None:
+        self.drop_factorisation()
+        if getattr(self, "_ldlt", None) is not None:
+            self._ldlt.destroy()
+            self._ldlt = None
 
     def _kept_ksp(self) -> PETSc.KSP | None:
         """The kept factorisation if it belongs to the current state (collective)."""
         if self._kept is None:
             return None
-        ksp, z, key = self._kept
+        z, key, _ = self._kept
         diff = self._dz
         self.z.copy(diff)
         diff.axpy(-1.0, z)
@@ -444,7 +485,11 @@ class Ferrogel:
         if not self.comm.allreduce(same, op=MPI.LAND):
             self.drop_factorisation()
             return None
-        return ksp
+        return self._ldlt
+
+    def _jacobian_current(self) -> bool:
+        """True if K, K_z and A still hold the Jacobian of the kept factorisation's state."""
+        return self._kept is not None and self._kept[2] == self._jac_serial
 
     def set_field(self, B) -> None:
         """Apply the external field B (B0) to every magnetic term."""
@@ -625,6 +670,7 @@ class Ferrogel:
     def jacobian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
         """Assemble the reduced Jacobian K_z at the current state (requires b from `residual`)."""
         self.counts["jacobian"] += 1
+        self._jac_serial += 1
         self.K.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(self.K, self.forms.jacobian)
         self.K.assemble()
@@ -642,6 +688,7 @@ class Ferrogel:
                                  addv=PETSc.InsertMode.ADD_VALUES)
             self.A.assemble()
             self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         A = self.A if A is None else A
         A.zeroEntries()
         A.axpy(1.0, self.Kz, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
@@ -818,7 +865,8 @@ class Ferrogel:
         if self._phase == 2 and it == 0:
             return  # already recorded as the last iterate of phase 1
         self._res_norms.append(float(norm))
-        log.debug("Newton %d (phase %d): ‖r‖ = %.3e", len(self._res_norms) - 1, self._phase, norm)
+        log.debug("Newton %d (phase %d): ‖r‖ = %.3e", len(self._res_norms) - 1 - self._chord_its,
+                  self._phase, norm)
 
     def set_line_search(self, kind: str) -> None:
         """Choose SNES's line search for later solves.
@@ -838,8 +886,15 @@ class Ferrogel:
         self.snes.setFromOptions()
         db.delValue(name)
 
-    def solve(self) -> SolveRecord:
+    def solve(self, chord: PETSc.KSP | None = None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
+
+        With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
+        ``solver.chord_max_it`` chord iterations z ← z − K₀⁻¹ r(z) come first. Each costs a
+        residual and a triangular solve instead of an assembly and a factorisation; they stop
+        at the same tolerances as Newton, and hand over to Newton (below) from their best
+        iterate as soon as one fails to cut the residual by CHORD_RATE. K₀ is the Hessian of
+        a verified minimum, positive definite, so a chord step is a descent direction.
 
         Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
         energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
@@ -855,15 +910,22 @@ class Ferrogel:
         z_start = self._zstart
         self.z.copy(z_start)
         refs_start = self._term_refs()  # moment references move with `_rebase_moments`
+        chord_its = 0
         if self.scene.solver.method == "fire":
             reason, its = self._fire()
         else:
-            reason, its = self._newton()
+            reason, r_first = None, None
+            if chord is not None and self.scene.solver.chord_max_it > 0:
+                reason, chord_its, r_first = self._chord(chord)
+            if reason is None:
+                reason, its = self._newton(r_first)
+            else:
+                its = 0
         self.set_state(self.z)
         rec = SolveRecord(_REASONS.get(reason, str(reason)), its, list(self._res_norms),
                           time.perf_counter() - t0,
                           self.counts["residual"] - n0["residual"],
-                          self.counts["jacobian"] - n0["jacobian"])
+                          self.counts["jacobian"] - n0["jacobian"], chord_its)
         self.records.append(rec)
         if reason <= 0:
             self._set_term_refs(refs_start)
@@ -910,10 +972,73 @@ class Ferrogel:
                   res.dt_final)
         return reason, res.steps
 
-    def _newton(self) -> tuple[int, int]:
-        """SNES Newton in two phases (see `solve`); (reason, iterations)."""
-        self._res_norms = []
-        self._r_first = None
+    def _chord(self, ksp: PETSc.KSP) -> tuple[int | None, int, float]:
+        """Chord iterations with `ksp` (see `solve`); (reason or None, iterations, ‖r_first‖).
+
+        reason is None when Newton has to finish: z is then the best iterate.
+        """
+        max_it = self.scene.solver.chord_max_it
+        rtol, atol, _, _ = self.snes.getTolerances()
+        R = PETSc.SNES.ConvergedReason
+        self.set_state(self.z)
+        self.residual(self.r)
+        fn = self.r.norm()
+        r_first = fn
+        self._res_norms = [float(fn)]
+        if not np.isfinite(fn):
+            return None, 0, None
+        if fn <= atol:
+            return R.CONVERGED_FNORM_ABS, 0, r_first
+        goal = max(atol, rtol * r_first)
+        best = self._zsave2
+        self.z.copy(best)
+        f_best, its, why = fn, 0, "limit"
+        while its < max_it:
+            ksp.solve(self.r, self._dz)
+            if ksp.getConvergedReason() <= 0:
+                why = f"KSP reason {ksp.getConvergedReason()}"
+                break
+            self.z.axpy(-1.0, self._dz)
+            self.set_state(self.z)
+            self.residual(self.r)
+            its += 1
+            fnew = self.r.norm()
+            self._res_norms.append(float(fnew))
+            log.debug("chord %d: ‖r‖ = %.3e", its, fnew)
+            if not np.isfinite(fnew):
+                why = "non-finite residual"
+                break
+            if fnew <= goal:
+                return (R.CONVERGED_FNORM_ABS if fnew <= atol else R.CONVERGED_FNORM_RELATIVE,
+                        its, r_first)
+            rate = fnew / fn
+            if fnew < f_best:
+                self.z.copy(best)
+                f_best = fnew
+            if rate > CHORD_RATE:
+                why = f"rate {rate:.2f}"
+                break
+            # (the first rates include the predictor's error: judged from the third on)
+            if its >= 3 and np.log(goal / fnew) / np.log(rate) > max_it - its:
+                why = f"rate {rate:.2f} too slow for the remaining iterations"
+                break
+            fn = fnew
+        log.debug("chord iterations stop after %d (%s): Newton from ‖r‖ = %.3e", its, why,
+                  f_best)
+        best.copy(self.z)
+        self.set_state(self.z)
+        return None, its, r_first
+
+    def _newton(self, r_first: float | None = None) -> tuple[int, int]:
+        """SNES Newton in two phases (see `solve`); (reason, iterations).
+
+        `r_first`: the residual the solve started from, if chord iterations came first (the
+        relative tolerance refers to it; their residual norms are kept in the record).
+        """
+        if r_first is None:
+            self._res_norms = []
+        self._chord_its = len(self._res_norms) - 1 if r_first is not None else 0
+        self._r_first = r_first
         self._r_phase2 = np.inf
         self._r_last = np.inf
         # phase 1: energy line search; where the Newton direction is no descent direction
@@ -1031,20 +1156,26 @@ class Ferrogel:
         """Move the prescribed values to (dir_values, d) and re-equilibrate.
 
         A tangent predictor moves the free unknowns with the prescribed increment (one linear
-        solve with K_z), then SNES corrects (unless `solve` is False: predictor only, for
-        tests). On failure the previous state is restored and `SolveError` propagates (the
+        solve with K_z), then chord iterations with the same factorisation and SNES correct
+        (`solve`; unless `solve` is False: predictor only, for tests). K_z and its
+        factorisation are those of the stability check at this state when it made them
+        (`factorise`); else K_z is assembled and factorised here. On failure the previous state is restored and `SolveError` propagates (the
         caller cuts the step).
         """
+        kept = self._kept_ksp()  # a factorisation of K_z at this state (stability check)
+        current = kept is not None and self._jacobian_current()
         if self.snes is None:  # before the load changes: set-up assembles at the current state
             self.snes = self._make_snes()
-        kept = self._kept_ksp()  # a factorisation of K_z at this state (stability check)
+            if current:  # at the same state: K and K_z still are the kept ones
+                self._kept = (*self._kept[:2], self._jac_serial)
         z_old = self._zsave
         self.z.copy(z_old)
         old = self.load_state()
         qd_old = self.par.q_d()
         self.set_state(self.z)
         self.residual(self.r)
-        A = self.jacobian()
+        if not current:
+            A = self.jacobian()  # (else K and K_z are those of the kept factorisation)
         self._set_load(dir_values, d)
         try:
             dq = self.par.q_d() - qd_old
@@ -1080,7 +1211,6 @@ class Ferrogel:
         rhs.scale(-1.0)
         if kept is not None:
             ksp = kept
-            self.counts["reused_factorisation"] = self.counts.get("reused_factorisation", 0) + 1
         else:
             ksp = self.snes.getKSP()
             ksp.setOperators(A)
@@ -1099,7 +1229,7 @@ class Ferrogel:
             self.set_state(self.z)
             return None
         try:
-            return self.solve()
+            return self.solve(chord=kept)
         except SolveError:
             self._set_load(*old)
             z_old.copy(self.z)
@@ -1237,7 +1367,7 @@ class Ferrogel:
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
-        self.drop_factorisation()
+        self._destroy_factorisation()
         for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z, self._du,
                     self._Kdu, *self._zwork, *self._nns):
             if obj is not None:

@@ -71,16 +71,11 @@ def _inertia_of(A: PETSc.Mat, comm, sigma: float = 0.0) -> Inertia:
 def inertia(fg) -> Inertia:
     """Return the inertia of the reduced Hessian of `fg` at its current state (collective).
 
-    The LDLᵀ factorisation is handed to `fg` (`Ferrogel.keep_factorisation`): the next load
-    step's predictor solves with it instead of factorising the same matrix again.
+    The LDLᵀ factorisation stays with `fg` (`Ferrogel.factorise`): the next load step's
+    predictor and chord iterations solve with it instead of factorising again.
     """
-    fg.set_state(fg.z)
-    fg.residual(fg.r)
-    A = fg.jacobian()
-    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp = _factor(A, fg.comm, cholesky=True)
+    ksp = fg.factorise()
     neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
-    fg.keep_factorisation(ksp)
     return Inertia(int(neg), int(zero), int(pos))
 
 

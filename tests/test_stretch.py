@@ -290,3 +290,34 @@ def test_inverted_cells_refused_unless_allowed(tmp_path):
     rows = _finite_rows(out)
     assert max(int(r["inverted_cells"]) for r in rows) > 0
     assert min(float(r["min_J"]) for r in rows) <= 0
+
+
+def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
+    """Chord iterations (the kept factorisation) give Newton's states at fewer Jacobians.
+
+    A magnetised tiny sample (cov-aligned, m = 10) stretched in 2 % steps three ways: Newton
+    only (chord_max_it = 0), the default, and chord_max_it = 2 (too few to converge: Newton
+    finishes). All stop at the same residual tolerance (atol 1e-10 F0), so forces, energies
+    and order parameters agree to 1e-6 relative (1e4 times the tolerance-level difference).
+    With the default, steps the chord iterations finish alone assemble one Jacobian (the
+    stability check's); Newton assembles one per iteration plus that one.
+    """
+    base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
+    rows = {}
+    for name, n in (("newton", 0), ("chord", 50), ("short", 2)):
+        sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": n})
+        summary, out = run(tmp_path, name, sc, check_stability=True)
+        assert summary["status"] == "completed", summary["status"]
+        rows[name] = read_steps(out / "steps.csv")
+    for name in ("chord", "short"):
+        assert len(rows[name]) == len(rows["newton"])
+        for key in ("force", "energy_total", "S_m", "S_r", "energy_dipole"):
+            a, b = column(rows["newton"], key), column(rows[name], key)
+            assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (name, key, a, b)
+    newton, chord, short = (rows[k][1:] for k in ("newton", "chord", "short"))
+    assert all(int(r["chord_its"]) == 0 and int(r["newton_its"]) >= 2 for r in newton)
+    alone = [r for r in chord if int(r["newton_its"]) == 0]
+    assert len(alone) >= len(chord) // 2, [(r["newton_its"], r["chord_its"]) for r in chord]
+    assert all(int(r["chord_its"]) > 0 and int(r["jacobians"]) == 1 for r in alone)
+    assert all(int(r["jacobians"]) == int(r["newton_its"]) + 1 for r in newton[1:])
+    assert all(int(r["chord_its"]) <= 2 and int(r["newton_its"]) >= 1 for r in short)
