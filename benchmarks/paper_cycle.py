@@ -35,7 +35,7 @@ TOP = Path(__file__).resolve().parents[1]
 def table(rows: list[dict], total_steps: int) -> str:
     """Markdown summary of a steps.csv (rows as dicts of strings)."""
     wall = [float(r["wall_s"]) for r in rows]
-    per = [b - a for a, b in zip(wall, wall[1:])]
+    per = [b - a for a, b in zip(wall, wall[1:], strict=False)]
     out = [f"equilibration: {wall[0]:.0f} s, {rows[0]['newton_its']} Newton iterations", "",
            "| phase | steps | s per step (median / mean) | Newton its | chord its | "
            "Jacobians | max strain |", "|---|---|---|---|---|---|---|"]
@@ -45,7 +45,7 @@ def table(rows: list[dict], total_steps: int) -> str:
             continue
         t = [per[i - 1] for i in idx]
 
-        def mean(key):
+        def mean(key, idx=idx):
             return statistics.fmean(float(rows[i][key]) for i in idx)
 
         out.append(f"| {phase} | {len(idx)} | {statistics.median(t):.2f} / "

@@ -1159,8 +1159,8 @@ class Ferrogel:
         solve with K_z), then chord iterations with the same factorisation and SNES correct
         (`solve`; unless `solve` is False: predictor only, for tests). K_z and its
         factorisation are those of the stability check at this state when it made them
-        (`factorise`); else K_z is assembled and factorised here. On failure the previous state is restored and `SolveError` propagates (the
-        caller cuts the step).
+        (`factorise`); else K_z is assembled and factorised here. On failure the previous
+        state is restored and `SolveError` propagates (the caller cuts the step).
         """
         kept = self._kept_ksp()  # a factorisation of K_z at this state (stability check)
         current = kept is not None and self._jacobian_current()
