@@ -285,7 +285,10 @@ class StretchRun:
         done = (prog.cycle - 1) * 2 * self.scene.load.max_strain + (
             prog.strain if prog.phase == "load" else 2 * self.scene.load.max_strain - prog.strain)
         elapsed = row["wall_s"]
-        eta = elapsed * (total - done) / done if done > 0 else float("nan")
+        if not hasattr(self, "_eta_ref"):  # the first row of this process: equilibration
+            self._eta_ref = (elapsed, done)  # or resumed state, not a measure of the rate
+        e0, d0 = self._eta_ref
+        eta = (elapsed - e0) * (total - done) / (done - d0) if done > d0 else float("nan")
         return (f"step {prog.step:4d} cycle {prog.cycle} {row['phase']:>11s} "
                 f"strain {prog.strain:7.4f}  F {row['force']:+.5e}  Newton {row['newton_its']:2d}"
                 f"  h {prog.h:.3g}  stable {row['stable']}  {elapsed:7.1f} s  ETA {eta:6.0f} s")

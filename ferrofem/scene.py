@@ -460,10 +460,11 @@ class Solver:
         chord_max_it: Chord iterations per load step before full Newton: Newton steps with
             the factorisation of K_z that the stability check made at the last accepted
             state, instead of a fresh assembly and factorisation each. They stop at the same
-            rtol/atol, so the equilibrium is the same; they hand over to Newton when the
-            residual falls by less than 30 % in an iteration or, at the rate seen, would not
-            reach the tolerance within chord_max_it. One costs a residual and a triangular
-            solve, some 1/20 of a Newton iteration. 0: Newton only.
+            rtol/atol, so the equilibrium is the same. When the residual falls by less than
+            30 % in an iteration, or at the rate seen would not reach the tolerance within
+            chord_max_it, K_z is refactorised at the best iterate (twice at most), then Newton
+            finishes. One costs a residual and a triangular solve, some 1/20 of a Newton
+            iteration. 0: Newton only.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()

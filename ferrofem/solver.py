@@ -68,6 +68,13 @@ ROUNDOFF_ABS = 64 * np.finfo(float).eps
 #: the residual by at least CHORD_RATE; else full Newton takes over from the best iterate.
 #: Also when, at the rate seen, the remaining iterations would not fit into chord_max_it.
 CHORD_RATE = 0.7
+#: A stage of a parameter ramp (moments, field: `Ferrogel._ramp`) gets at most this many Newton
+#: iterations before it is halved: a stage that far from its basin costs more than the halved
+#: stages together (the paper's sample: 60 failed iterations at full moment, 4 + 10 in halves).
+RAMP_STAGE_IT = 15
+#: Fresh factorisations a solve's chord iterations may make where the kept one converges too
+#: slowly (each costs a Jacobian assembly and a factorisation, as a Newton iteration does).
+CHORD_REFRESHES = 2
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
@@ -886,7 +893,7 @@ class Ferrogel:
         self.snes.setFromOptions()
         db.delValue(name)
 
-    def solve(self, chord: PETSc.KSP | None = None) -> SolveRecord:
+    def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
 
         With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
@@ -895,6 +902,8 @@ class Ferrogel:
         at the same tolerances as Newton, and hand over to Newton (below) from their best
         iterate as soon as one fails to cut the residual by CHORD_RATE. K₀ is the Hessian of
         a verified minimum, positive definite, so a chord step is a descent direction.
+        `max_it` caps the Newton iterations of the energy line search phase below
+        ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`).
 
         Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
         energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
@@ -918,7 +927,7 @@ class Ferrogel:
             if chord is not None and self.scene.solver.chord_max_it > 0:
                 reason, chord_its, r_first = self._chord(chord)
             if reason is None:
-                reason, its = self._newton(r_first)
+                reason, its = self._newton(r_first, max_it)
             else:
                 its = 0
         self.set_state(self.z)
@@ -975,7 +984,10 @@ class Ferrogel:
     def _chord(self, ksp: PETSc.KSP) -> tuple[int | None, int, float]:
         """Chord iterations with `ksp` (see `solve`); (reason or None, iterations, ‖r_first‖).
 
-        reason is None when Newton has to finish: z is then the best iterate.
+        When an iteration cuts the residual by less than CHORD_RATE, K_z is refactorised at the
+        best iterate (`factorise`, at most CHORD_REFRESHES times per solve: Shamanskii's
+        method) and the iterations go on with it. reason is None when Newton has to finish:
+        z is then the best iterate.
         """
         max_it = self.scene.solver.chord_max_it
         rtol, atol, _, _ = self.snes.getTolerances()
@@ -992,7 +1004,7 @@ class Ferrogel:
         goal = max(atol, rtol * r_first)
         best = self._zsave2
         self.z.copy(best)
-        f_best, its, why = fn, 0, "limit"
+        f_best, its, since, refreshes, why = fn, 0, 0, 0, "limit"
         while its < max_it:
             ksp.solve(self.r, self._dz)
             if ksp.getConvergedReason() <= 0:
@@ -1002,38 +1014,49 @@ class Ferrogel:
             self.set_state(self.z)
             self.residual(self.r)
             its += 1
+            since += 1
             fnew = self.r.norm()
             self._res_norms.append(float(fnew))
             log.debug("chord %d: ‖r‖ = %.3e", its, fnew)
             if not np.isfinite(fnew):
                 why = "non-finite residual"
-                break
-            if fnew <= goal:
+            elif fnew <= goal:
                 return (R.CONVERGED_FNORM_ABS if fnew <= atol else R.CONVERGED_FNORM_RELATIVE,
                         its, r_first)
-            rate = fnew / fn
-            if fnew < f_best:
-                self.z.copy(best)
-                f_best = fnew
-            if rate > CHORD_RATE:
-                why = f"rate {rate:.2f}"
+            else:
+                rate = fnew / fn
+                if fnew < f_best:
+                    self.z.copy(best)
+                    f_best = fnew
+                if rate > CHORD_RATE:
+                    why = f"rate {rate:.2f}"
+                # (the first rates include the predictor's error: judged from the third on)
+                elif since >= 3 and np.log(goal / fnew) / np.log(rate) > max_it - its:
+                    why = f"rate {rate:.2f} too slow for the remaining iterations"
+                else:
+                    fn = fnew
+                    continue
+            if refreshes == CHORD_REFRESHES:
                 break
-            # (the first rates include the predictor's error: judged from the third on)
-            if its >= 3 and np.log(goal / fnew) / np.log(rate) > max_it - its:
-                why = f"rate {rate:.2f} too slow for the remaining iterations"
-                break
-            fn = fnew
+            # a fresh factorisation at the best iterate, and on from there
+            refreshes += 1
+            log.debug("chord %d: %s; K_z refactorised at ‖r‖ = %.3e", its, why, f_best)
+            best.copy(self.z)
+            ksp = self.factorise()  # (leaves r = r(z) assembled)
+            fn, since = f_best, 0
         log.debug("chord iterations stop after %d (%s): Newton from ‖r‖ = %.3e", its, why,
                   f_best)
         best.copy(self.z)
         self.set_state(self.z)
         return None, its, r_first
 
-    def _newton(self, r_first: float | None = None) -> tuple[int, int]:
+    def _newton(self, r_first: float | None = None, budget: int | None = None
+                ) -> tuple[int, int]:
         """SNES Newton in two phases (see `solve`); (reason, iterations).
 
         `r_first`: the residual the solve started from, if chord iterations came first (the
         relative tolerance refers to it; their residual norms are kept in the record).
+        `budget`: at most this many iterations in phase 1 (all its shifted retries).
         """
         if r_first is None:
             self._res_norms = []
@@ -1050,12 +1073,12 @@ class Ferrogel:
         mu_scale = None
         try:
             for attempt in range(SHIFT_TRIES + 1):
-                self.snes.solve(None, self.z)
+                self._snes_solve(None if budget is None else budget - its)
                 reason = self.snes.getConvergedReason()
                 its += self.snes.getIterationNumber()
                 if reason != PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
                     break
-                if attempt == SHIFT_TRIES:
+                if attempt == SHIFT_TRIES or (budget is not None and its >= budget):
                     break
                 if mu_scale is None:
                     diag = self.jacobian().getDiagonal()
@@ -1101,6 +1124,18 @@ class Ferrogel:
                 if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
                     reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         return reason, its
+
+    def _snes_solve(self, max_it: int | None = None) -> None:
+        """snes.solve from z, with at most `max_it` iterations (≥ 1) if given."""
+        if max_it is None:
+            self.snes.solve(None, self.z)
+            return
+        old = self.snes.getTolerances()[3]
+        self.snes.setTolerances(max_it=max(1, min(old, max_it)))
+        try:
+            self.snes.solve(None, self.z)
+        finally:
+            self.snes.setTolerances(max_it=old)
 
     def _term_refs(self) -> list:
         return [t.reference() if hasattr(t, "reference") else None for t in self.terms]
@@ -1159,8 +1194,9 @@ class Ferrogel:
         solve with K_z), then chord iterations with the same factorisation and SNES correct
         (`solve`; unless `solve` is False: predictor only, for tests). K_z and its
         factorisation are those of the stability check at this state when it made them
-        (`factorise`); else K_z is assembled and factorised here. On failure the previous
-        state is restored and `SolveError` propagates (the caller cuts the step).
+        (`factorise`); else they are made here (`factorise`, for a direct solver with chord
+        iterations; otherwise SNES's own solver for the predictor and no chord). On failure
+        the previous state is restored and `SolveError` propagates (the caller cuts the step).
         """
         kept = self._kept_ksp()  # a factorisation of K_z at this state (stability check)
         current = kept is not None and self._jacobian_current()
@@ -1172,6 +1208,9 @@ class Ferrogel:
         self.z.copy(z_old)
         old = self.load_state()
         qd_old = self.par.q_d()
+        sc = self.scene.solver
+        if kept is None and sc.method == "newton" and sc.linear == "direct" and sc.chord_max_it:
+            kept, current = self.factorise(), True  # for the predictor and the chord
         self.set_state(self.z)
         self.residual(self.r)
         if not current:
@@ -1272,8 +1311,9 @@ class Ferrogel:
     def _ramp(self, apply, what: str, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
         """Adaptive continuation in a parameter: apply(t) sets it at t ∈ [0, 1], t = 0 current.
 
-        Tries t = 1 first; steps halve on failure and double after easy solves (≤ 4 Newton
-        iterations). On a stall the last converged t stays applied and `SolveError` says where.
+        Tries t = 1 first; steps halve on failure (also after `RAMP_STAGE_IT` Newton iterations
+        without convergence) and double after easy solves (≤ 4 Newton iterations). On a stall
+        the last converged t stays applied and `SolveError` says where.
         """
         t, dt, recs = 0.0, 1.0, []
         while t < 1.0 - 1e-14:
@@ -1281,7 +1321,7 @@ class Ferrogel:
             tn = t + dt
             apply(tn)
             try:
-                rec = self.solve()
+                rec = self.solve(max_it=RAMP_STAGE_IT)
             except SolveError as err:
                 apply(t)
                 if dt / 2 < min_fraction:

@@ -127,8 +127,10 @@ def test_taylor_energy_residual_jacobian(outer):
 
 
 def test_newton_converges_quadratically():
-    fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0], rotation=[0.0, 0.0, 0.4]),
-                  MPI.COMM_WORLD)
+    sc = two_particle_scene(displacement=[0.2, 0.0, 0.0], rotation=[0.0, 0.0, 0.4])
+    # Newton alone (no chord iterations): its rate tests the exactness of the Jacobian
+    sc = sc.replace(solver={**sc.to_dict()["solver"], "chord_max_it": 0})
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
     fg.relax()
     norms = np.array(fg.records[-1].residual_norms)
     norms = norms[norms > 1e-11 * norms[0]]
@@ -252,7 +254,8 @@ def test_petsc_options_override_scene_tolerances():
     its = []
     for petsc in ({}, {"snes_atol": 1e-3, "snes_rtol": 0.0}):
         sc = two_particle_scene(**load0)
-        sc = sc.replace(solver={"rtol": 1e-12, "atol": 1e-13, "petsc": petsc})
+        # (Newton alone: the iteration counts compared are SNES's)
+        sc = sc.replace(solver={"rtol": 1e-12, "atol": 1e-13, "petsc": petsc, "chord_max_it": 0})
         fg = Ferrogel(sc, MPI.COMM_WORLD)
         fg.relax()
         its.append((fg.records[-1].iterations, fg.records[-1].residual_norms[-1]))
@@ -316,9 +319,11 @@ def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling):
     fg.equilibrate()
     U = fg.q.reshape(-1, 6)[:, :3]
     assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
-    for rec in fg.records:
-        if len(rec.residual_norms) > 2:
-            assert_quadratic(rec.residual_norms)
+    for rec in fg.records:  # Newton's part (after any chord iterations: linear)
+        newton = rec.residual_norms[rec.chord_iterations + 1:] if rec.chord_iterations else \
+            rec.residual_norms
+        if rec.iterations and len(newton) > 2:
+            assert_quadratic(newton)
     assert fg.records[-1].residual_norms[-1] < 1e-12
     F, _ = fg.particle_reactions()
     # equilibrium: the matrix holds each particle against the magnetic force
@@ -374,3 +379,35 @@ def test_cov_alternating_fixes_equilibrated_moments():
     assert np.allclose(m, rode, atol=1e-12)
     assert np.abs(m - m_free).max() > 1e-4  # and they did turn
     fg.destroy()
+
+
+def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
+    """A ramp stage over `RAMP_STAGE_IT` Newton iterations is halved, to the same minimum.
+
+    The tiny magnetised sample (cov-aligned, m = 10) switches its moments on in one stage of
+    several iterations; capped at 4 the ramp must split into more, smaller stages (each with
+    at most 4 line-search iterations plus the full-step polish) and end in the same state:
+    particle positions to 1e-7 R, energy to 1e-9 relative (solver tolerance level).
+    """
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from samples import tiny_sample
+
+    from ferrofem import solver
+
+    sc = tiny_sample(coupling="cov-aligned")
+    results, default = {}, solver.RAMP_STAGE_IT
+    for cap in (default, 4):
+        monkeypatch.setattr(solver, "RAMP_STAGE_IT", cap)
+        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        recs = fg.ramp_moments()
+        results[cap] = (recs, fg.energy(), fg.q.copy())
+        fg.destroy()
+    (free, e_free, q_free), (capped, e_cap, q_cap) = results[default], results[4]
+    assert max(r.iterations for r in free) > 4  # the cap can bite
+    assert len(capped) > len(free)
+    assert all(r.iterations <= 4 + solver.POLISH_STEPS for r in capped)
+    assert e_cap == pytest.approx(e_free, rel=1e-9)
+    assert np.max(np.abs(q_cap - q_free)) < 1e-7

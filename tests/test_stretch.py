@@ -293,15 +293,18 @@ def test_inverted_cells_refused_unless_allowed(tmp_path):
 
 
 def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
-    """Chord iterations (the kept factorisation) give Newton's states at fewer Jacobians.
+    """Chord iterations (kept or refreshed factorisations) give Newton's states, cheaper.
 
     A magnetised tiny sample (cov-aligned, m = 10) stretched in 2 % steps three ways: Newton
     only (chord_max_it = 0), the default, and chord_max_it = 2 (too few to converge: Newton
     finishes). All stop at the same residual tolerance (atol 1e-10 F0), so forces, energies
     and order parameters agree to 1e-6 relative (1e4 times the tolerance-level difference).
-    With the default, steps the chord iterations finish alone assemble one Jacobian (the
-    stability check's); Newton assembles one per iteration plus that one.
+    Newton assembles one Jacobian per iteration plus the stability check's; a step the chord
+    iterations finish alone assembles the stability check's plus one per refresh, and over
+    the run fewer than 60 % of Newton's.
     """
+    from ferrofem.solver import CHORD_REFRESHES
+
     base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
     rows = {}
     for name, n in (("newton", 0), ("chord", 50), ("short", 2)):
@@ -316,8 +319,13 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
             assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (name, key, a, b)
     newton, chord, short = (rows[k][1:] for k in ("newton", "chord", "short"))
     assert all(int(r["chord_its"]) == 0 and int(r["newton_its"]) >= 2 for r in newton)
-    alone = [r for r in chord if int(r["newton_its"]) == 0]
-    assert len(alone) >= len(chord) // 2, [(r["newton_its"], r["chord_its"]) for r in chord]
-    assert all(int(r["chord_its"]) > 0 and int(r["jacobians"]) == 1 for r in alone)
     assert all(int(r["jacobians"]) == int(r["newton_its"]) + 1 for r in newton[1:])
+    alone = [r for r in chord if int(r["newton_its"]) == 0]
+    info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in chord]
+    assert len(alone) >= len(chord) // 2, info
+    assert all(int(r["chord_its"]) > 0 and 1 <= int(r["jacobians"]) <= 1 + CHORD_REFRESHES
+               for r in alone), info
+    assert any(int(r["jacobians"]) == 1 for r in alone), info
+    jac = {k: column(v, "jacobians").sum() for k, v in (("newton", newton), ("chord", chord))}
+    assert jac["chord"] < 0.6 * jac["newton"], (jac, info)
     assert all(int(r["chord_its"]) <= 2 and int(r["newton_its"]) >= 1 for r in short)
