@@ -67,6 +67,10 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+_EYE = np.eye(3)
+_SKEW_E = np.array([skew(e) for e in _EYE])  # [d] = [e_d]×
+
+
 def expm(theta: np.ndarray) -> np.ndarray:
     """Return the rotation matrix exp([θ]×)."""
     theta = np.asarray(theta, dtype=float)
@@ -92,6 +96,22 @@ def logm(R: np.ndarray) -> np.ndarray:
     return w * (t / math.sin(t))
 
 
+def jacobian_basis(theta: np.ndarray) -> np.ndarray:
+    """Return ∂(exp([θ]×) e_d)/∂θ for the unit vectors e_d: (3, 3, 3), [d, c, k].
+
+    exp([θ]×) a is linear in a, so ∂(exp([θ]×) a)_c/∂θ_k = Σ_d a_d · result[d, c, k]. From
+    Rodrigues' formula with s-coefficients: ∂_k(α a + β θ×a + γ (θ·a) θ) =
+    2θ_k(α' a + β' θ×a + γ' (θ·a) θ) + β e_k×a + γ (a_k θ + (θ·a) e_k).
+    """
+    theta = np.asarray(theta, dtype=float)
+    (al, be, ga), (al1, be1, ga1), _ = coefficients(theta)
+    # row d of v: α' e_d + β' θ × e_d + γ' θ_d θ  (θ × e_d is column d of [θ]×)
+    v = al1 * _EYE + be1 * skew(theta).T + ga1 * np.outer(theta, theta)
+    J = 2.0 * v[:, :, None] * theta[None, None, :] - be * _SKEW_E
+    J += ga * (theta[None, :, None] * _EYE[:, None, :] + theta[:, None, None] * _EYE[None])
+    return J
+
+
 def jacobian(theta: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Return ∂(exp([θ]×) a_i)/∂θ for many vectors a at once.
 
@@ -102,21 +122,8 @@ def jacobian(theta: np.ndarray, a: np.ndarray) -> np.ndarray:
     Returns:
         (n, 3, 3) array J with J[i, c, k] = ∂(exp([θ]×) a_i)_c / ∂θ_k.
     """
-    theta = np.asarray(theta, dtype=float)
-    a = np.atleast_2d(a)
-    (al, be, ga), (al1, be1, ga1), _ = coefficients(theta)
-    ta = a @ theta  # θ·a, (n,)
-    txa = np.cross(theta, a)  # θ × a, (n, 3)
-    v = al1 * a + be1 * txa + ga1 * ta[:, None] * theta[None, :]  # (n, 3)
-    J = 2.0 * v[:, :, None] * theta[None, None, :]
-    # column k gets β e_k × a = −β [a]× e_k
-    Sa = np.zeros((len(a), 3, 3))
-    Sa[:, 0, 1], Sa[:, 0, 2], Sa[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
-    Sa[:, 1, 0], Sa[:, 2, 0], Sa[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
-    J -= be * Sa
-    J += ga * (theta[None, :, None] * a[:, None, :])
-    J += ga * ta[:, None, None] * np.eye(3)[None, :, :]
-    return J
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    return (a @ jacobian_basis(theta).reshape(3, 9)).reshape(len(a), 3, 3)
 
 
 def first_contraction(theta: np.ndarray, M: np.ndarray) -> np.ndarray:

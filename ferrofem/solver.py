@@ -553,12 +553,21 @@ class Ferrogel:
         self.P.assemble()
 
     def _update_P(self) -> None:
+        """P's surface rows at the current rotations: B_i T_p (`rigid.slave_jacobian`).
+
+        B_i = [I | ∂(exp([θ]×) a_i)/∂θ] with a_i = R_ref X̃_i is linear in a_i, so per
+        particle B_i T_p = T_u + Σ_d a_i,d W_d with W_d = (∂(exp([θ]×) e_d)/∂θ) T_θ: one
+        3 × 3 × 3 tensor per particle and a matrix product over its nodes.
+        """
         indptr, indices, data = self._P_csr
         T = self.par.T
         for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos, strict=True):
             p = s.particle
-            B = rigid.slave_jacobian(self.q[6 * p + 3:6 * p + 6], self.R_ref[p], s.arms)
-            data[pos] = np.einsum("icj,jk->ick", B, T[6 * p:6 * p + 6][:, cols])
+            Tp = T[6 * p:6 * p + 6][:, cols]
+            Je = rotations.jacobian_basis(self.q[6 * p + 3:6 * p + 6])  # [d, c, k]
+            W = np.einsum("dck,km->dcm", Je, Tp[3:])
+            a = s.arms @ self.R_ref[p].T
+            data[pos] = Tp[None, :3] + (a @ W.reshape(3, -1)).reshape(len(a), 3, -1)
         self.P.setValuesCSR(indptr, indices, data)
         self.P.assemble()
 
