@@ -50,7 +50,9 @@ def main():
     t_assemble = median_time(lambda: (fg.K.zeroEntries(), dolfinx.fem.petsc.assemble_matrix(
         fg.K, fg.forms.jacobian), fg.K.assemble()))
     t_residual = median_time(lambda: fg.residual(fg.r))
-    t_ptap = median_time(lambda: fg.K.ptap(fg.P, result=fg.Kz) if fg.Kz else fg.jacobian())
+    fg.jacobian()  # creates K P and K_z; then the numeric products as `jacobian` makes them
+    t_ptap = median_time(lambda: (fg.K.matMult(fg.P, result=fg._KP),
+                                  fg.P.transposeMatMult(fg._KP, result=fg.Kz)))
     # one linear solve (set-up/factorisation + solve) with the reduced Jacobian at the
     # reference state, right-hand side A x for a random x
     fg.residual(fg.r)

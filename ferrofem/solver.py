@@ -9,8 +9,8 @@ the last rank. With the prolongation P = ∂u_full/∂z (rebuilt at the current 
     K_z = Pᵀ K_e P + Tᵀ (G + ∂²Π_ext/∂q²) T,
 
 with r_e, K_e the residual and Jacobian of the matrix energy (UFL), and G the geometric
-stiffness of the rotating particles, G_p = Σ_i r_e,i · ∂²u_i/∂θ_p² (DESIGN.md §4). PETSc's PtAP
-forms Pᵀ K_e P in parallel. Π_ext holds the applied loads (−F·U − T·θ) and any further particle
+stiffness of the rotating particles, G_p = Σ_i r_e,i · ∂²u_i/∂θ_p² (DESIGN.md §4). PETSc
+forms Pᵀ K_e P in parallel, as Pᵀ(K_e P). Π_ext holds the applied loads (−F·U − T·θ) and any further particle
 terms (the magnetic energy plugs in through `ParticleTerm`).
 
 SNES runs Newton with a backtracking line search on the total energy Π (objective), with all
@@ -238,7 +238,7 @@ class Ferrogel:
         self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
         self.q = np.zeros(6 * self.N)
         self._petsc_options = petsc_options
-        self.snes = self.A = self.Kz = self.P = self.z = self.r = None
+        self.snes = self.A = self.Kz = self._KP = self.P = self.z = self.r = None
         self._shift = self._shift_max = 0.0
         self._chord_its = 0
         self._zwork: tuple = ()
@@ -264,11 +264,11 @@ class Ferrogel:
         """
         self._destroy_factorisation()
         comm = self.comm
-        for obj in (self.snes, self.A, self.Kz, self.P, self.z, self.r, *self._zwork,
+        for obj in (self.snes, self.A, self.Kz, self._KP, self.P, self.z, self.r, *self._zwork,
                     *self._nns):
             if obj is not None:
                 obj.destroy()
-        self.snes = self.A = self.Kz = None
+        self.snes = self.A = self.Kz = self._KP = None
         self.n_extra = int(sum(t.n_extra for t in self.terms))
         self.n_w = self.par.n_w + self.n_extra
         T = self.par.T
@@ -567,7 +567,7 @@ class Ferrogel:
             Je = rotations.jacobian_basis(self.q[6 * p + 3:6 * p + 6])  # [d, c, k]
             W = np.einsum("dck,km->dcm", Je, Tp[3:])
             a = s.arms @ self.R_ref[p].T
-            data[pos] = Tp[None, :3] + (a @ W.reshape(3, -1)).reshape(len(a), 3, -1)
+            data[pos] = Tp[None, :3] + (a @ W.reshape(3, -1)).reshape(len(a), 3, len(cols))
         self.P.setValuesCSR(indptr, indices, data)
         self.P.assemble()
 
@@ -691,18 +691,33 @@ class Ferrogel:
         dolfinx.fem.petsc.assemble_matrix(self.K, self.forms.jacobian)
         self.K.assemble()
         self._assemble_b()  # the geometric term needs r_e at this state
+        # Pᵀ(KP) as two products: PETSc 3.18's sequential PtAP takes 2.1 s per numeric
+        # product on the paper's sample, the two products 0.14 s (2 ranks: about equal)
         if self.Kz is None:
-            self.Kz = self.K.ptap(self.P)
+            self._KP = self.K.matMult(self.P)
+            self.Kz = self.P.transposeMatMult(self._KP)
         else:
-            self.K.ptap(self.P, result=self.Kz)
+            self.K.matMult(self.P, result=self._KP)
+            self.P.transposeMatMult(self._KP, result=self.Kz)
         if self.A is None:
-            self.A = self.Kz.duplicate(copy=True)
-            self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
-            if self.rank == self.owner and self.n_w:
+            # pattern of K_z plus the dense particle block: K_z + D with D that block of
+            # zeros, preallocated by MatAXPY (inserting it into a copy of K_z instead
+            # reallocates row by row: 3 minutes for the paper's sample in serial)
+            n_loc = self.z.getLocalSize()
+            d_nnz = np.zeros(n_loc, dtype=np.int32)
+            owner = self.rank == self.owner and self.n_w
+            if owner:
+                d_nnz[self.n_free:self.n_free + self.n_w] = self.n_w
+            D = PETSc.Mat().createAIJ(((n_loc, self.N_z), (n_loc, self.N_z)),
+                                      nnz=(d_nnz, np.zeros(n_loc, dtype=np.int32)),
+                                      comm=self.comm)
+            if owner:
                 idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
-                self.A.setValues(idx, idx, np.zeros((self.n_w, self.n_w)),
-                                 addv=PETSc.InsertMode.ADD_VALUES)
-            self.A.assemble()
+                D.setValues(idx, idx, np.zeros((self.n_w, self.n_w)))
+            D.assemble()
+            self.A = self.Kz.duplicate(copy=True)
+            self.A.axpy(1.0, D, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            D.destroy()
             self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
             self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         A = self.A if A is None else A
@@ -1417,11 +1432,11 @@ class Ferrogel:
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
         self._destroy_factorisation()
-        for obj in (self.snes, self.A, self.Kz, self.K, self.P, self.b, self.r, self.z, self._du,
-                    self._Kdu, *self._zwork, *self._nns):
+        for obj in (self.snes, self.A, self.Kz, self._KP, self.K, self.P, self.b, self.r, self.z,
+                    self._du, self._Kdu, *self._zwork, *self._nns):
             if obj is not None:
                 obj.destroy()
-        self.snes = self.A = self.Kz = None
+        self.snes = self.A = self.Kz = self._KP = None
         # PETSc 3.18 defers the destruction of objects freed by Python's garbage collector and
         # cleans them up in PetscFinalize with an allreduce that ranks can enter unevenly
         # (seen here: `mpirun -n 2` hanging at exit). Clean up collectively now instead.
