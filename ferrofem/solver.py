@@ -10,8 +10,8 @@ the last rank. With the prolongation P = ∂u_full/∂z (rebuilt at the current 
 
 with r_e, K_e the residual and Jacobian of the matrix energy (UFL), and G the geometric
 stiffness of the rotating particles, G_p = Σ_i r_e,i · ∂²u_i/∂θ_p² (DESIGN.md §4). PETSc
-forms Pᵀ K_e P in parallel, as Pᵀ(K_e P). Π_ext holds the applied loads (−F·U − T·θ) and any further particle
-terms (the magnetic energy plugs in through `ParticleTerm`).
+forms Pᵀ K_e P in parallel, as Pᵀ(K_e P). Π_ext holds the applied loads (−F·U − T·θ) and any
+further particle terms (the magnetic energy plugs in through `ParticleTerm`).
 
 SNES runs Newton with a backtracking line search on the total energy Π (objective), with all
 options under the prefix ``ferrofem_`` (defaults < scene ``[solver.petsc]`` < command line).
