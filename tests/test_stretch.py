@@ -199,12 +199,17 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
 
 
 @pytest.mark.slow
-def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
+def test_strong_perpendicular_field_free_saddle_escaped(tmp_path, monkeypatch):
     """Free moments, m = 10, B = 20 B0 ∥ y: a saddle at the equilibration is escaped.
 
     Measured: two negative eigenvalues, escaped with the energy going from −1210 to −1612;
-    every accepted state is then stable.
+    every accepted state is then stable. The saddle lies on the path of uncapped ramp
+    stages (the field in one stage); with the default cap (`RAMP_STAGE_IT`) the ramp is
+    halved and ends in a minimum directly, so the cap is lifted here to test the escape.
     """
+    from ferrofem import solver
+
+    monkeypatch.setattr(solver, "RAMP_STAGE_IT", 1000)
     sc = small_stretch(max_strain=0.2, step=0.1).replace(
         magnetics={"coupling": "free", "moment": 10.0, "field": [0.0, 20.0, 0.0]})
     s, out = run(tmp_path, "f", sc)
