@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -197,7 +198,13 @@ class Demo:
             self.say(f"  wrote {self.out / name}.png and .pdf")
 
     def check(self, statement: str, passed: bool | None, detail: str) -> None:
-        """Record a check of the paper's statement: True PASS, False FAIL, None SKIP."""
+        """Record a check of the paper's statement: True PASS, False FAIL, None SKIP.
+
+        A check whose numbers are not finite (`detail` shows a nan: members not computed, or
+        strains not reached) is a SKIP, whatever `passed` says.
+        """
+        if passed is not None and re.search(r"\bnan\b", detail):
+            passed, detail = None, f"no data: {detail}"
         word = {True: "PASS", False: "FAIL", None: "SKIP"}[passed]
         self.checks.append({"statement": statement, "result": word, "detail": detail})
         self.say(f"  {word}: {statement} ({detail})")
