@@ -188,6 +188,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
         v.scale(amplitude / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
         saddle = fg.snapshot()
         best = None
+        why = []
         for sign in (1.0, -1.0):
             fg.restore(saddle)
             fg.z.axpy(sign, v)
@@ -196,6 +197,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
                 rec = fg.solve()
             except SolveError as err:
                 log.info("escape along %+g v failed: %s", sign, err)
+                why.append(f"{sign:+g}v: {err}")
                 continue
             record["newton_its"] += rec.iterations
             E = fg.energy()
@@ -207,7 +209,8 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
         if best is None:
             fg.restore(saddle)
             fg.drop(saddle)
-            raise SolveError("escape from a saddle: no perturbed state re-minimised")
+            raise SolveError("escape from a saddle: no perturbed state re-minimised ("
+                             + "; ".join(why) + ")")
         fg.restore(best[1])
         fg.drop(best[1])
         fg.drop(saddle)
