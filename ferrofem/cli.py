@@ -145,8 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if comm.rank == 0 and not args.quiet:
         its = sum(c["iterations"] for c in s["convergence"])
+        chord = sum(c.get("chord_iterations", 0) for c in s["convergence"])
         print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['dofs']['reduced']} "
-              f"unknowns, {its} Newton iterations, {s['wall_s']:.1f} s")
+              f"unknowns, {its} Newton + {chord} chord iterations, {s['wall_s']:.1f} s")
     return 0
 
 

@@ -74,8 +74,8 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         log.error("relax failed: %s", err)
     summary["status"] = status
     summary["convergence"] = [
-        {"reason": r.reason, "iterations": r.iterations, "residual_norms": r.residual_norms,
-         "seconds": r.seconds} for r in fg.records]
+        {"reason": r.reason, "iterations": r.iterations, "chord_iterations": r.chord_iterations,
+         "residual_norms": r.residual_norms, "seconds": r.seconds} for r in fg.records]
     summary.update(write_state(fg, out))
     summary["wall_s"] = time.perf_counter() - t0
     summary["timings"] = fg.timings
