@@ -35,7 +35,7 @@ import dolfinx.fem.petsc
 
 import numpy as np
 
-from . import elasticity, fire, rigid, rotations
+from . import elasticity, fire, rigid, rotations, stability
 from .meshing import FACE_TAGS, load_mesh, particle_tag
 
 log = logging.getLogger(__name__)
@@ -444,25 +444,15 @@ class Ferrogel:
         """
         self.set_state(self.z)
         self.residual(self.r)
-        A = self.jacobian()
-        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        A = self.jacobian()  # (flagged symmetric when created)
         self.drop_factorisation()
         if self._ldlt is None:
-            ksp = PETSc.KSP().create(self.comm)
-            ksp.setOperators(A)
-            ksp.setType("preonly")
-            pc = ksp.getPC()
-            pc.setType("cholesky")
-            pc.setFactorSolverType("mumps")
-            pc.setFactorSetUpSolverType()
-            F = pc.getFactorMatrix()
-            F.setMumpsIcntl(13, 1)
-            F.setMumpsIcntl(24, 1)
-            self._ldlt = ksp
+            self._ldlt = stability.factor(A, self.comm, cholesky=True)
+        else:
+            self._ldlt.getPC().setReusePreconditioner(False)  # A was reassembled: refactorise
+            self._ldlt.setOperators(A)
+            self._ldlt.setUp()
         ksp = self._ldlt
-        ksp.getPC().setReusePreconditioner(False)  # A was reassembled: factorise it again
-        ksp.setOperators(A)
-        ksp.setUp()
         # until the next call the factors stay as they are, whatever happens to A
         ksp.getPC().setReusePreconditioner(True)
         self._kept = (self.z.copy(), self._state_key(), self._jac_serial)

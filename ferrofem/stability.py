@@ -36,7 +36,11 @@ class Inertia:
         return self.negative == 0
 
 
-def _factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
+def factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
+    """Return a KSP with A factorised by MUMPS (analysis and numerical factorisation done).
+
+    cholesky: LDLᵀ with the inertia exact in parallel and null pivots detected; else LU.
+    """
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)
     ksp.setType("preonly")
@@ -58,7 +62,7 @@ def _inertia_of(A: PETSc.Mat, comm, sigma: float = 0.0) -> Inertia:
     if sigma:
         B.shift(-sigma)
     B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp = _factor(B, comm, cholesky=True)
+    ksp = factor(B, comm, cholesky=True)
     try:
         neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
     finally:
@@ -90,7 +94,7 @@ def _inverse_iteration(A: PETSc.Mat, sigma: float, x: PETSc.Vec, y: PETSc.Vec, c
     B = A.duplicate(copy=True) if sigma else A
     if sigma:
         B.shift(-sigma)
-    ksp = _factor(B, comm, cholesky=False)
+    ksp = factor(B, comm, cholesky=False)
     try:
         for _ in range(iterations):
             ksp.solve(x, y)
