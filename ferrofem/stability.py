@@ -6,8 +6,9 @@ factorisation K_z = L D Lᵀ (MUMPS, ICNTL(13) = 1 so that the count is exact in
 ICNTL(24) = 1 to detect null pivots instead of failing; Sylvester's law of inertia: D has
 the eigenvalue signs of K_z). A state with a negative eigenvalue is a saddle: Newton converges
 to saddles as readily as to minima, and at snap-through (detachment, flips, paper Sec. IV)
-it does. `escape` perturbs such a state along an unstable direction — found by inverse
-iteration, shifted when the eigenvalue nearest zero is positive — and re-minimises.
+it does. `escape` perturbs such a state along an unstable direction — found by Lanczos with
+the kept factorisation (shift-invert at zero, then at negative shifts if the eigenvalues
+nearest zero are all positive) — and re-minimises.
 """
 
 from __future__ import annotations
@@ -56,22 +57,6 @@ def factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
     return ksp
 
 
-def _inertia_of(A: PETSc.Mat, comm, sigma: float = 0.0) -> Inertia:
-    """Return the inertia of A − σI (σ = 0: of A itself) from an LDLᵀ factorisation."""
-    B = A.duplicate(copy=True) if sigma else A
-    if sigma:
-        B.shift(-sigma)
-    B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    ksp = factor(B, comm, cholesky=True)
-    try:
-        neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
-    finally:
-        ksp.destroy()
-        if sigma:
-            B.destroy()
-    return Inertia(int(neg), int(zero), int(pos))
-
-
 def inertia(fg) -> Inertia:
     """Return the inertia of the reduced Hessian of `fg` at its current state (collective).
 
@@ -83,87 +68,191 @@ def inertia(fg) -> Inertia:
     return Inertia(int(neg), int(zero), int(pos))
 
 
-def _count_below(A: PETSc.Mat, sigma: float, comm) -> int:
-    """Return the number of eigenvalues of A below sigma (inertia of A − σI)."""
-    return _inertia_of(A, comm, sigma).negative
+class _Shifted:
+    """LDLᵀ factorisations of A − σI for a sequence of shifts σ (one copy of A, one KSP)."""
+
+    def __init__(self, A: PETSc.Mat, comm):
+        self.A, self.comm = A, comm
+        self.B = A.duplicate(copy=True)
+        self.ksp = None
+
+    def factorise(self, sigma: float) -> Inertia:
+        """Factorise A − σI; return its inertia (the count of eigenvalues of A below σ)."""
+        self.A.copy(self.B, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.B.shift(-sigma)
+        self.B.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        if self.ksp is None:  # analysis once, numerical refactorisations after
+            self.ksp = factor(self.B, self.comm, cholesky=True)
+        else:
+            self.ksp.setOperators(self.B)
+            self.ksp.setUp()
+        neg, zero, pos = self.ksp.getPC().getFactorMatrix().getInertia()
+        return Inertia(int(neg), int(zero), int(pos))
+
+    def destroy(self) -> None:
+        if self.ksp is not None:
+            self.ksp.destroy()
+        self.B.destroy()
 
 
-def _inverse_iteration(A: PETSc.Mat, sigma: float, x: PETSc.Vec, y: PETSc.Vec, comm,
-                       iterations: int) -> float:
-    """Run inverse iteration on A − σI from x (in place); return the Rayleigh quotient xᵀAx."""
-    B = A.duplicate(copy=True) if sigma else A
-    if sigma:
-        B.shift(-sigma)
-    ksp = factor(B, comm, cholesky=False)
+def lanczos_negative(A: PETSc.Mat, solve, x0: PETSc.Vec, max_dim: int = 40,
+                     tol: float = 0.05) -> tuple[PETSc.Vec | None, float, int]:
+    """Search a shift-invert Krylov space for a direction of negative curvature of A.
+
+    The Krylov space of the operator (A − σI)⁻¹ (applied by ``solve(b, x)``: x = (A − σI)⁻¹b)
+    from x0 is built with full reorthogonalisation (Lanczos; Parlett, *The Symmetric
+    Eigenvalue Problem*, 1998, ch. 13), and A itself is projected onto it (Rayleigh–Ritz:
+    H = VᵀAV). Its Ritz values converge first to the eigenvalues of A nearest σ. It stops as
+    soon as the smallest Ritz value θ is negative with its residual ‖Ax − θx‖ ≤ tol |θ|, or
+    at ``max_dim`` vectors. The basis is held as local arrays (one reduction per product).
+
+    Returns:
+        (x, θ, dimension): the Ritz vector (unit norm; xᵀAx = θ < 0) of the smallest Ritz
+        value, or None if no Ritz value was negative (then θ is the smallest one).
+    """
+    comm = A.getComm().tompi4py()
+    n = x0.getLocalSize()
+    V = np.zeros((max_dim, n))
+    AV = np.zeros((max_dim, n))
+    H = np.zeros((max_dim, max_dim))
+
+    def dots(M, u):  # Mᵀ-rows · u, summed over the ranks
+        return comm.allreduce(M @ u)
+
+    v, w = x0.duplicate(), x0.duplicate()
+    x = x0.getArray(readonly=True)
+    V[0] = x / np.sqrt(comm.allreduce(x @ x))
+    theta, y, k = np.inf, None, 0
     try:
-        for _ in range(iterations):
-            ksp.solve(x, y)
-            y.copy(x)
-            x.normalize()
+        for k in range(max_dim):
+            v.getArray()[:] = V[k]
+            A.mult(v, w)
+            AV[k] = w.getArray(readonly=True)
+            h = dots(V[:k + 1], AV[k])
+            H[:k + 1, k] = h
+            H[k, :k + 1] = h
+            vals, vecs = np.linalg.eigh(H[:k + 1, :k + 1])
+            theta, y = float(vals[0]), vecs[:, 0]
+            if theta < 0.0:
+                r = y @ AV[:k + 1] - theta * (y @ V[:k + 1])
+                if np.sqrt(comm.allreduce(r @ r)) <= tol * abs(theta):
+                    break
+            if k + 1 == max_dim:
+                break
+            solve(v, w)
+            u = w.getArray(readonly=True).copy()
+            for _ in range(2):  # classical Gram–Schmidt, twice ("twice is enough")
+                u -= dots(V[:k + 1], u) @ V[:k + 1]
+            nu = np.sqrt(comm.allreduce(u @ u))
+            if not np.isfinite(nu) or nu == 0.0:
+                break  # invariant subspace (or a failed solve): V is all there is
+            V[k + 1] = u / nu
+        dim = k + 1
+        if theta >= 0.0:
+            return None, theta, dim
+        out = x0.duplicate()
+        xa = y @ V[:dim]
+        out.getArray()[:] = xa / np.sqrt(comm.allreduce(xa @ xa))
+        return out, theta, dim
     finally:
-        ksp.destroy()
-        if sigma:
-            B.destroy()
-    A.mult(x, y)
-    return float(x.dot(y))
+        v.destroy()
+        w.destroy()
 
 
-def unstable_direction(fg, iterations: int = 30, seed: int = 0) -> tuple[PETSc.Vec, float]:
-    """Return a unit direction v (reduced space) with vᵀ K v < 0 and its Rayleigh quotient.
+def negative_curvature(A: PETSc.Mat, solve, x0: PETSc.Vec, max_dim: int = 40,
+                       max_shifts: int = 30) -> tuple[PETSc.Vec, float, int]:
+    """Return (v, vᵀAv < 0, shifted factorisations) for a symmetric A with λ_min < 0.
 
-    First inverse iteration on K itself (the eigenvalue nearest zero, which near a
-    snap-through is the unstable one). If that one is positive, the smallest eigenvalue λ_min
-    is bracketed by inertia counts of K − σI (σ = −ρ·4^j until no eigenvalue lies below σ,
-    then bisection to 5 %), and inverse iteration with σ inside the bracket targets it.
+    ``solve(b, x)`` applies A⁻¹ (a factorisation of A the caller has). `lanczos_negative`
+    with it finds the eigenvalues nearest zero, which near a snap-through include the
+    unstable one, at the cost of triangular solves only. If none of them is negative,
+    A − σI is factorised for σ = −ρ, −4ρ, −16ρ, … (ρ: the smallest Ritz value found) and the
+    search repeated around each σ. Once σ lies below λ_min (the inertia of A − σI counts no
+    eigenvalue below σ), λ_min is the eigenvalue nearest σ and the search converges to it.
+    One factorisation per shift, instead of a bisection of λ_min by inertia counts.
     Raises RuntimeError if no direction of negative curvature is found.
     """
-    fg.set_state(fg.z)
-    fg.residual(fg.r)
-    A = fg.jacobian()
-    x, y = fg.z.duplicate(), fg.z.duplicate()
-    rng = np.random.default_rng(seed + fg.comm.rank)
-
-    def start():
-        x.getArray()[:] = rng.normal(size=x.getLocalSize())
-        x.assemble()
-        x.normalize()
-
+    v, theta, dim = lanczos_negative(A, solve, x0, max_dim)
+    log.debug("Lanczos with A^-1: %d vectors, smallest Ritz value %.3e", dim, theta)
+    if v is not None:
+        return v, theta, 0
+    rho = max(abs(theta), 1e-12)
+    shifted = _Shifted(A, A.getComm().tompi4py())
     try:
-        start()
-        rho = _inverse_iteration(A, 0.0, x, y, fg.comm, iterations)
-        log.debug("inverse iteration: Rayleigh quotient %.3e", rho)
-        if rho < 0:
-            return x.copy(), rho
-        # bracket λ_min: count(σ) = #eigenvalues below σ; count(0) > 0 here
-        hi, lo = 0.0, -max(abs(rho), 1e-12)
-        for _ in range(60):
-            if _count_below(A, lo, fg.comm) == 0:
-                break
-            hi, lo = lo, 4.0 * lo
-        else:
-            raise RuntimeError("no lower bound for the smallest eigenvalue")
-        while hi - lo > 0.05 * abs(hi):  # λ_min ∈ [lo, hi)
-            mid = 0.5 * (lo + hi)
-            if _count_below(A, mid, fg.comm) == 0:
-                lo = mid
-            else:
-                hi = mid
-        start()
-        rho = _inverse_iteration(A, 0.5 * (lo + hi), x, y, fg.comm, iterations)
-        log.debug("inverse iteration at σ = %.3e: Rayleigh quotient %.3e", 0.5 * (lo + hi), rho)
-        if rho < 0:
-            return x.copy(), rho
-        raise RuntimeError("no direction of negative curvature found by inverse iteration")
+        for j in range(max_shifts):
+            sigma = -rho * 4.0 ** j
+            below = shifted.factorise(sigma).negative
+            v, theta, dim = lanczos_negative(A, shifted.ksp.solve, x0, max_dim)
+            log.debug("Lanczos with (A - sigma I)^-1, sigma = %.3e (%d eigenvalues below): "
+                      "%d vectors, smallest Ritz value %.3e", sigma, below, dim, theta)
+            if v is not None:
+                return v, theta, j + 1
+            if below == 0:
+                raise RuntimeError("no direction of negative curvature found, although no "
+                                   f"eigenvalue lies below σ = {sigma:.3e}")
+        raise RuntimeError(f"no direction of negative curvature within σ ≥ {sigma:.3e}")
     finally:
-        x.destroy()
-        y.destroy()
+        shifted.destroy()
+
+
+def unstable_direction(fg, seed: int = 0) -> tuple[PETSc.Vec, float]:
+    """Return a unit direction v (reduced space) with vᵀ K v < 0 and its Rayleigh quotient.
+
+    `negative_curvature` of the reduced Hessian K at the state, starting from the LDLᵀ
+    factorisation the stability check kept (`Ferrogel.factorise`), so the common case costs
+    triangular solves only. Raises RuntimeError if no such direction is found.
+    """
+    ksp = fg._kept_ksp()
+    if ksp is None or not fg._jacobian_current():
+        ksp = fg.factorise()  # assembles A = K_z at the state and factorises it
+    x0 = fg.z.duplicate()
+    rng = np.random.default_rng(seed + fg.comm.rank)
+    x0.getArray()[:] = rng.normal(size=x0.getLocalSize())
+    try:
+        v, theta, shifts = negative_curvature(fg.A, ksp.solve, x0)
+        log.info("unstable direction: Rayleigh quotient %.3e (%d shifted factorisations)",
+                 theta, shifts)
+        return v, theta
+    finally:
+        x0.destroy()
+
+
+def _descend(fg, v: PETSc.Vec, sign: float, doublings: int = 4) -> float:
+    """Move from the saddle (the current state) to z + t·sign·v, t = 1, 2, 4, … while Π falls.
+
+    A saddle's unstable direction leads downhill for a while; following it by energy
+    evaluations alone before Newton starts from further down the slope (two moments flipping
+    against a field, tests/test_stability.py: 16–24 Newton iterations for both signs over
+    remeshings, against 22–40 or a failure without). Stops before a step
+    that raises Π, makes it non-finite or inverts more cells. Leaves the state at the last
+    accepted t (at least t = 1, the plain perturbation) and returns t.
+    """
+    z0 = fg.z.copy()
+    inverted = fg.inverted_cells()
+    best, E_best, t = 1.0, fg.energy(), 1.0
+    try:
+        for _ in range(doublings + 1):
+            z0.copy(fg.z)
+            fg.z.axpy(sign * t, v)
+            fg.set_state(fg.z)
+            E = fg.energy()
+            if not np.isfinite(E) or E >= E_best or fg.inverted_cells() > inverted:
+                break
+            best, E_best, t = t, E, 2.0 * t
+        z0.copy(fg.z)
+        fg.z.axpy(sign * best, v)
+        fg.set_state(fg.z)
+        return best
+    finally:
+        z0.destroy()
 
 
 def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
     """Leave a saddle: perturb along an unstable direction, re-minimise, keep the lower minimum.
 
     The direction v is scaled so that its largest component is `amplitude` (R or rad); both
-    signs ±v are tried from the saddle, and the lower-energy stable result is kept. Repeats
+    signs ±v are tried from the saddle, each followed downhill (`_descend`) before Newton
+    re-minimises, and the lower-energy stable result is kept. Repeats
     up to `max_tries` times if the result is again a saddle.
 
     Returns:
@@ -195,8 +284,8 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
         why = []
         for sign in (1.0, -1.0):
             fg.restore(saddle)
-            fg.z.axpy(sign, v)
-            fg.set_state(fg.z)
+            t = _descend(fg, v, sign)
+            log.debug("escape along %+g v: %g x the amplitude", sign, t)
             try:
                 rec = fg.solve()
             except SolveError as err:

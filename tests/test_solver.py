@@ -105,14 +105,23 @@ def taylor_rates(fg, seed):
         remr.append(rh.norm())
     for v in (z0, dz, r0, Adz, zz, rh):
         v.destroy()
-    return [np.log2(np.array(r[:-1]) / np.array(r[1:])) for r in (rem1, rem2, remr)]
+    return np.array(rem1), np.array(rem2), np.array(remr)
 
 
-def assert_taylor_rates(rates):
-    """The rates approach 2, 3, 2 as h → 0; the first halving may still be pre-asymptotic."""
-    r1, r2, rr = rates
+def assert_taylor_rates(remainders):
+    """The rates approach 2, 3, 2 as h → 0; the first halving may still be pre-asymptotic.
+
+    The energy's second remainder is O(h³) with the coefficient Π‴(dz, dz, dz)/6, which for
+    some random states and meshes nearly vanishes: then it sits at h⁴ or round-off and its
+    rate says nothing. So a halving also passes where that remainder is below 1e-4 of the
+    first one (½h² dzᵀK dz is matched to 1e-4; an error in K that small is caught by the
+    residual's remainder, whose rate judges K directly).
+    """
+    rem1, rem2, remr = remainders
+    r1, r2, rr = (np.log2(r[:-1] / r[1:]) for r in (rem1, rem2, remr))
     assert np.all(r1[1:] > 1.9), r1
-    assert np.all(r2[1:] > 2.8) and r2[0] > 2.3, r2
+    tiny = rem2[1:] <= 1e-4 * rem1[1:]
+    assert np.all((r2[1:] > 2.8) | tiny[1:]) and (r2[0] > 2.3 or tiny[0]), (r2, rem2 / rem1)
     assert np.all(rr[1:] > 1.9), rr
 
 

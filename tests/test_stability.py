@@ -3,6 +3,7 @@
 from mpi4py import MPI
 
 import numpy as np
+import pytest
 
 from ferrofem import stability
 from ferrofem.scene import scene_from_dict
@@ -47,8 +48,68 @@ def test_saddle_is_flagged_and_escaped():
     E_saddle = fg.energy()
     rec = stability.escape(fg)
     assert rec["negative_before"] == 4 and rec["stable"] and rec["tries"] >= 1
+    # both signs re-minimised after the descent along v: measured 16-24 Newton iterations
+    # over remeshings (HXT meshes differ run to run); without the descent up to 40, or failed
+    assert rec["newton_its"] <= 30
     assert stability.inertia(fg).negative == 0
     assert fg.energy() < E_saddle - 3.0  # each moment gains ≈ 2 m |B| = 4 on flipping
     m = fg.terms[0].moments(fg.q_aug())
     assert np.all(m[:, 0] < -0.99)
     fg.destroy()
+
+
+def diagonal(eigs):
+    """A distributed diagonal PETSc matrix with the given eigenvalues (the same on all ranks)."""
+    from petsc4py import PETSc
+
+    comm = MPI.COMM_WORLD
+    n = len(eigs)
+    A = PETSc.Mat().createAIJ(((PETSc.DECIDE, n), (PETSc.DECIDE, n)), nnz=(1, 0), comm=comm)
+    lo, hi = A.getOwnershipRange()
+    for i in range(lo, hi):
+        A.setValue(i, i, eigs[i])
+    A.assemble()
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    x0 = A.createVecLeft()
+    x0.getArray()[:] = np.random.default_rng(comm.rank).normal(size=hi - lo)
+    return A, x0, lo, hi
+
+
+def overlap(v, lo, hi, i):
+    """|v_i| (the cosine of v with the unit vector e_i), gathered from its owner."""
+    a = v.getArray(readonly=True)
+    return MPI.COMM_WORLD.allreduce(abs(a[i - lo]) if lo <= i < hi else 0.0)
+
+
+@pytest.mark.parametrize("where", ["nearest_zero", "far_below"])
+def test_negative_curvature_direction(where):
+    """The eigenvector of a diagonal matrix's only negative eigenvalue is found, cheaply.
+
+    nearest_zero: λ_min = −1e-3 is the eigenvalue nearest zero, so Lanczos with the kept
+    factorisation finds it without a shifted one. far_below: λ_min = −50 lies below 1000
+    positive eigenvalues spread over [1e-3, 1e3]: the shifts (σ = −ρ·4^j) must get below it,
+    after which it is the eigenvalue nearest σ. The escape needs vᵀAv < 0 (recomputed here)
+    and a v mostly along e_min: cos > 0.95 puts 90 % of the perturbation's square along it
+    (measured: 1.000 and 0.986, the latter stopped at 40 vectors). θ ≥ λ_min always (Ritz
+    values bound from above); within 10 % of it here.
+    """
+    pos = np.geomspace(1e-3, 1e3, 1000) * (1.0 + 1e-3 * np.arange(1000))  # distinct
+    lam = -1e-3 / 2 if where == "nearest_zero" else -50.0
+    eigs = np.concatenate([[lam], pos])
+    perm = np.random.default_rng(7).permutation(len(eigs))
+    eigs = eigs[perm]
+    i_min = int(np.argmin(eigs))
+    A, x0, lo, hi = diagonal(eigs)
+    ksp = stability.factor(A, MPI.COMM_WORLD, cholesky=True)
+    v, theta, shifts = stability.negative_curvature(A, ksp.solve, x0)
+    Av = v.duplicate()
+    A.mult(v, Av)
+    assert theta < 0 and abs(v.dot(Av) - theta) <= 1e-10 * abs(theta)
+    assert overlap(v, lo, hi, i_min) > 0.95
+    assert lam <= theta <= 0.9 * lam
+    if where == "nearest_zero":
+        assert shifts == 0
+    else:
+        assert 1 <= shifts <= 12  # ρ ≥ 1e-3: −1e-3·4^j < −50 by j = 8
+    for o in (ksp, A, x0, v, Av):
+        o.destroy()
