@@ -222,8 +222,8 @@ def _descend(fg, v: PETSc.Vec, sign: float, doublings: int = 4) -> float:
 
     A saddle's unstable direction leads downhill for a while; following it by energy
     evaluations alone before Newton starts from further down the slope (two moments flipping
-    against a field, tests/test_stability.py: 16–24 Newton iterations for both signs over
-    remeshings, against 22–40 or a failure without). Stops before a step
+    against a field, tests/test_stability.py: 8–18 Newton iterations over remeshings, against
+    11–20 per sign, or a failure, without). Stops before a step
     that raises Π, makes it non-finite or inverts more cells. Leaves the state at the last
     accepted t (at least t = 1, the plain perturbation) and returns t.
     """
@@ -247,13 +247,15 @@ def _descend(fg, v: PETSc.Vec, sign: float, doublings: int = 4) -> float:
         z0.destroy()
 
 
-def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
-    """Leave a saddle: perturb along an unstable direction, re-minimise, keep the lower minimum.
+def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
+    """Leave a saddle: perturb along an unstable direction, re-minimise, until a minimum.
 
-    The direction v is scaled so that its largest component is `amplitude` (R or rad); both
-    signs ±v are tried from the saddle, each followed downhill (`_descend`) before Newton
-    re-minimises, and the lower-energy stable result is kept. Repeats
-    up to `max_tries` times if the result is again a saddle.
+    The direction v is scaled so that its largest component is `amplitude` (R or rad). Both
+    signs ±v are followed downhill from the saddle (`_descend`, energy evaluations only); the
+    one that got lower is re-minimised by Newton first, and the other only if that fails.
+    If the result is again a saddle — a cascade of snap-throughs, where each escape releases
+    the next event (the paper sample near 130 % strain: 3–5 in a row) — it is escaped in
+    turn, as long as each escape lowers the energy, up to `max_tries` escapes.
 
     Returns:
         A record: tries, negative eigenvalues before, energies, and whether a minimum was found.
@@ -262,12 +264,14 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
 
     record = {"negative_before": None, "tries": 0, "energy_saddle": fg.energy(),
               "stable": False, "newton_its": 0}
-    for _ in range(max_tries):
+    for _ in range(max_tries + 1):
         ine = inertia(fg)
         if record["negative_before"] is None:
             record["negative_before"] = ine.negative
         if ine.stable:
             record["stable"] = True
+            break
+        if record["tries"] == max_tries:
             break
         record["tries"] += 1
         try:
@@ -280,12 +284,18 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
             break
         v.scale(amplitude / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
         saddle = fg.snapshot()
-        best = None
-        why = []
+        E_saddle = fg.energy()
+        downhill = []
         for sign in (1.0, -1.0):
             fg.restore(saddle)
             t = _descend(fg, v, sign)
-            log.debug("escape along %+g v: %g x the amplitude", sign, t)
+            downhill.append((fg.energy(), sign, t))
+        downhill.sort()
+        found, why = None, []
+        for _, sign, t in downhill:
+            fg.restore(saddle)
+            fg.z.axpy(sign * t, v)
+            fg.set_state(fg.z)
             try:
                 rec = fg.solve()
             except SolveError as err:
@@ -293,20 +303,18 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 3) -> dict:
                 why.append(f"{sign:+g}v: {err}")
                 continue
             record["newton_its"] += rec.iterations
-            E = fg.energy()
-            if best is None or E < best[0]:
-                if best is not None:
-                    fg.drop(best[1])
-                best = (E, fg.snapshot())
+            found = fg.energy()
+            break
         v.destroy()
-        if best is None:
+        if found is None:
             fg.restore(saddle)
             fg.drop(saddle)
             raise SolveError("escape from a saddle: no perturbed state re-minimised ("
                              + "; ".join(why) + ")")
-        fg.restore(best[1])
-        fg.drop(best[1])
         fg.drop(saddle)
-        log.info("saddle (rho = %.3e) escaped to energy %.10g", rho, best[0])
+        log.info("saddle (rho = %.3e) escaped to energy %.10g", rho, found)
+        if not found < E_saddle:
+            log.warning("escape did not lower the energy (%.10g -> %.10g)", E_saddle, found)
+            break
     record["energy_after"] = fg.energy()
     return record

@@ -48,9 +48,10 @@ def test_saddle_is_flagged_and_escaped():
     E_saddle = fg.energy()
     rec = stability.escape(fg)
     assert rec["negative_before"] == 4 and rec["stable"] and rec["tries"] >= 1
-    # both signs re-minimised after the descent along v: measured 16-24 Newton iterations
-    # over remeshings (HXT meshes differ run to run); without the descent up to 40, or failed
-    assert rec["newton_its"] <= 30
+    # the steeper sign re-minimised after the descent along v: measured 8-18 Newton
+    # iterations over remeshings (HXT meshes differ run to run); without the descent 11-20
+    # per sign, or a failure
+    assert rec["newton_its"] <= 24
     assert stability.inertia(fg).negative == 0
     assert fg.energy() < E_saddle - 3.0  # each moment gains ≈ 2 m |B| = 4 on flipping
     m = fg.terms[0].moments(fg.q_aug())
