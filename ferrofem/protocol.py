@@ -263,7 +263,7 @@ class StretchRun:
         if not self.check_stability:
             return {"stable": True, "negative_before": -1, "tries": 0}
         rec = stability.escape(fg)
-        if rec["tries"]:
+        if rec["tries"] and self.rank == 0:
             log.warning("step state was a saddle (%d negative eigenvalues): escaped in %d "
                         "tries, energy %.8g -> %.8g", rec["negative_before"], rec["tries"],
                         rec["energy_saddle"], rec["energy_after"])
