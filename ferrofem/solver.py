@@ -848,9 +848,12 @@ class Ferrogel:
 
         Converged: ‖r‖ ≤ atol or ‖r‖ ≤ rtol ‖r_first‖ (r_first: the residual at the start of
         the solve). Phase 1 (energy line search) also stops, with CONVERGED_ITS, once
-        ‖r‖ ≤ POLISH_BASIN ‖f‖₁; phase 2 (full steps) diverges if the residual grows, unless
-        it already was at round-off (≤ ROUNDOFF_FLOOR ‖f‖₁, or ≤ ROUNDOFF_DROP times the
-        residual phase 2 started from): then it has converged.
+        ‖r‖ ≤ POLISH_BASIN ‖f‖₁; phase 2 (full steps) diverges if the residual grows, or
+        runs out of its POLISH_STEPS, unless it already was at round-off (≤ ROUNDOFF_FLOOR
+        ‖f‖₁, or ≤ ROUNDOFF_DROP times the residual phase 2 started from): then it has
+        converged. (The paper sample unloading at 148 %: the full steps crept from 4.8e-9 to
+        3.9e-9, below the floor of ≥ 8e-9 set by the clamp forces alone, ±390 F0, and the
+        step used to be halved for it.)
         """
         fnorm = norms[2]
         if self._r_first is None:
@@ -865,20 +868,28 @@ class Ferrogel:
         if fnorm <= rtol * self._r_first:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE
         if it >= max_it:
+            if self._phase == 2 and fnorm <= self._roundoff_floor():
+                # the full steps crept on (linear rate) below the round-off of the forces
+                log.debug("Newton ends at round-off: ‖r‖ = %.3e (load scale %.3e)",
+                          fnorm, self._scale)
+                return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         if self._phase == 1 and fnorm <= POLISH_BASIN * self._scale:
             self._r_phase2 = fnorm
             return PETSc.SNES.ConvergedReason.CONVERGED_ITS
         if self._phase == 2 and it > 0 and fnorm > self._r_last:
-            floor = max(ROUNDOFF_FLOOR * self._scale, ROUNDOFF_DROP * self._r_phase2,
-                        ROUNDOFF_ABS * self.scene.matrix.youngs_modulus * np.sqrt(self.N_z))
-            if self._r_last <= floor:
+            if self._r_last <= self._roundoff_floor():
                 log.debug("Newton stagnates at round-off: ‖r‖ = %.3e (load scale %.3e)",
                           fnorm, self._scale)
                 return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
             return PETSc.SNES.ConvergedReason.DIVERGED_DTOL
         self._r_last = fnorm
         return PETSc.SNES.ConvergedReason.ITERATING
+
+    def _roundoff_floor(self) -> float:
+        """The residual below which phase 2 counts as at round-off (see ROUNDOFF_FLOOR)."""
+        return max(ROUNDOFF_FLOOR * self._scale, ROUNDOFF_DROP * self._r_phase2,
+                   ROUNDOFF_ABS * self.scene.matrix.youngs_modulus * np.sqrt(self.N_z))
 
     def _monitor(self, snes, it, norm) -> None:
         if self._shift > 0.0 and it > 0:  # an accepted modified step: relax the shift

@@ -420,3 +420,33 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     assert all(r.iterations <= 4 + solver.POLISH_STEPS for r in capped)
     assert e_cap == pytest.approx(e_free, rel=1e-9)
     assert np.max(np.abs(q_cap - q_free)) < 1e-7
+
+
+def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
+    """Phase 2 (full Newton steps) that runs out of POLISH_STEPS converges only at round-off.
+
+    The decision of `Ferrogel._converged` on the last allowed iteration: below the round-off
+    floor (here ROUNDOFF_DROP × the residual phase 2 started from, 1e-6) it has converged;
+    above, it has not; and phase 1 at its iteration limit never counts as converged.
+    """
+    from petsc4py import PETSc
+
+    from ferrofem import solver
+
+    fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0]), MPI.COMM_WORLD)
+
+    class Snes:
+        def getTolerances(self):
+            return 1e-9, 1e-10, 0.0, solver.POLISH_STEPS
+
+    Reason = PETSc.SNES.ConvergedReason
+    fg._phase, fg._r_first, fg._scale, fg._r_phase2, fg._r_last = 2, 1.0, 1e3, 1e-3, 1e-6
+    floor = fg._roundoff_floor()
+    assert floor == pytest.approx(solver.ROUNDOFF_DROP * 1e-3)
+    last = solver.POLISH_STEPS
+    assert fg._converged(Snes(), last, (0, 0, 0.5 * floor)) == Reason.CONVERGED_FNORM_ABS
+    assert fg._converged(Snes(), last, (0, 0, 2.0 * floor)) == Reason.DIVERGED_MAX_IT
+    assert fg._converged(Snes(), last - 1, (0, 0, 0.5 * floor)) == Reason.ITERATING
+    fg._phase = 1
+    assert fg._converged(Snes(), last, (0, 0, 0.5 * floor)) == Reason.DIVERGED_MAX_IT
+    fg.destroy()
