@@ -254,7 +254,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
     signs ±v are followed downhill from the saddle (`_descend`, energy evaluations only); the
     one that got lower is re-minimised by Newton first, and the other only if that fails.
     If the result is again a saddle — a cascade of snap-throughs, where each escape releases
-    the next event (the paper sample near 130 % strain: 3–5 in a row) — it is escaped in
+    the next event (the paper sample at 133 % strain: 3 in a row) — it is escaped in
     turn, as long as each escape lowers the energy, up to `max_tries` escapes.
 
     Returns:
