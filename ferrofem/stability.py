@@ -217,8 +217,13 @@ def unstable_direction(fg, seed: int = 0) -> tuple[PETSc.Vec, float]:
         x0.destroy()
 
 
-def _descend(fg, v: PETSc.Vec, sign: float, doublings: int = 4) -> float:
-    """Move from the saddle (the current state) to z + t·sign·v, t = 1, 2, 4, … while Π falls.
+#: The largest perturbation (largest component of the unstable direction, R or rad) an escape
+#: that keeps returning to its saddle grows to (×4 per retry from `escape`'s amplitude).
+MAX_AMPLITUDE = 1.0
+
+
+def _descend(fg, v: PETSc.Vec, sign: float, max_t: float = 16.0) -> float:
+    """Go from the saddle (the state) to z + t·sign·v, t = 1, 2, 4, … ≤ max_t, while Π falls.
 
     A saddle's unstable direction leads downhill for a while; following it by energy
     evaluations alone before Newton starts from further down the slope (two moments flipping
@@ -231,7 +236,7 @@ def _descend(fg, v: PETSc.Vec, sign: float, doublings: int = 4) -> float:
     inverted = fg.inverted_cells()
     best, E_best, t = 1.0, fg.energy(), 1.0
     try:
-        for _ in range(doublings + 1):
+        while t <= max_t:
             z0.copy(fg.z)
             fg.z.axpy(sign * t, v)
             fg.set_state(fg.z)
@@ -255,7 +260,9 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
     one that got lower is re-minimised by Newton first, and the other only if that fails.
     If the result is again a saddle — a cascade of snap-throughs, where each escape releases
     the next event (the paper sample at 133 % strain: 3 in a row) — it is escaped in
-    turn, as long as each escape lowers the energy, up to `max_tries` escapes.
+    turn, up to `max_tries` escapes. An escape that ends where it started (Newton back on
+    the saddle: seen on the paper sample unloading at 142 %) is retried from the saddle with
+    4× the amplitude, up to MAX_AMPLITUDE.
 
     Returns:
         A record: tries, negative eigenvalues before, energies, and whether a minimum was found.
@@ -264,6 +271,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
 
     record = {"negative_before": None, "tries": 0, "energy_saddle": fg.energy(),
               "stable": False, "newton_its": 0}
+    amp = amplitude
     for _ in range(max_tries + 1):
         ine = inertia(fg)
         if record["negative_before"] is None:
@@ -282,13 +290,13 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
             log.warning("inertia reports %d negative eigenvalues but %s; state kept, "
                         "marked unstable", ine.negative, err)
             break
-        v.scale(amplitude / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
+        v.scale(amp / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
         saddle = fg.snapshot()
         E_saddle = fg.energy()
         downhill = []
         for sign in (1.0, -1.0):
             fg.restore(saddle)
-            t = _descend(fg, v, sign)
+            t = _descend(fg, v, sign, max_t=max(1.0, min(16.0, MAX_AMPLITUDE / amp)))
             downhill.append((fg.energy(), sign, t))
         downhill.sort()
         found, why = None, []
@@ -311,10 +319,21 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
             fg.drop(saddle)
             raise SolveError("escape from a saddle: no perturbed state re-minimised ("
                              + "; ".join(why) + ")")
+        if found < E_saddle - 1e-12 * abs(E_saddle):
+            fg.drop(saddle)
+            log.info("saddle (rho = %.3e) escaped to energy %.10g", rho, found)
+            amp = amplitude
+            continue
+        # back at (or above) the saddle: near a saddle of small |λ| the residual is small,
+        # Newton's full steps see the basin and return; perturb further and try again
+        fg.restore(saddle)
         fg.drop(saddle)
-        log.info("saddle (rho = %.3e) escaped to energy %.10g", rho, found)
-        if not found < E_saddle:
-            log.warning("escape did not lower the energy (%.10g -> %.10g)", E_saddle, found)
+        amp *= 4.0
+        if amp > MAX_AMPLITUDE:
+            log.warning("escape returned to the saddle (energy %.10g -> %.10g) at every "
+                        "amplitude up to %g", E_saddle, found, amp / 4.0)
             break
+        log.info("escape returned to the saddle (energy %.10g -> %.10g): amplitude %g",
+                 E_saddle, found, amp)
     record["energy_after"] = fg.energy()
     return record
