@@ -319,14 +319,23 @@ area = comm.allreduce(fem.assemble_scalar(fem.form(fem.Constant(mesh, 1.0)
                                                    * ds(particle_tag(0)))), op=MPI.SUM)
 local = mesh.topology.index_map(3).size_local
 assert comm.allreduce(local, op=MPI.MIN) > 0, "a rank got no cells"
+import numpy as np
+from dolfinx.mesh import compute_midpoints
+mid = compute_midpoints(mesh, 3, np.arange(local, dtype=np.int32))
+parts = comm.gather([local, float(mid.sum()), mid.min(axis=0).tolist(), mid.max(axis=0).tolist()])
 if comm.rank == 0:
+    print(json.dumps(parts))
     print(repr(vol), repr(area), info.cells)
 """
 
 
 @pytest.mark.mpi
 def test_load_mesh_two_ranks(sphere_meshes, mesh_dir):
-    """Under mpirun -n 2 the distributed mesh has the serial volume and sphere area."""
+    """Under mpirun -n 2 the distributed mesh has the serial volume and sphere area.
+
+    Its partition is the coordinate bisection of `meshing.bisect_cells`, the same on every
+    launch.
+    """
     mpirun = shutil.which("mpirun")
     if mpirun is None or MPI.COMM_WORLD.size > 1:
         pytest.skip("needs mpirun and a serial pytest")
@@ -338,14 +347,25 @@ def test_load_mesh_two_ranks(sphere_meshes, mesh_dir):
         spec = scene_dict(SPHERE_BOX, [SPHERE_CENTER], 0.3, far=1.0, grading=1.5, order=order)
         cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable,
                "-c", MPI_SCRIPT, json.dumps(spec)]
-        run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
-                             text=True, timeout=120)
-        assert run.returncode == 0, run.stderr[-5000:]
-        vol, area, cells = run.stdout.split()[-3:]
-        serial = sphere_meshes[order]
-        assert float(vol) == pytest.approx(serial["volume"], rel=1e-12)
-        assert float(area) == pytest.approx(serial["area"], rel=1e-12)
-        assert int(cells) == serial["info"].cells
+        launches = []
+        for _ in range(2 if order == 1 else 1):
+            run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
+                                 text=True, timeout=120)
+            assert run.returncode == 0, run.stderr[-5000:]
+            lines = run.stdout.strip().splitlines()
+            vol, area, cells = lines[-1].split()
+            launches.append(json.loads(lines[-2]))
+            serial = sphere_meshes[order]
+            assert float(vol) == pytest.approx(serial["volume"], rel=1e-12)
+            assert float(area) == pytest.approx(serial["area"], rel=1e-12)
+            assert int(cells) == serial["info"].cells
+        # coordinate bisection: the ranks' cells are separated by a plane normal to an axis
+        (n0, _, lo0, hi0), (n1, _, lo1, hi1) = launches[0]
+        assert abs(n0 - n1) <= 1
+        assert any(hi0[a] <= lo1[a] for a in range(3)), launches[0]
+        # and the same partition on every launch (per-rank checkpoints rely on it; PT-SCOTCH
+        # had given 3 partitions in 3 launches of the paper's sample)
+        assert launches[-1] == launches[0]
 
 
 BUILD_SCRIPT = """
@@ -375,3 +395,26 @@ def test_concurrent_builds(mesh_dir):
     assert info.cells in {int(out.split()[-1]) for out, _ in outputs}
     mesh, _, _, _ = load_mesh(scene, MPI.COMM_WORLD)
     assert mesh.topology.index_map(3).size_global == info.cells
+
+
+def test_bisect_cells_balanced_and_planar():
+    """Coordinate bisection: balanced parts separated by planes.
+
+    Parts differ by at most one cell per level and are cut across the longest extent (x for
+    2 parts of a 4 × 2 × 1 block).
+    """
+    from ferrofem.meshing import bisect_cells
+
+    rng = np.random.default_rng(3)
+    mid = rng.random((1001, 3)) * [4.0, 2.0, 1.0]
+    two = bisect_cells(mid, 2)
+    assert sorted(np.bincount(two)) == [500, 501]
+    assert mid[two == 0, 0].max() <= mid[two == 1, 0].min()
+    four = bisect_cells(mid, 4)
+    assert np.bincount(four).max() - np.bincount(four).min() <= 2
+    for a, b in ((0, 1), (2, 3)):  # within each x-half (2 × 2 × 1), a cut across x or y
+        assert any(mid[four == a, k].max() <= mid[four == b, k].min() for k in (0, 1))
+    assert mid[np.isin(four, (0, 1)), 0].max() <= mid[np.isin(four, (2, 3)), 0].min()
+    three = bisect_cells(mid, 3)
+    assert sorted(np.bincount(three)) == [333, 334, 334]
+    assert np.array_equal(bisect_cells(mid, 3), three)  # deterministic
