@@ -214,7 +214,10 @@ class StretchRun:
         if prog.step > 0 or prog.L0 > 0:
             fg.fix_clamps()
         if self._partition_key(fg) != meta["partition"]:
-            raise ResumeError("--resume: the mesh partition differs from the checkpoint's")
+            raise ResumeError("--resume: the mesh partition differs from the checkpoint's "
+                              "(checkpoints are per rank; on more than one rank, those written "
+                              "before the coordinate-bisection partition, ferrofem commit "
+                              "b8d9e49, cannot be resumed)")
         for t, saved in zip(fg.terms, meta["terms"], strict=True):
             if saved["kind"] == "free":
                 t.set_reference(np.array(saved["a"]))
