@@ -68,7 +68,8 @@ def main():
         first = timed(comm, ksp.setUp)
         numeric = []
         for _ in range(args.repeats):
-            A.shift(0.0)  # a new matrix state: the next set-up refactorises numerically
+            A.shift(1e-30)  # a new matrix state, set again: the set-up refactorises numerically
+            ksp.setOperators(A)
             numeric.append(timed(comm, ksp.setUp))
         solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x)) for _ in range(5 * args.repeats)]
         neg, _, _ = F.getInertia()
