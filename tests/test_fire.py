@@ -87,7 +87,7 @@ def test_fire_and_newton_reach_the_same_equilibrium():
 
 @pytest.mark.slow
 def test_fire_stretch_step_matches_newton(tmp_path):
-    """One stretch step of scenes/detachment.toml: clamp forces agree to 1e-4 relative.
+    """One stretch step of scenes/detachment.toml (and back): clamp forces agree to 1e-4.
 
     Measured: 2e-9 relative, positions 1e-8 R; FIRE took ~3e4 gradient evaluations per
     step against Newton's 3 iterations (benchmarks/fire_vs_newton.py). About 4 minutes.
@@ -102,4 +102,8 @@ def test_fire_stretch_step_matches_newton(tmp_path):
         with open(tmp_path / method / "steps.csv") as f:
             forces[method] = np.array([float(r["force"]) for r in csv.DictReader(f)])
     assert forces["newton"][1] > 1.0
-    assert np.allclose(forces["fire"][1:], forces["newton"][1:], rtol=1e-4)
+    # the unloaded end state's force is zero up to the solvers' tolerance (measured: FIRE
+    # −3.6e-8, Newton −9e-11 F0), where a relative comparison means nothing: there the
+    # forces must agree to 1e-6 of the loaded step's force
+    assert np.allclose(forces["fire"][1:], forces["newton"][1:], rtol=1e-4,
+                       atol=1e-6 * abs(forces["newton"][1]))
