@@ -20,20 +20,21 @@ import time
 from pathlib import Path
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
+from ferrofem import stability
 from ferrofem.scene import load_scene
 from ferrofem.solver import Ferrogel
 
 TOP = Path(__file__).resolve().parents[1]
 
 
-def timed(comm, fn) -> float:
+def timed(comm, fn):
+    """(wall seconds, result) of fn() between barriers."""
     comm.barrier()
     t0 = time.perf_counter()
-    fn()
+    out = fn()
     comm.barrier()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, out
 
 
 def main():
@@ -55,24 +56,15 @@ def main():
     b.set(1.0)
     rows = []
     for root in (1, 0):
-        ksp = PETSc.KSP().create(comm)
-        ksp.setOperators(A)
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
-        pc.setFactorSetUpSolverType()
-        F = pc.getFactorMatrix()
-        F.setMumpsIcntl(13, root)
-        F.setMumpsIcntl(24, 1)
-        first = timed(comm, ksp.setUp)
+        first, ksp = timed(comm, lambda root=root: stability.factor(
+            A, comm, cholesky=True, sequential_root=bool(root)))
         numeric = []
         for _ in range(args.repeats):
             A.shift(1e-30)  # a new matrix state, set again: the set-up refactorises numerically
             ksp.setOperators(A)
-            numeric.append(timed(comm, ksp.setUp))
-        solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x)) for _ in range(5 * args.repeats)]
-        neg, _, _ = F.getInertia()
+            numeric.append(timed(comm, ksp.setUp)[0])
+        solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x))[0] for _ in range(5 * args.repeats)]
+        neg = stability.inertia_of(ksp).negative
         rows.append(f"| {comm.size} | {root} | {first:.2f} | {statistics.median(numeric):.2f} | "
                     f"{statistics.median(solves):.3f} | {neg} |")
         ksp.destroy()

@@ -37,10 +37,12 @@ class Inertia:
         return self.negative == 0
 
 
-def factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
+def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True) -> PETSc.KSP:
     """Return a KSP with A factorised by MUMPS (analysis and numerical factorisation done).
 
-    cholesky: LDLᵀ with the inertia exact in parallel and null pivots detected; else LU.
+    cholesky: LDLᵀ with null pivots detected; else LU. sequential_root (LDLᵀ only): the root
+    front is not given to ScaLAPACK (ICNTL(13) = 1), so that the inertia is exact in parallel;
+    it costs nothing measurable on the paper's sample (benchmarks/mumps_root.py).
     """
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)
@@ -51,7 +53,7 @@ def factor(A: PETSc.Mat, comm, cholesky: bool) -> PETSc.KSP:
     pc.setFactorSetUpSolverType()
     F = pc.getFactorMatrix()
     if cholesky:
-        F.setMumpsIcntl(13, 1)  # inertia on the root node exact in parallel
+        F.setMumpsIcntl(13, 1 if sequential_root else 0)
         F.setMumpsIcntl(24, 1)  # null pivot detection
     ksp.setUp()
     return ksp
@@ -63,7 +65,11 @@ def inertia(fg) -> Inertia:
     The LDLᵀ factorisation stays with `fg` (`Ferrogel.factorise`): the next load step's
     predictor and chord iterations solve with it instead of factorising again.
     """
-    ksp = fg.factorise()
+    return inertia_of(fg.factorise())
+
+
+def inertia_of(ksp: PETSc.KSP) -> Inertia:
+    """The inertia of a matrix from the KSP holding its LDLᵀ factorisation (`factor`)."""
     neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
     return Inertia(int(neg), int(zero), int(pos))
 
@@ -71,8 +77,8 @@ def inertia(fg) -> Inertia:
 class _Shifted:
     """LDLᵀ factorisations of A − σI for a sequence of shifts σ (one copy of A, one KSP)."""
 
-    def __init__(self, A: PETSc.Mat, comm):
-        self.A, self.comm = A, comm
+    def __init__(self, A: PETSc.Mat):
+        self.A, self.comm = A, A.getComm().tompi4py()
         self.B = A.duplicate(copy=True)
         self.ksp = None
 
@@ -86,8 +92,7 @@ class _Shifted:
         else:
             self.ksp.setOperators(self.B)
             self.ksp.setUp()
-        neg, zero, pos = self.ksp.getPC().getFactorMatrix().getInertia()
-        return Inertia(int(neg), int(zero), int(pos))
+        return inertia_of(self.ksp)
 
     def destroy(self) -> None:
         if self.ksp is not None:
@@ -177,7 +182,7 @@ def negative_curvature(A: PETSc.Mat, solve, x0: PETSc.Vec, max_dim: int = 40,
     if v is not None:
         return v, theta, 0
     rho = max(abs(theta), 1e-12)
-    shifted = _Shifted(A, A.getComm().tompi4py())
+    shifted = _Shifted(A)
     try:
         for j in range(max_shifts):
             sigma = -rho * 4.0 ** j
