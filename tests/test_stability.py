@@ -114,3 +114,95 @@ def test_negative_curvature_direction(where):
         assert 1 <= shifts <= 12  # ρ ≥ 1e-3: −1e-3·4^j < −50 by j = 8
     for o in (ksp, A, x0, v, Av):
         o.destroy()
+
+
+class _ToySaddle:
+    """A stand-in for `Ferrogel` on which `stability.escape`'s amplitude retry is exact.
+
+    One unknown z, the saddle at z = 0, the unstable direction e_0. The energy falls only
+    within |z| ≤ 0.06 (so `_descend` keeps the plain perturbation t = 1), and "Newton"
+    returns to the saddle from |z| < `basin`, else reaches the minimum (energy −1). The
+    inertia reports one negative eigenvalue at the saddle and none at the minimum.
+    """
+
+    def __init__(self, basin):
+        from petsc4py import PETSc
+
+        self.basin = basin
+        self.z = PETSc.Vec().createSeq(1, comm=MPI.COMM_SELF)
+        self.z.set(0.0)
+        self.starts = []  # |z| each Newton solve started from
+
+    def value(self):
+        return float(self.z.getArray(readonly=True)[0])
+
+    def energy(self):
+        d = abs(self.value())
+        if d == 1.0:
+            return -1.0
+        return -d * d if d <= 0.06 else -0.0036 + (d - 0.06)
+
+    def snapshot(self):
+        return self.value()
+
+    def restore(self, s):
+        self.z.set(s)
+
+    def drop(self, s):
+        pass
+
+    def set_state(self, z):
+        pass
+
+    def inverted_cells(self):
+        return 0
+
+    def solve(self):
+        from types import SimpleNamespace
+
+        d = self.value()
+        self.starts.append(abs(d))
+        self.z.set(0.0 if abs(d) < self.basin else np.sign(d))
+        return SimpleNamespace(iterations=3)
+
+
+def toy_escape(monkeypatch, basin):
+    from petsc4py import PETSc
+
+    fg = _ToySaddle(basin)
+
+    def direction(fg_, seed=0):
+        v = PETSc.Vec().createSeq(1, comm=MPI.COMM_SELF)
+        v.set(1.0)
+        return v, -1.0
+
+    monkeypatch.setattr(stability, "inertia",
+                        lambda f: stability.Inertia(int(f.value() == 0.0), 0, 1))
+    monkeypatch.setattr(stability, "unstable_direction", direction)
+    return fg, stability.escape(fg, amplitude=0.05)
+
+
+def test_escape_back_on_its_saddle_retries_with_four_times_the_amplitude(monkeypatch):
+    """Newton returns to the saddle from 0.05 and 0.2 (basin 0.5): the third try, at 0.8, escapes.
+
+    Each retry starts from the saddle with 4× the amplitude (0.05 → 0.2 → 0.8); the retries
+    count as tries, and the amplitude is reset once the saddle is left.
+    """
+    fg, rec = toy_escape(monkeypatch, basin=0.5)
+    assert rec["stable"] and rec["negative_before"] == 1
+    assert rec["tries"] == 3
+    # one Newton solve per try: a return to the saddle is no failure, the other sign is
+    # tried only when Newton fails
+    assert fg.starts == pytest.approx([0.05, 0.2, 0.8])
+    assert rec["energy_after"] == -1.0 and rec["newton_its"] == 9
+
+
+def test_escape_back_on_its_saddle_at_every_amplitude_gives_up_on_the_saddle(monkeypatch,
+                                                                              caplog):
+    """Beyond MAX_AMPLITUDE the escape stops: the saddle is kept and reported as not stable."""
+    fg, rec = toy_escape(monkeypatch, basin=2 * stability.MAX_AMPLITUDE)
+    assert not rec["stable"]
+    amplitudes = [0.05 * 4 ** k for k in range(8) if 0.05 * 4 ** k <= stability.MAX_AMPLITUDE]
+    assert fg.starts == pytest.approx(amplitudes)  # 0.05, 0.2, 0.8; 3.2 is never tried
+    assert fg.value() == 0.0 and rec["energy_after"] == 0.0
+    assert "at every amplitude" in caplog.text
