@@ -8,14 +8,17 @@
    each step the sample is re-equilibrated (tangent predictor, chord iterations with the
    last stability check's factorisation, Newton if they stall) and the clamp force
    recorded, F = (F_right − F_left)/2 in F0.
-3. Steps adapt: halve on failure (no convergence, inverted cells, or a saddle that could
-   not be escaped) or after more than `HARD_ITS` Newton iterations, double
-   (up to `load.step`) after at most `EASY_ITS`, and are clipped so that the turning point
-   and the return to zero are hit exactly. Below `load.step / MIN_STEP_DIVISOR` the run stops
-   cleanly, keeping everything computed.
+3. Steps adapt (`StepControl`): halve on failure (no convergence, inverted cells, or a
+   saddle that could not be escaped) or after more than `HARD_ITS` Newton iterations, double
+   (up to `load.step`) after `GROW_AFTER` accepted steps in a row at the current size with at
+   most `EASY_ITS` each, and are clipped so that the turning point and the return to zero
+   are hit exactly. Below `load.step / MIN_STEP_DIVISOR` the run stops cleanly, keeping
+   everything computed. Every failed attempt is a row of attempts.csv (`ATTEMPT_COLUMNS`:
+   the reason and the wall time it cost).
 4. Every accepted state is checked to be a local minimum (`ferrofem.stability`): a saddle is
    escaped along its unstable direction and re-minimised, and that is recorded.
-5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`), states/
+5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`),
+   attempts.csv (one row per failed attempt), states/
    (particle state per step, npz), particles_series/ + particles.pvd and matrix_series.xdmf
    (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json.
    `resume=True` continues from the last checkpoint and reproduces the steps an
@@ -24,6 +27,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import logging
 import os
@@ -31,6 +35,7 @@ import resource
 import shutil
 import time
 from dataclasses import asdict, dataclass
+from io import StringIO
 from pathlib import Path
 
 from mpi4py import MPI
@@ -46,8 +51,15 @@ STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,ener
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
                 "step_size,energy_total,negative_eigs,escaped,force_left,force_right,"
                 "residuals,jacobians,inverted_cells,chord_its").split(",")
+ATTEMPT_COLUMNS = ("step,cycle,phase,strain_from,target,step_size,wall_s_lost,residuals,"
+                   "jacobians,reason").split(",")
 EASY_ITS = 3
 HARD_ITS = 8
+#: A halved step grows back only after this many easy steps in a row at its size. Doubling
+#: after one (the earlier rule) made the paper sample alternate, unloading near 140 %, between
+#: a failed full step (40-55 s) and a passing half step (10 s): the difficulty that halved the
+#: step is rarely over after one step.
+GROW_AFTER = 2
 MIN_STEP_DIVISOR = 64
 CHECKPOINT_FORMAT = 1
 
@@ -70,6 +82,41 @@ class Progress:
     x0_right: float = 0.0
     wall_s: float = 0.0  # wall time spent before this process (resumed runs)
     stopped: str = ""
+    calm: int = 0  # easy steps in a row at the current size (`StepControl`)
+
+
+class StepControl:
+    """The load step's size (protocol item 3), on a `Progress` (its `h` and `calm`).
+
+    `failed` halves it; `accepted` halves it after a hard step (> `HARD_ITS` Newton
+    iterations), and doubles it (up to `h_nom`) once `GROW_AFTER` easy steps (≤ `EASY_ITS`)
+    in a row were made at the current size. `grow=False` (FIRE: its step counts say nothing
+    about the load step) keeps the size after accepted steps.
+    """
+
+    def __init__(self, prog: Progress, h_nom: float, grow: bool = True):
+        self.prog, self.h_nom, self.grow = prog, h_nom, grow
+
+    def failed(self) -> None:
+        """An attempt failed: halve the step."""
+        self.prog.h /= 2
+        self.prog.calm = 0
+
+    def accepted(self, its: int) -> None:
+        """A step was accepted after `its` Newton iterations: the size for the next one."""
+        p = self.prog
+        if not self.grow:
+            return
+        if its > HARD_ITS:
+            p.h /= 2
+            p.calm = 0
+        elif its <= EASY_ITS:
+            p.calm += 1
+            if p.calm >= GROW_AFTER and p.h < self.h_nom:
+                p.h = min(2 * p.h, self.h_nom)
+                p.calm = 0
+        else:
+            p.calm = 0
 
 
 class StretchRun:
@@ -124,6 +171,30 @@ class StretchRun:
             f.write(",".join(vals) + "\n")
             f.flush()
             os.fsync(f.fileno())
+
+    def _write_attempt(self, row: dict) -> None:
+        """Append a failed attempt to attempts.csv (rank 0; the reason quoted as CSV)."""
+        if self.rank != 0:
+            return
+        path = self._path("attempts.csv")
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(ATTEMPT_COLUMNS)
+            w.writerow([row[k] if isinstance(row[k], (str, int)) else repr(float(row[k]))
+                        for k in ATTEMPT_COLUMNS])
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _attempts_total(self) -> tuple[int, float]:
+        """(failed attempts, wall seconds they cost) over the run, from attempts.csv."""
+        path = self._path("attempts.csv")
+        if not path.exists():
+            return 0, 0.0
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        return len(rows), float(sum(float(r["wall_s_lost"]) for r in rows))
 
     def _save_state(self, fg: Ferrogel, step: int, strain: float) -> None:
         U, rot = fg.particle_state()
@@ -234,6 +305,14 @@ class StretchRun:
             if path.exists():
                 lines = path.read_text().splitlines()
                 io.atomic_write_text(path, "\n".join(lines[:prog.step + 2]) + "\n")
+            path = self._path("attempts.csv")
+            if path.exists():
+                with open(path, newline="") as f:
+                    rows = list(csv.reader(f))
+                keep = rows[:1] + [r for r in rows[1:] if int(r[0]) <= prog.step]
+                buf = StringIO()
+                csv.writer(buf).writerows(keep)
+                io.atomic_write_text(path, buf.getvalue())
         self.comm.barrier()
         return prog
 
@@ -303,7 +382,7 @@ class StretchRun:
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
             if not self.resume:
-                for name in ("steps.csv", "particles.pvd"):
+                for name in ("steps.csv", "attempts.csv", "particles.pvd"):
                     self._path(name).unlink(missing_ok=True)
                 for name in ("states", "particles_series", "checkpoint"):
                     shutil.rmtree(self._path(name), ignore_errors=True)
@@ -348,6 +427,7 @@ class StretchRun:
         summary["peak_rss_gib"] = comm.allreduce(
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX) / 2**20
         if self.rank == 0:
+            summary["failed_attempts"], summary["failed_s"] = self._attempts_total()
             io.write_json(self._path("summary.json"), summary)
         fg.destroy()
         return summary
@@ -389,7 +469,8 @@ class StretchRun:
         self._prog = prog
         h_nom = load.step
         h_min = h_nom / MIN_STEP_DIVISOR
-        fire = self.scene.solver.method == "fire"
+        # FIRE's step counts say nothing about the load step: it is cut on failure only
+        control = StepControl(prog, h_nom, grow=self.scene.solver.method != "fire")
         since_ckpt = 0
         while prog.phase != "done":
             if self.stop_after is not None and prog.step >= self.stop_after:
@@ -402,6 +483,7 @@ class StretchRun:
             target = goal if last else prog.strain + sign * h
             before = fg.snapshot()
             counts = dict(fg.counts)
+            t_try = time.perf_counter()
             try:
                 rec = fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target))
                 stab = self._verify(fg)
@@ -412,11 +494,18 @@ class StretchRun:
                                      "escape failed)")
             except SolveError as err:
                 fg.drop(before)
+                self._write_attempt({
+                    "step": prog.step + 1, "cycle": prog.cycle, "phase": prog.phase,
+                    "strain_from": prog.strain, "target": target, "step_size": h,
+                    "wall_s_lost": time.perf_counter() - t_try,
+                    "residuals": fg.counts["residual"] - counts["residual"],
+                    "jacobians": fg.counts["jacobian"] - counts["jacobian"],
+                    "reason": str(err)})
                 if prog.h / 2 < h_min:
                     self._checkpoint(fg, prog)
                     raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
                                      f"({prog.phase}): {err}") from err
-                prog.h /= 2
+                control.failed()
                 log.info("step to strain %.5g failed (%s); step %.3g", target, err, prog.h)
                 continue
             fg.drop(before)
@@ -424,11 +513,7 @@ class StretchRun:
             prog.strain = target
             its = rec.iterations
             self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
-            # FIRE's step counts say nothing about the load step: it is cut on failure only
-            if not fire and its > HARD_ITS:
-                prog.h /= 2
-            elif not fire and its <= EASY_ITS:
-                prog.h = min(2 * prog.h, h_nom)
+            control.accepted(its)
             if target == goal:
                 if prog.phase == "load":
                     prog.phase = "unload"
