@@ -38,11 +38,15 @@ def main(argv=None) -> int:
     demo.run(demo.members(["free", "cov-aligned"]))
     box = demo.mode.scene.matrix.size
     states = {s: demo.state(s, 0.0) for s in ("free", "cov-aligned")}
-    if any(v is None for v in states.values()):
-        demo.check("equilibrated states exist", False, "missing runs")
-        return demo.finish()
+    absent = [s for s, v in states.items() if v is None]
+    if absent:
+        demo.missing("equilibrated states", absent)
+        if len(absent) == len(states):
+            return demo.finish()
     if demo.comm.rank == 0:
         for s, st in states.items():
+            if st is None:
+                continue
             x = st["centers"] + st["U"]
             np.savetxt(demo.out / f"fig02_{s}.csv", np.hstack([x, st["moments"], st["rot"]]),
                        delimiter=",", header="x,y,z,mx,my,mz,rx,ry,rz", comments="")
@@ -52,27 +56,35 @@ def main(argv=None) -> int:
     for k, (s, title) in enumerate((("free", "(a) free"), ("cov-aligned", "(b) cov ⇉"))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         snapshot(ax, states[s], f"{title}, equilibrated", box=box)
-        inset = fig.add_axes([0.05 + 0.5 * k, 0.68, 0.12, 0.25])
-        cross_section(inset, states[s])
+        if states[s] is not None:
+            inset = fig.add_axes([0.05 + 0.5 * k, 0.68, 0.12, 0.25])
+            cross_section(inset, states[s])
     fig.suptitle(f"Fig. 2 ({demo.mode.name})", fontsize=9)
     demo.save_figure(fig, "fig02_snapshots_equilibrated")
 
-    mf = np.asarray(states["free"]["moments"])
+    if states["free"] is not None:
+        free_checks(demo, states["free"])
+    if states["cov-aligned"] is not None:
+        mc = np.asarray(states["cov-aligned"]["moments"])
+        n_x = (mc[:, 0] / np.linalg.norm(mc, axis=1)).min()
+        demo.check("cov⇉: every moment along +x (n_x > 0.9)", bool(n_x > 0.9),
+                   f"smallest n_x {n_x:.3f}")
+    return demo.finish()
+
+
+def free_checks(demo, st) -> None:
+    """The free system's equilibrated state: head to tail along the chains, both senses."""
+    mf = np.asarray(st["moments"])
     nx = np.abs(mf[:, 0]) / np.linalg.norm(mf, axis=1)
     demo.check("free: moments along the chains (|n_x| > 0.9)", bool(nx.min() > 0.9),
                f"smallest |n_x| {nx.min():.3f}")
-    signs = chain_signs(states["free"])
+    signs = chain_signs(st)
     uniform = all(abs(sg.sum()) == len(sg) for sg in signs)
     demo.check("free: head to tail within each chain (one sign of m_x per chain)", uniform,
                f"{len(signs)} chains, signs {[int(sg[0]) for sg in signs]}")
     both = len({int(sg[0]) for sg in signs}) == 2
     demo.check("free: chains aligned oppositely occur", both if len(signs) >= 2 else None,
                f"chain signs {[int(sg[0]) for sg in signs]}")
-    mc = np.asarray(states["cov-aligned"]["moments"])
-    demo.check("cov⇉: every moment along +x (n_x > 0.9)",
-               bool((mc[:, 0] / np.linalg.norm(mc, axis=1)).min() > 0.9),
-               f"smallest n_x {(mc[:, 0] / np.linalg.norm(mc, axis=1)).min():.3f}")
-    return demo.finish()
 
 
 if __name__ == "__main__":

@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     demo.check("free has more hysteresis than cov⇉", area["free"] > area["cov-aligned"]
                if can_plateau else None,
                f"areas free {area['free']:.4g}, cov⇉ {area['cov-aligned']:.4g} F0")
-    scale = max(abs(float(v)) for v in table["unmag"][0].mean if v == v) or 1.0
+    scale = max((abs(float(v)) for v in table["unmag"][0].mean if v == v), default=1.0) or 1.0
     demo.check("unmag is reversible (hysteresis area < 1e-4 × max F × max strain)",
                abs(area["unmag"]) < 1e-4 * scale * top, f"area {area['unmag']:.3g}")
     return demo.finish()

@@ -50,12 +50,16 @@ def main(argv=None) -> int:
                bool(sm.mean[0] > 0.5 and sr.mean[0] > 0.5),
                f"S̃_m {sm.mean[0]:.3f}, S̃_r {sr.mean[0]:.3f}")
     ok = np.isfinite(sm.mean)
-    k = int(np.argmin(sm.mean[ok]))
-    e_min = float(sm.strain[ok][k])
-    interior = 0 < k < ok.sum() - 1
+    if ok.any():
+        k = int(np.argmin(sm.mean[ok]))
+        e_min, s_min = float(sm.strain[ok][k]), float(sm.mean[ok][k])
+        interior = 0 < k < ok.sum() - 1
+    else:  # no member computed (--plot-only)
+        e_min = s_min = float("nan")
+        interior = False
     demo.check("S̃_m passes through a minimum (the mixed state) while stretching",
-               bool(interior and sm.mean[ok][k] < sm.mean[0] - 0.05) if top >= 0.3 else None,
-               f"minimum {sm.mean[ok][k]:.3f} at {e_min:.2f} strain (paper: ≈ 0.35)")
+               bool(interior and s_min < sm.mean[0] - 0.05) if top >= 0.3 else None,
+               f"minimum {s_min:.3f} at {e_min:.2f} strain (paper: ≈ 0.35)")
     both = ok & np.isfinite(sr.mean)
     corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan
     demo.check("S̃_m and S̃_r are strongly correlated (r > 0.5)",

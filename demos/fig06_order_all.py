@@ -64,6 +64,8 @@ def main(argv=None) -> int:
     def argmin_strain(s):
         lo = table[(s, "S_r")][0]
         ok = np.isfinite(lo.mean)
+        if not ok.any():  # no member of this system computed (yet)
+            return float("nan")
         return float(lo.strain[ok][int(np.argmin(lo.mean[ok]))])
 
     where = {s: argmin_strain(s) for s in SYSTEMS}

@@ -30,7 +30,7 @@ def checks(demo, table, fields):
                ", ".join(f"{b:g}: {r:.3f}" for b, r in ratios.items()))
     lo = table[(fields[-1], "S_m")][0]
     ok = np.isfinite(lo.mean)
-    if lo.strain[ok].max() >= 0.1:
+    if ok.any() and lo.strain[ok].max() >= 0.1:
         s0, s1 = lo.mean[0], float(np.interp(0.1, lo.strain[ok], lo.mean[ok]))
         demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", bool(s1 > s0),
                    f"S_m {s0:.3f} -> {s1:.3f} at 10 %")

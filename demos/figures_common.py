@@ -158,14 +158,25 @@ class Demo:
 
     def state(self, system: str, strain: float, field=(0.0, 0.0, 0.0), seed=None,
               phase: str = "load"):
-        """The saved particle state nearest to `strain` on the first loading (seed 1)."""
+        """The saved particle state nearest to `strain` on the first loading (seed 1).
+
+        None if the run has no state within half a load step of `strain` (not computed, or
+        not that far yet).
+        """
         d = self.runs / ensemble.Member(system, tuple(field), seed or self.mode.seeds[0]).name
         rows = [r for r in ensemble.read_steps(d)
                 if int(r["cycle"]) == 1 and r["phase"] in ("equilibrate", phase)]
         if not rows:
             return None
         r = min(rows, key=lambda r: abs(float(r["strain"]) - strain))
+        if abs(float(r["strain"]) - strain) > 0.5 * self.mode.scene.load.step + 1e-9:
+            return None
         return np.load(d / "states" / f"step_{int(r['step']):05d}.npz")
+
+    def missing(self, what: str, names) -> None:
+        """Report states not available: FAIL after running the members, SKIP with --plot-only."""
+        self.check(f"{what} exist", None if self.args.plot_only else False,
+                   "not computed: " + ", ".join(names))
 
     # -------------------------------------------------------------- outputs
     def save_curves(self, name: str, table: dict[str, tuple]) -> Path:
@@ -239,7 +250,16 @@ def plot_branches(ax, loading, unloading, label, colour, band=True):
 
 
 def snapshot(ax, st, title: str, box=None, axes: bool = False) -> None:
-    """3-D view of the particles of a saved state: spheres, moments (or particle axes)."""
+    """3-D view of the particles of a saved state: spheres, moments (or particle axes).
+
+    `st` None (a run not computed yet, --plot-only): an empty panel that says so.
+    """
+    if st is None:
+        ax.set_axis_off()
+        ax.set_title(title, fontsize=9)
+        ax.text2D(0.5, 0.5, "not computed", transform=ax.transAxes, ha="center",
+                  color="0.4")
+        return
     x = st["centers"] + st["U"]
     u, v = np.mgrid[0:2 * np.pi:14j, 0:np.pi:8j]
     sphere = np.array([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)])
