@@ -465,6 +465,10 @@ class Solver:
             chord_max_it, K_z is refactorised at the best iterate (twice at most), then Newton
             finishes. One costs a residual and a triangular solve, some 1/20 of a Newton
             iteration. 0: Newton only.
+        lbfgs_max_it: L-BFGS iterations after the chord iterations, before Newton, with the
+            last factorisation as the initial inverse Hessian (only where it is positive
+            definite); each costs a triangular solve and a residual. Unset: 40
+            (`ferrofem.solver.LBFGS_MAX_IT`); 0: straight to Newton.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
@@ -477,6 +481,7 @@ class Solver:
     fire_max_steps: int = 200000
     allow_inverted: bool = False
     chord_max_it: int = 50
+    lbfgs_max_it: int | None = None  # (None: not in the scene hash; the default applies)
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
@@ -485,6 +490,8 @@ class Solver:
         _check(self.atol >= 0, "solver.atol", self.atol, "must be >= 0")
         _check(self.fire_dt_max > 0, "solver.fire_dt_max", self.fire_dt_max, "must be > 0")
         _check(self.chord_max_it >= 0, "solver.chord_max_it", self.chord_max_it, "must be >= 0")
+        _check(self.lbfgs_max_it is None or self.lbfgs_max_it >= 0, "solver.lbfgs_max_it",
+               self.lbfgs_max_it, "must be >= 0")
         _check(self.fire_max_steps >= 1, "solver.fire_max_steps", self.fire_max_steps,
                "must be >= 1")
         _check(
@@ -528,7 +535,7 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
              "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool,
-             "chord_max_it": _int},
+             "chord_max_it": _int, "lbfgs_max_it": _optional(_int)},
 }
 # fmt: on
 

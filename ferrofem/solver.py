@@ -75,6 +75,20 @@ RAMP_STAGE_IT = 15
 #: Fresh factorisations a solve's chord iterations may make where the kept one converges too
 #: slowly (each costs a Jacobian assembly and a factorisation, as a Newton iteration does).
 CHORD_REFRESHES = 2
+#: Quasi-Newton between the chord iterations and Newton (`solver.lbfgs_max_it`, this when
+#: unset): L-BFGS (Nocedal, Math. Comp. 35 (1980) 773) with the last factorisation as its
+#: initial inverse Hessian H₀ = K₀⁻¹, LBFGS_MEMORY pairs, Armijo backtracking on Π (sufficient
+#: decrease LBFGS_ARMIJO, at most LBFGS_BACKTRACKS halvings). Each iteration costs a
+#: triangular solve and a residual instead of an assembly and a factorisation; with H₀
+#: positive definite every direction is a descent direction, so it goes downhill into a
+#: minimum where Newton, solving r = 0, lands on saddles as readily.
+LBFGS_MAX_IT = 40
+LBFGS_MEMORY = 8
+LBFGS_ARMIJO = 1e-4
+LBFGS_BACKTRACKS = 12
+#: L-BFGS hands over to Newton when a moment's tangent coordinate exceeds this (rad): the
+#: moment map degenerates at π and only Newton rebases the references (`_rebase_moments`).
+LBFGS_MAX_TANGENT = 1.5
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
@@ -951,6 +965,9 @@ class Ferrogel:
             reason, r_first = None, None
             if chord is not None and self.scene.solver.chord_max_it > 0:
                 reason, chord_its, r_first = self._chord(chord)
+                if reason is None and self._lbfgs_max_it() > 0 and self._ldlt is not None:
+                    reason, qn_its = self._lbfgs(self._ldlt, r_first)
+                    chord_its += qn_its
             if reason is None:
                 reason, its = self._newton(r_first, max_it)
             else:
@@ -1074,6 +1091,129 @@ class Ferrogel:
         best.copy(self.z)
         self.set_state(self.z)
         return None, its, r_first
+
+    def _lbfgs_max_it(self) -> int:
+        v = self.scene.solver.lbfgs_max_it
+        return LBFGS_MAX_IT if v is None else v
+
+    def _max_tangent(self) -> float:
+        """The largest moment tangent coordinate |s_i| in z (0 without free moments)."""
+        if not self.n_extra:
+            return 0.0
+        local = 0.0
+        if self.rank == self.owner:
+            ext = self.z.getArray(readonly=True)[self.n_free + self.par.n_w:]
+            local = float(np.max(np.abs(ext))) if ext.size else 0.0
+        return self.comm.allreduce(local, op=MPI.MAX)
+
+    def _lbfgs(self, ksp: PETSc.KSP, r_first: float) -> tuple[int | None, int]:
+        """L-BFGS from z with H₀ = `ksp`'s factorisation (see LBFGS_MAX_IT); (reason, its).
+
+        Only with H₀ positive definite (its LDLᵀ inertia): then −H r is a descent direction.
+        The step is accepted by Armijo's test on Π, or, where the predicted decrease is below
+        the round-off of Π, by a smaller residual. Pairs (s, y) with sᵀy ≤ 0 are skipped.
+        reason is None when Newton has to finish (iteration limit, no acceptable step, a
+        moment coordinate beyond LBFGS_MAX_TANGENT): z is then the last accepted iterate,
+        the lowest energy reached.
+        """
+        from .stability import inertia_of
+
+        R = PETSc.SNES.ConvergedReason
+        if inertia_of(ksp).negative > 0:
+            log.debug("L-BFGS skipped: the last factorisation is indefinite")
+            return None, 0
+        rtol, atol, _, _ = self.snes.getTolerances()
+        goal = max(atol, rtol * r_first)
+        z, r = self.z, self.r
+        self.set_state(z)
+        E = self.energy()
+        self.residual(r)
+        fn = r.norm()
+        S, Y, rho = [], [], []
+        d, q, z_old, r_old = z.duplicate(), z.duplicate(), z.duplicate(), z.duplicate()
+        its, why = 0, "limit"
+        try:
+            while its < self._lbfgs_max_it():
+                # two-loop recursion: d = −H r
+                r.copy(q)
+                alphas = []
+                for s_k, y_k, rho_k in zip(reversed(S), reversed(Y), reversed(rho),
+                                           strict=True):
+                    a = rho_k * s_k.dot(q)
+                    alphas.append(a)
+                    q.axpy(-a, y_k)
+                ksp.solve(q, d)
+                if ksp.getConvergedReason() <= 0:
+                    why = f"KSP reason {ksp.getConvergedReason()}"
+                    break
+                for s_k, y_k, rho_k, a in zip(S, Y, rho, reversed(alphas), strict=True):
+                    d.axpy(a - rho_k * y_k.dot(d), s_k)
+                d.scale(-1.0)
+                gd = r.dot(d)
+                if not gd < 0:
+                    why = "no descent direction"
+                    break
+                z.copy(z_old)
+                r.copy(r_old)
+                tiny = abs(gd) < 1e3 * np.finfo(float).eps * max(abs(E), 1.0)
+                alpha, accepted = 1.0, False
+                for _ in range(LBFGS_BACKTRACKS + 1):
+                    z_old.copy(z)
+                    z.axpy(alpha, d)
+                    self.set_state(z)
+                    E_new = self.energy()
+                    if np.isfinite(E_new):
+                        if tiny:  # Π cannot resolve the step: judge it by the residual
+                            self.residual(r)
+                            if r.norm() < fn:
+                                accepted = True
+                                break
+                        elif E_new <= E + LBFGS_ARMIJO * alpha * gd:
+                            self.residual(r)
+                            accepted = True
+                            break
+                    alpha *= 0.5
+                if not accepted:
+                    z_old.copy(z)
+                    r_old.copy(r)
+                    self.set_state(z)
+                    why = "no acceptable step"
+                    break
+                its += 1
+                fnew = r.norm()
+                self._res_norms.append(float(fnew))
+                log.debug("L-BFGS %d: ‖r‖ = %.3e, step %.3g", its, fnew, alpha)
+                if not np.isfinite(fnew):
+                    why = "non-finite residual"
+                    break
+                if fnew <= goal:
+                    return (R.CONVERGED_FNORM_ABS if fnew <= atol
+                            else R.CONVERGED_FNORM_RELATIVE), its
+                s_new, y_new = z.copy(), r.copy()
+                s_new.axpy(-1.0, z_old)
+                y_new.axpy(-1.0, r_old)
+                sy = s_new.dot(y_new)
+                if sy > 0:
+                    S.append(s_new)
+                    Y.append(y_new)
+                    rho.append(1.0 / sy)
+                    if len(S) > LBFGS_MEMORY:
+                        for v in (S.pop(0), Y.pop(0)):
+                            v.destroy()
+                        rho.pop(0)
+                else:
+                    s_new.destroy()
+                    y_new.destroy()
+                E, fn = E_new, fnew
+                if self._max_tangent() > LBFGS_MAX_TANGENT:
+                    why = "a moment coordinate near the map's limit"
+                    break
+        finally:
+            for v in (d, q, z_old, r_old, *S, *Y):
+                v.destroy()
+        log.debug("L-BFGS stops after %d (%s): Newton from ‖r‖ = %.3e", its, why, fn)
+        self.set_state(z)
+        return None, its
 
     def _newton(self, r_first: float | None = None, budget: int | None = None
                 ) -> tuple[int, int]:

@@ -37,12 +37,14 @@ class Inertia:
         return self.negative == 0
 
 
-def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True) -> PETSc.KSP:
+def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True,
+           icntl: dict | None = None, cntl: dict | None = None) -> PETSc.KSP:
     """Return a KSP with A factorised by MUMPS (analysis and numerical factorisation done).
 
     cholesky: LDLᵀ with null pivots detected; else LU. sequential_root (LDLᵀ only): the root
     front is not given to ScaLAPACK (ICNTL(13) = 1), so that the inertia is exact in parallel;
-    it costs nothing measurable on the paper's sample (benchmarks/mumps_root.py).
+    it costs nothing measurable on the paper's sample (benchmarks/mumps_root.py). icntl, cntl:
+    further MUMPS controls {index: value}, set before the analysis (benchmarks/mumps_blr.py).
     """
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)
@@ -55,6 +57,10 @@ def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True) -> 
     if cholesky:
         F.setMumpsIcntl(13, 1 if sequential_root else 0)
         F.setMumpsIcntl(24, 1)  # null pivot detection
+    for k, v in (icntl or {}).items():
+        F.setMumpsIcntl(k, v)
+    for k, v in (cntl or {}).items():
+        F.setMumpsCntl(k, v)
     ksp.setUp()
     return ksp
 

@@ -302,9 +302,11 @@ def test_inverted_cells_refused_unless_allowed(tmp_path):
 def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
     """Chord iterations (kept or refreshed factorisations) give Newton's states, cheaper.
 
-    A magnetised tiny sample (cov-aligned, m = 10) stretched in 2 % steps three ways: Newton
-    only (chord_max_it = 0), the default, and chord_max_it = 2 (too few to converge: Newton
-    finishes). All stop at the same residual tolerance (atol 1e-10 F0), so forces, energies
+    A magnetised tiny sample (cov-aligned, m = 10) stretched in 2 % steps four ways: Newton
+    only (chord_max_it = 0), the default chord iterations, chord_max_it = 2 (too few to
+    converge: Newton finishes), these three without L-BFGS (lbfgs_max_it = 0), and
+    chord_max_it = 2 followed by L-BFGS (the default lbfgs_max_it), which finishes instead of
+    Newton. All stop at the same residual tolerance (atol 1e-10 F0), so forces, energies
     and order parameters agree to 1e-6 relative (1e4 times the tolerance-level difference).
     Newton assembles one Jacobian per iteration plus the stability check's; a step the chord
     iterations finish alone assembles the stability check's plus one per refresh, and over
@@ -314,12 +316,13 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
 
     base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
     rows = {}
-    for name, n in (("newton", 0), ("chord", 50), ("short", 2)):
-        sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": n})
+    for name, n, qn in (("newton", 0, 0), ("chord", 50, 0), ("short", 2, 0), ("qn", 2, None)):
+        sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": n,
+                                  "lbfgs_max_it": qn})
         summary, out = run(tmp_path, name, sc, check_stability=True)
         assert summary["status"] == "completed", summary["status"]
         rows[name] = read_steps(out / "steps.csv")
-    for name in ("chord", "short"):
+    for name in ("chord", "short", "qn"):
         assert len(rows[name]) == len(rows["newton"])
         for key in ("force", "energy_total", "S_m", "S_r", "energy_dipole"):
             a, b = column(rows["newton"], key), column(rows[name], key)
@@ -336,3 +339,9 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
     jac = {k: column(v, "jacobians").sum() for k, v in (("newton", newton), ("chord", chord))}
     assert jac["chord"] < 0.6 * jac["newton"], (jac, info)
     assert all(int(r["chord_its"]) <= 2 and int(r["newton_its"]) >= 1 for r in short)
+    # L-BFGS after the 2 chord iterations (H₀ the kept factorisation) finishes every step
+    # without Newton: the stability check's Jacobian only (measured: 8 L-BFGS iterations each)
+    qn = rows["qn"][1:]
+    info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in qn]
+    assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
+               and int(r["chord_its"]) > 2 for r in qn), info

@@ -1,0 +1,106 @@
+"""Block low-rank (BLR) MUMPS and the fill-reducing ordering on the paper sample's K_z.
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/mumps_blr.py [--repeats 3]
+    mpirun -n 2 .venv/bin/python benchmarks/mumps_blr.py
+
+Every Jacobian of a load step costs one MUMPS LDLᵀ factorisation of K_z (93 680 unknowns on
+the paper's sample); it is the largest single cost of a step. MUMPS can compress the off-
+diagonal blocks of its fronts to low rank (ICNTL(35), dropping at relative accuracy CNTL(7);
+Amestoy et al., SIAM J. Sci. Comput. 37 (2015) A1451) and orders by METIS or SCOTCH
+(ICNTL(7)). For the unmag member of `scenes/paper_stretch.toml` (seed 1, fixed clamps, the
+reference state) this prints, per setting, side by side in one run: the first factorisation
+(analysis included), the median refactorisation and triangular solve, the solve's relative
+residual ‖K x − b‖/‖b‖, and the inertia of K − σI with σ = 1e-3 · mean diag K (a matrix with
+negative eigenvalues, as at a saddle) against the full-rank count.
+"""
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from ferrofem import stability
+from ferrofem.scene import load_scene
+from ferrofem.solver import Ferrogel
+
+TOP = Path(__file__).resolve().parents[1]
+
+SETTINGS = (
+    ("full rank, ordering auto", {}, {}),
+    ("full rank, METIS", {7: 5}, {}),
+    ("full rank, SCOTCH", {7: 3}, {}),
+    ("BLR 1e-10", {35: 2}, {7: 1e-10}),
+    ("BLR 1e-8", {35: 2}, {7: 1e-8}),
+    ("BLR 1e-6", {35: 2}, {7: 1e-6}),
+)
+
+
+def timed(comm, fn):
+    """(wall seconds, result) of fn() between barriers."""
+    comm.barrier()
+    t0 = time.perf_counter()
+    out = fn()
+    comm.barrier()
+    return time.perf_counter() - t0, out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    comm = MPI.COMM_WORLD
+    sc = load_scene(args.scene)
+    d = sc.to_dict()
+    d["magnetics"].update(coupling="unmag")
+    d["chains"].update(seed=1)
+    fg = Ferrogel(sc.replace(magnetics=d["magnetics"], chains=d["chains"]), comm)
+    fg.fix_clamps()
+    fg.set_state(fg.z)
+    fg.residual(fg.r)
+    A = fg.jacobian()
+    diag = A.getDiagonal()
+    sigma = 1e-3 * diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
+    diag.destroy()
+    b, x, r = fg.z.duplicate(), fg.z.duplicate(), fg.z.duplicate()
+    b.setRandom()
+    rows = []
+    for name, icntl, cntl in SETTINGS:
+        first, ksp = timed(comm, lambda icntl=icntl, cntl=cntl: stability.factor(
+            A, comm, cholesky=True, icntl=icntl, cntl=cntl))
+        numeric = []
+        for _ in range(args.repeats):
+            A.shift(1e-30)  # a new matrix state, set again: the set-up refactorises numerically
+            ksp.setOperators(A)
+            numeric.append(timed(comm, ksp.setUp)[0])
+        solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x))[0] for _ in range(3 * args.repeats)]
+        A.mult(x, r)
+        r.axpy(-1.0, b)
+        resid = r.norm() / b.norm()
+        A.shift(-sigma)  # in place: the same factor matrix (and controls) refactorises
+        ksp.setOperators(A)
+        ksp.setUp()
+        neg = stability.inertia_of(ksp).negative
+        A.shift(sigma)
+        rows.append(f"| {name} | {first:.2f} | {statistics.median(numeric):.2f} | "
+                    f"{statistics.median(solves):.3f} | {resid:.1e} | {neg} |")
+        ksp.destroy()
+    if comm.rank == 0:
+        print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s), "
+              f"sigma = {sigma:.3e}\n")
+        print("| setting | analysis + factorisation s | refactorisation s (median) "
+              "| solve s (median) | ‖Kx − b‖/‖b‖ | negative pivots of K − σI |")
+        print("|---|---|---|---|---|---|")
+        print("\n".join(rows))
+    for v in (b, x, r):
+        v.destroy()
+    fg.destroy()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+"""Replay load steps of a run from a saved checkpoint, with solver variants side by side.
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/replay.py RUN_COPY --steps 5 --variant lbfgs=0 --variant lbfgs=40
+
+RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml` and `steps.csv` (a copy:
+the run itself is never touched; e.g. one snapshot of `out/ckpt_history/`). For each
+variant the directory is copied to a scratch folder and resumed for `--steps` load steps
+(`StretchRun(resume=True)`, the rank count of the checkpoint), and a Markdown table compares,
+per step, the strain and clamp force with the original run's, and the Newton and chord/L-BFGS
+iterations, Jacobians, escapes, failed attempts and wall time. Variants set module constants,
+not scene keys (a scene key would change the scene hash that resuming checks):
+
+- `lbfgs=N`: `ferrofem.solver.LBFGS_MAX_IT` (0: chord iterations, then Newton);
+- `grow=N`: `ferrofem.protocol.GROW_AFTER`.
+
+The equilibria the variants reach can differ after an instability (another basin); the force
+columns show where.
+"""
+
+import argparse
+import csv
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+from ferrofem import protocol, solver
+from ferrofem.scene import load_scene
+
+KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER")}
+
+
+def read(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def replay(src: Path, variant: str, steps: int, comm) -> dict:
+    """Resume a copy of `src` for `steps` steps with `variant` set; its rows and costs."""
+    knobs = {}
+    for item in filter(None, variant.split(",")):
+        key, value = item.split("=")
+        knobs[key] = int(value)
+    saved = {k: getattr(*KNOBS[k]) for k in knobs}
+    scratch = Path(tempfile.mkdtemp(prefix="replay_")) if comm.rank == 0 else None
+    scratch = Path(comm.bcast(str(scratch) if scratch else None, root=0))
+    if comm.rank == 0:
+        for name in ("checkpoint", "scene.toml", "steps.csv"):
+            (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name,
+                                                                        scratch / name)
+    comm.barrier()
+    try:
+        for k, v in knobs.items():
+            setattr(*KNOBS[k], v)
+        sc = load_scene(scratch / "scene.toml")
+        t0 = time.perf_counter()
+        meta_step, wall0 = run_progress(scratch)
+        run = _Timed(sc, scratch, comm, resume=True, stop_after=meta_step + steps)
+        summary = run.run()
+        wall = time.perf_counter() - t0
+        rows = [r for r in read(scratch / "steps.csv") if int(r["step"]) > meta_step]
+        attempts = read(scratch / "attempts.csv")
+        return {"rows": rows, "attempts": attempts, "wall": wall, "status": summary["status"],
+                "from": meta_step, "wall0": wall0}
+    finally:
+        for k, v in saved.items():
+            setattr(*KNOBS[k], v)
+        comm.barrier()
+        if comm.rank == 0:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+class _Timed(protocol.StretchRun):
+    """A resumed run whose step clock starts after the set-up (mesh, forms, checkpoint)."""
+
+    def _load_checkpoint(self, fg):
+        prog = super()._load_checkpoint(fg)
+        self.t0 = time.perf_counter()
+        return prog
+
+
+def run_progress(d: Path) -> tuple[int, float]:
+    """(step, wall_s) of the checkpoint in `d`."""
+    prog = json.loads((d / "checkpoint" / "meta.json").read_text())["progress"]
+    return int(prog["step"]), float(prog["wall_s"])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--variant", action="append", default=None,
+                    help="comma-separated knob=value (lbfgs, grow); repeatable")
+    args = ap.parse_args()
+    comm = MPI.COMM_WORLD
+    variants = args.variant or ["lbfgs=0", f"lbfgs={solver.LBFGS_MAX_IT}"]
+    original = {r["step"]: r for r in read(args.run / "steps.csv")}
+    results = {v: replay(args.run, v, args.steps, comm) for v in variants}
+    if comm.rank:
+        return
+    print(f"\nreplay of {args.run} from step {results[variants[0]]['from']}, "
+          f"{args.steps} steps, {comm.size} rank(s)\n")
+    print("| variant | step | strain | force (original) | force | Newton its | chord + L-BFGS its "
+          "| Jacobians | escaped | wall s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for v, res in results.items():
+        prev = res["wall0"]
+        for r in res["rows"]:
+            o = original.get(r["step"])
+            w = float(r["wall_s"])
+            dt = w - prev
+            prev = w
+            print(f"| {v} | {r['step']} | {float(r['strain']):.4f} | "
+                  f"{float(o['force']) if o else float('nan'):.6g} | {float(r['force']):.6g} | "
+                  f"{r['newton_its']} | {r['chord_its']} | {r['jacobians']} | {r['escaped']} | "
+                  f"{dt:.1f} |")
+    print("\n| variant | status | steps | failed attempts | Jacobians | wall s (resume incl.) |")
+    print("|---|---|---|---|---|---|")
+    for v, res in results.items():
+        jac = sum(int(r["jacobians"]) for r in res["rows"])
+        print(f"| {v} | {res['status']} | {len(res['rows'])} | {len(res['attempts'])} | {jac} | "
+              f"{res['wall']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
