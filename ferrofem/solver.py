@@ -932,7 +932,8 @@ class Ferrogel:
         self.snes.setFromOptions()
         db.delValue(name)
 
-    def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None) -> SolveRecord:
+    def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
+              qn: PETSc.KSP | None = None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
 
         With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
@@ -942,7 +943,9 @@ class Ferrogel:
         iterate as soon as one fails to cut the residual by CHORD_RATE. K₀ is the Hessian of
         a verified minimum, positive definite, so a chord step is a descent direction.
         `max_it` caps the Newton iterations of the energy line search phase below
-        ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`).
+        ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`). With `qn` (a positive definite
+        factorisation; the saddle escape's shifted Hessian) and no `chord`, L-BFGS with it as
+        H₀ comes first (`_lbfgs`), Newton only if that does not converge.
 
         Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
         energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
@@ -968,6 +971,12 @@ class Ferrogel:
                 if reason is None and self._lbfgs_max_it() > 0 and self._ldlt is not None:
                     reason, qn_its = self._lbfgs(self._ldlt, r_first)
                     chord_its += qn_its
+            elif qn is not None and self._lbfgs_max_it() > 0:
+                self.set_state(self.z)
+                self.residual(self.r)
+                r_first = float(self.r.norm())
+                self._res_norms = [r_first]
+                reason, chord_its = self._lbfgs(qn, r_first)
             if reason is None:
                 reason, its = self._newton(r_first, max_it)
             else:
@@ -1129,6 +1138,8 @@ class Ferrogel:
         E = self.energy()
         self.residual(r)
         fn = r.norm()
+        if fn <= goal:
+            return R.CONVERGED_FNORM_ABS if fn <= atol else R.CONVERGED_FNORM_RELATIVE, 0
         S, Y, rho = [], [], []
         d, q, z_old, r_old = z.duplicate(), z.duplicate(), z.duplicate(), z.duplicate()
         its, why = 0, "limit"

@@ -263,6 +263,34 @@ def _descend(fg, v: PETSc.Vec, sign: float, max_t: float = 16.0) -> float:
         z0.destroy()
 
 
+#: The escape's L-BFGS starts from H₀ = (K + σI)⁻¹ at the saddle, σ = SHIFT_FACTOR·|ρ| (ρ the
+#: unstable direction's Rayleigh quotient, ≥ λ_min), ×4 until the inertia shows K + σI
+#: positive definite (at most SHIFT_TRIES factorisations; else Newton alone).
+ESCAPE_SHIFT_FACTOR = 2.0
+ESCAPE_SHIFT_TRIES = 3
+
+
+def _shifted_hessian(fg, rho: float):
+    """A positive definite factorisation of K + σI at the saddle (see ESCAPE_SHIFT_FACTOR).
+
+    None if L-BFGS is off (`solver.lbfgs_max_it = 0`), the solver is not direct Newton, or no
+    tried shift made K + σI positive definite.
+    """
+    if fg._lbfgs_max_it() == 0 or fg.scene.solver.linear != "direct":
+        return None
+    if not fg._jacobian_current():
+        fg.factorise()
+    shifted = _Shifted(fg.A)
+    sigma = ESCAPE_SHIFT_FACTOR * abs(rho)
+    for _ in range(ESCAPE_SHIFT_TRIES):
+        if shifted.factorise(-sigma).negative == 0:
+            log.debug("escape: H0 = (K + %.3e I)^-1", sigma)
+            return shifted
+        sigma *= 4.0
+    shifted.destroy()
+    return None
+
+
 def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
     """Leave a saddle: perturb along an unstable direction, re-minimise, until a minimum.
 
@@ -302,6 +330,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
                         "marked unstable", ine.negative, err)
             break
         v.scale(amp / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
+        H = _shifted_hessian(fg, rho)
         saddle = fg.snapshot()
         E_saddle = fg.energy()
         downhill = []
@@ -316,7 +345,7 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
             fg.z.axpy(sign * t, v)
             fg.set_state(fg.z)
             try:
-                rec = fg.solve()
+                rec = fg.solve(qn=None if H is None else H.ksp)
             except SolveError as err:
                 log.info("escape along %+g v failed: %s", sign, err)
                 why.append(f"{sign:+g}v: {err}")
@@ -325,6 +354,8 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
             found = fg.energy()
             break
         v.destroy()
+        if H is not None:
+            H.destroy()
         if found is None:
             fg.restore(saddle)
             fg.drop(saddle)

@@ -157,7 +157,10 @@ class _ToySaddle:
     def inverted_cells(self):
         return 0
 
-    def solve(self):
+    def _lbfgs_max_it(self):  # no L-BFGS: the escape's solve is "Newton" from the start
+        return 0
+
+    def solve(self, qn=None):
         from types import SimpleNamespace
 
         d = self.value()
@@ -206,3 +209,38 @@ def test_escape_back_on_its_saddle_at_every_amplitude_gives_up_on_the_saddle(mon
     assert fg.starts == pytest.approx(amplitudes)  # 0.05, 0.2, 0.8; 3.2 is never tried
     assert fg.value() == 0.0 and rec["energy_after"] == 0.0
     assert "at every amplitude" in caplog.text
+
+
+def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
+    """The escape's re-minimisation with L-BFGS (H₀ = (K + σI)⁻¹ at the saddle) or Newton alone.
+
+    The pair's moments flipped against the field (as above): both end in the same minimum
+    (energy to 1e-9 relative, moments to 1e-6), and L-BFGS needs no more Jacobians than
+    Newton alone (measured 7 against 15). The shifted factorisation is positive definite.
+    """
+    from ferrofem import solver
+
+    out = {}
+    for n in (0, solver.LBFGS_MAX_IT):
+        monkeypatch.setattr(solver, "LBFGS_MAX_IT", n)
+        fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+        fg.equilibrate()
+        fg.set_field((-2.0, 0.0, 0.0))
+        fg.set_line_search("basic")
+        fg.solve()
+        fg.set_line_search("bt")
+        if n:
+            stability.inertia(fg)
+            H = stability._shifted_hessian(fg, stability.unstable_direction(fg)[1])
+            assert H is not None and stability.inertia_of(H.ksp).negative == 0
+            H.destroy()
+        jac = fg.counts["jacobian"]
+        rec = stability.escape(fg)
+        assert rec["stable"]
+        out[n] = (fg.energy(), fg.terms[0].moments(fg.q_aug()).copy(),
+                  fg.counts["jacobian"] - jac)
+        fg.destroy()
+    (e0, m0, j0), (e1, m1, j1) = out.values()
+    assert e1 == pytest.approx(e0, rel=1e-9)
+    assert np.allclose(m1, m0, atol=1e-6)
+    assert j1 <= j0, (j0, j1)
