@@ -13,7 +13,9 @@ iterations, Jacobians, escapes, failed attempts and wall time. Variants set modu
 not scene keys (a scene key would change the scene hash that resuming checks):
 
 - `lbfgs=N`: `ferrofem.solver.LBFGS_MAX_IT` (0: chord iterations, then Newton);
-- `grow=N`: `ferrofem.protocol.GROW_AFTER`.
+- `grow=N`: `ferrofem.protocol.GROW_AFTER`;
+- `refresh=N`: `ferrofem.solver.CHORD_REFRESHES` (0: L-BFGS straight after the chord
+  iterations with the kept factorisation, positive definite at a verified minimum).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
 columns show where.
@@ -22,6 +24,7 @@ columns show where.
 import argparse
 import csv
 import json
+import logging
 import shutil
 import tempfile
 import time
@@ -32,7 +35,8 @@ from mpi4py import MPI
 from ferrofem import protocol, solver
 from ferrofem.scene import load_scene
 
-KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER")}
+KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
+         "refresh": (solver, "CHORD_REFRESHES")}
 
 
 def read(path: Path) -> list[dict]:
@@ -56,6 +60,7 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
             (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name,
                                                                         scratch / name)
     comm.barrier()
+    logging.getLogger("replay").info("variant %s", variant)
     try:
         for k, v in knobs.items():
             setattr(*KNOBS[k], v)
@@ -66,7 +71,7 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
         summary = run.run()
         wall = time.perf_counter() - t0
         rows = [r for r in read(scratch / "steps.csv") if int(r["step"]) > meta_step]
-        attempts = read(scratch / "attempts.csv")
+        attempts = read(scratch / "attempts.csv")  # (only this replay's: none before)
         return {"rows": rows, "attempts": attempts, "wall": wall, "status": summary["status"],
                 "from": meta_step, "wall0": wall0}
     finally:
@@ -96,12 +101,19 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--original", type=Path, default=None,
+                    help="the original run's steps.csv (default: RUN/steps.csv)")
     ap.add_argument("--variant", action="append", default=None,
                     help="comma-separated knob=value (lbfgs, grow); repeatable")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
+    logging.basicConfig(level=logging.INFO if comm.rank == 0 else logging.WARNING,
+                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S",
+                        force=True)
+    for noisy in ("UFL", "FFCX"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     variants = args.variant or ["lbfgs=0", f"lbfgs={solver.LBFGS_MAX_IT}"]
-    original = {r["step"]: r for r in read(args.run / "steps.csv")}
+    original = {r["step"]: r for r in read(args.original or args.run / "steps.csv")}
     results = {v: replay(args.run, v, args.steps, comm) for v in variants}
     if comm.rank:
         return
@@ -121,6 +133,13 @@ def main():
                   f"{float(o['force']) if o else float('nan'):.6g} | {float(r['force']):.6g} | "
                   f"{r['newton_its']} | {r['chord_its']} | {r['jacobians']} | {r['escaped']} | "
                   f"{dt:.1f} |")
+    print("\n| variant | failed attempt before step | target | wall s lost | reason |")
+    print("|---|---|---|---|---|")
+    for v, res in results.items():
+        for a in res["attempts"]:
+            if int(a["step"]) > res["from"]:
+                print(f"| {v} | {a['step']} | {float(a['target']):.4f} | "
+                      f"{float(a['wall_s_lost']):.1f} | {a['reason'][:160]} |")
     print("\n| variant | status | steps | failed attempts | Jacobians | wall s (resume incl.) |")
     print("|---|---|---|---|---|---|")
     for v, res in results.items():

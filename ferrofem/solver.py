@@ -967,9 +967,13 @@ class Ferrogel:
         else:
             reason, r_first = None, None
             if chord is not None and self.scene.solver.chord_max_it > 0:
-                reason, chord_its, r_first = self._chord(chord)
-                if reason is None and self._lbfgs_max_it() > 0 and self._ldlt is not None:
-                    reason, qn_its = self._lbfgs(self._ldlt, r_first)
+                # with L-BFGS, the kept factorisation (a verified minimum's: positive
+                # definite) stays its H₀ instead of being refreshed where the chord stalls
+                qn_on = self._lbfgs_max_it() > 0
+                reason, chord_its, r_first = self._chord(
+                    chord, refreshes_max=0 if qn_on else CHORD_REFRESHES)
+                if reason is None and qn_on:
+                    reason, qn_its = self._lbfgs(chord, r_first)
                     chord_its += qn_its
             elif qn is not None and self._lbfgs_max_it() > 0:
                 self.set_state(self.z)
@@ -1032,13 +1036,14 @@ class Ferrogel:
                   res.dt_final)
         return reason, res.steps
 
-    def _chord(self, ksp: PETSc.KSP) -> tuple[int | None, int, float]:
+    def _chord(self, ksp: PETSc.KSP, refreshes_max: int = CHORD_REFRESHES
+               ) -> tuple[int | None, int, float]:
         """Chord iterations with `ksp` (see `solve`); (reason or None, iterations, ‖r_first‖).
 
         When an iteration cuts the residual by less than CHORD_RATE, K_z is refactorised at the
-        best iterate (`factorise`, at most CHORD_REFRESHES times per solve: Shamanskii's
-        method) and the iterations go on with it. reason is None when Newton has to finish:
-        z is then the best iterate.
+        best iterate (`factorise`, at most `refreshes_max` times per solve: Shamanskii's
+        method) and the iterations go on with it. reason is None when L-BFGS or Newton has to
+        finish: z is then the best iterate.
         """
         max_it = self.scene.solver.chord_max_it
         rtol, atol, _, _ = self.snes.getTolerances()
@@ -1087,7 +1092,7 @@ class Ferrogel:
                 else:
                     fn = fnew
                     continue
-            if refreshes == CHORD_REFRESHES:
+            if refreshes >= refreshes_max:
                 break
             # a fresh factorisation at the best iterate, and on from there
             refreshes += 1
@@ -1129,7 +1134,7 @@ class Ferrogel:
 
         R = PETSc.SNES.ConvergedReason
         if inertia_of(ksp).negative > 0:
-            log.debug("L-BFGS skipped: the last factorisation is indefinite")
+            log.info("L-BFGS skipped: the last factorisation is indefinite")
             return None, 0
         rtol, atol, _, _ = self.snes.getTolerances()
         goal = max(atol, rtol * r_first)
@@ -1198,6 +1203,7 @@ class Ferrogel:
                     why = "non-finite residual"
                     break
                 if fnew <= goal:
+                    log.info("L-BFGS converged in %d iterations (‖r‖ = %.3e)", its, fnew)
                     return (R.CONVERGED_FNORM_ABS if fnew <= atol
                             else R.CONVERGED_FNORM_RELATIVE), its
                 s_new, y_new = z.copy(), r.copy()
@@ -1222,7 +1228,7 @@ class Ferrogel:
         finally:
             for v in (d, q, z_old, r_old, *S, *Y):
                 v.destroy()
-        log.debug("L-BFGS stops after %d (%s): Newton from ‖r‖ = %.3e", its, why, fn)
+        log.info("L-BFGS stops after %d (%s): Newton from ‖r‖ = %.3e", its, why, fn)
         self.set_state(z)
         return None, its
 
