@@ -465,10 +465,11 @@ class Solver:
             chord_max_it, K_z is refactorised at the best iterate (twice at most), then Newton
             finishes. One costs a residual and a triangular solve, some 1/20 of a Newton
             iteration. 0: Newton only.
-        lbfgs_max_it: L-BFGS iterations after the chord iterations, before Newton, with the
-            last factorisation as the initial inverse Hessian (only where it is positive
-            definite); each costs a triangular solve and a residual. Unset: 40
-            (`ferrofem.solver.LBFGS_MAX_IT`); 0: straight to Newton.
+        lbfgs_max_it: L-BFGS iterations where the chord iterations stall, before Newton,
+            with the kept factorisation as the initial inverse Hessian (only where it is
+            positive definite; no chord refreshes then); each costs a triangular solve and a
+            residual. Also in the saddle escape. Unset: `ferrofem.solver.LBFGS_MAX_IT`;
+            0: chord refreshes and Newton, as before.
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
