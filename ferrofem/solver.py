@@ -939,9 +939,11 @@ class Ferrogel:
         With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
         ``solver.chord_max_it`` chord iterations z ← z − K₀⁻¹ r(z) come first. Each costs a
         residual and a triangular solve instead of an assembly and a factorisation; they stop
-        at the same tolerances as Newton, and hand over to Newton (below) from their best
-        iterate as soon as one fails to cut the residual by CHORD_RATE. K₀ is the Hessian of
-        a verified minimum, positive definite, so a chord step is a descent direction.
+        at the same tolerances as Newton, and hand over from their best iterate as soon as one
+        fails to cut the residual by CHORD_RATE: to L-BFGS with H₀ = K₀⁻¹ (`_lbfgs`,
+        ``solver.lbfgs_max_it``), then to Newton (below) if that does not converge. K₀ is the
+        Hessian of a verified minimum, positive definite, so a chord step is a descent
+        direction. (Without L-BFGS, K_z is refactorised at the best iterate first: `_chord`.)
         `max_it` caps the Newton iterations of the energy line search phase below
         ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`). With `qn` (a positive definite
         factorisation; the saddle escape's shifted Hessian) and no `chord`, L-BFGS with it as
