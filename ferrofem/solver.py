@@ -86,8 +86,9 @@ LBFGS_MAX_IT = 40
 LBFGS_MEMORY = 8
 LBFGS_ARMIJO = 1e-4
 LBFGS_BACKTRACKS = 12
-#: L-BFGS hands over to Newton when a moment's tangent coordinate exceeds this (rad): the
-#: moment map degenerates at π and only Newton rebases the references (`_rebase_moments`).
+#: When a moment's tangent coordinate exceeds this (rad), L-BFGS folds the coordinates into
+#: the references (`_rebase_moments`: the moment map degenerates at π) and restarts its
+#: memory (the pairs belong to the old coordinates); H₀ stays, positive definite as before.
 LBFGS_MAX_TANGENT = 1.5
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
@@ -1128,9 +1129,9 @@ class Ferrogel:
         Only with H₀ positive definite (its LDLᵀ inertia): then −H r is a descent direction.
         The step is accepted by Armijo's test on Π, or, where the predicted decrease is below
         the round-off of Π, by a smaller residual. Pairs (s, y) with sᵀy ≤ 0 are skipped.
-        reason is None when Newton has to finish (iteration limit, no acceptable step, a
-        moment coordinate beyond LBFGS_MAX_TANGENT): z is then the last accepted iterate,
-        the lowest energy reached.
+        reason is None when Newton has to finish (iteration limit, no acceptable step;
+        with a moment coordinate beyond LBFGS_MAX_TANGENT the coordinates are rebased and the
+        memory cleared): z is then the last accepted iterate, the lowest energy reached.
         """
         from .stability import inertia_of
 
@@ -1225,8 +1226,13 @@ class Ferrogel:
                     y_new.destroy()
                 E, fn = E_new, fnew
                 if self._max_tangent() > LBFGS_MAX_TANGENT:
-                    why = "a moment coordinate near the map's limit"
-                    break
+                    self._rebase_moments()
+                    self.residual(r)  # the same state in the new coordinates
+                    fn = r.norm()
+                    for v in (*S, *Y):
+                        v.destroy()
+                    S, Y, rho = [], [], []
+                    log.debug("L-BFGS %d: moment coordinates rebased, memory cleared", its)
         finally:
             for v in (d, q, z_old, r_old, *S, *Y):
                 v.destroy()
