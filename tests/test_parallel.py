@@ -55,8 +55,13 @@ def test_serial_and_parallel_agree(degree, coupling):
         assert np.abs(a - b).max() <= 1e-8 * scale, name
 
 
-def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory):
-    """steps.csv of a small stretch: 2 ranks = serial to 1e-8 relative (not the wall time)."""
+@pytest.mark.parametrize("chord", [None, 2])
+def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
+    """steps.csv of a small stretch: 2 ranks = serial to 1e-8 relative (not the wall time).
+
+    chord = 2: too few chord iterations to converge, so L-BFGS finishes each step (its
+    dot products and the moment rebasing are collective); its iteration counts must agree.
+    """
     import csv
     from pathlib import Path
 
@@ -71,6 +76,8 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory):
     sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
                     magnetics={"coupling": "cov-aligned", "moment": 2.0},
                     load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
+    if chord is not None:
+        sc = sc.replace(solver={**sc.to_dict()["solver"], "chord_max_it": chord})
     run_stretch(sc, Path(base) / "par", world)
     if world.rank == 0:
         run_stretch(sc, Path(base) / "ser", MPI.COMM_SELF)
@@ -82,6 +89,8 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory):
 
     a, b = rows("par"), rows("ser")
     assert len(a) == len(b) == 5
+    if chord is not None:  # L-BFGS did run (chord_its counts its iterations too)
+        assert any(int(r["chord_its"]) > chord for r in a[1:]), [r["chord_its"] for r in a]
     assert [r["phase"] for r in a] == [r["phase"] for r in b]
     for k in STEP_COLUMNS:
         if k in ("wall_s", "phase"):
