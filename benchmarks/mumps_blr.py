@@ -16,19 +16,12 @@ residual ‖K x − b‖/‖b‖, and the inertia of K − σI with σ = 1e-3 ·
 negative eigenvalues, as at a saddle) against the full-rank count.
 """
 
-import argparse
-import statistics
-import time
-from pathlib import Path
 
-from mpi4py import MPI
 from petsc4py import PETSc
 
-from ferrofem import stability
-from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
+from paper_matrix import factor_timings, setup
 
-TOP = Path(__file__).resolve().parents[1]
+from ferrofem import stability
 
 SETTINGS = (
     ("full rank, ordering auto", {}, {}),
@@ -40,30 +33,9 @@ SETTINGS = (
 )
 
 
-def timed(comm, fn):
-    """(wall seconds, result) of fn() between barriers."""
-    comm.barrier()
-    t0 = time.perf_counter()
-    out = fn()
-    comm.barrier()
-    return time.perf_counter() - t0, out
-
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    comm = MPI.COMM_WORLD
-    sc = load_scene(args.scene)
-    d = sc.to_dict()
-    d["magnetics"].update(coupling="unmag")
-    d["chains"].update(seed=1)
-    fg = Ferrogel(sc.replace(magnetics=d["magnetics"], chains=d["chains"]), comm)
-    fg.fix_clamps()
-    fg.set_state(fg.z)
-    fg.residual(fg.r)
-    A = fg.jacobian()
+    args, comm, fg, A = setup(__doc__.splitlines()[0])
     diag = A.getDiagonal()
     sigma = 1e-3 * diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
     diag.destroy()
@@ -71,14 +43,10 @@ def main():
     b.setRandom()
     rows = []
     for name, icntl, cntl in SETTINGS:
-        first, ksp = timed(comm, lambda icntl=icntl, cntl=cntl: stability.factor(
-            A, comm, cholesky=True, icntl=icntl, cntl=cntl))
-        numeric = []
-        for _ in range(args.repeats):
-            A.shift(1e-30)  # a new matrix state, set again: the set-up refactorises numerically
-            ksp.setOperators(A)
-            numeric.append(timed(comm, ksp.setUp)[0])
-        solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x))[0] for _ in range(3 * args.repeats)]
+        first, refactor, solve, ksp = factor_timings(
+            comm, A, lambda icntl=icntl, cntl=cntl: stability.factor(
+                A, comm, cholesky=True, icntl=icntl, cntl=cntl), b, x, args.repeats,
+            3 * args.repeats)
         A.mult(x, r)
         r.axpy(-1.0, b)
         resid = r.norm() / b.norm()
@@ -87,8 +55,8 @@ def main():
         ksp.setUp()
         neg = stability.inertia_of(ksp).negative
         A.shift(sigma)
-        rows.append(f"| {name} | {first:.2f} | {statistics.median(numeric):.2f} | "
-                    f"{statistics.median(solves):.3f} | {resid:.1e} | {neg} |")
+        rows.append(f"| {name} | {first:.2f} | {refactor:.2f} | "
+                    f"{solve:.3f} | {resid:.1e} | {neg} |")
         ksp.destroy()
     if comm.rank == 0:
         print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s), "

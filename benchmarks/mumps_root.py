@@ -14,59 +14,25 @@ triangular solve, with ICNTL(13) = 1 and 0, and prints a Markdown row per settin
 rank ScaLAPACK is not used either way; the serial rows are the baseline of the speed-up.
 """
 
-import argparse
-import statistics
-import time
-from pathlib import Path
 
-from mpi4py import MPI
+from paper_matrix import factor_timings, setup
 
 from ferrofem import stability
-from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
-
-TOP = Path(__file__).resolve().parents[1]
-
-
-def timed(comm, fn):
-    """(wall seconds, result) of fn() between barriers."""
-    comm.barrier()
-    t0 = time.perf_counter()
-    out = fn()
-    comm.barrier()
-    return time.perf_counter() - t0, out
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    comm = MPI.COMM_WORLD
-    sc = load_scene(args.scene)
-    d = sc.to_dict()
-    d["magnetics"].update(coupling="unmag")
-    d["chains"].update(seed=1)
-    fg = Ferrogel(sc.replace(magnetics=d["magnetics"], chains=d["chains"]), comm)
-    fg.fix_clamps()
-    fg.set_state(fg.z)
-    fg.residual(fg.r)
-    A = fg.jacobian()
+    args, comm, fg, A = setup(__doc__.splitlines()[0])
     b, x = fg.z.duplicate(), fg.z.duplicate()
     b.set(1.0)
     rows = []
     for root in (1, 0):
-        first, ksp = timed(comm, lambda root=root: stability.factor(
-            A, comm, cholesky=True, sequential_root=bool(root)))
-        numeric = []
-        for _ in range(args.repeats):
-            A.shift(1e-30)  # a new matrix state, set again: the set-up refactorises numerically
-            ksp.setOperators(A)
-            numeric.append(timed(comm, ksp.setUp)[0])
-        solves = [timed(comm, lambda ksp=ksp: ksp.solve(b, x))[0] for _ in range(5 * args.repeats)]
+        first, refactor, solve, ksp = factor_timings(
+            comm, A, lambda root=root: stability.factor(
+                A, comm, cholesky=True, sequential_root=bool(root)), b, x, args.repeats,
+            5 * args.repeats)
         neg = stability.inertia_of(ksp).negative
-        rows.append(f"| {comm.size} | {root} | {first:.2f} | {statistics.median(numeric):.2f} | "
-                    f"{statistics.median(solves):.3f} | {neg} |")
+        rows.append(f"| {comm.size} | {root} | {first:.2f} | {refactor:.2f} | "
+                    f"{solve:.3f} | {neg} |")
         ksp.destroy()
     if comm.rank == 0:
         print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s)\n")
