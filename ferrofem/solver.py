@@ -975,7 +975,7 @@ class Ferrogel:
                 qn_on = self._lbfgs_max_it() > 0
                 reason, chord_its, r_first = self._chord(
                     chord, refreshes_max=0 if qn_on else CHORD_REFRESHES)
-                if reason is None and qn_on:
+                if reason is None and qn_on and r_first is not None:  # (None: r not finite)
                     reason, qn_its = self._lbfgs(chord, r_first)
                     chord_its += qn_its
             elif qn is not None and self._lbfgs_max_it() > 0:
