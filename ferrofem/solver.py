@@ -994,6 +994,9 @@ class Ferrogel:
                           self.counts["residual"] - n0["residual"],
                           self.counts["jacobian"] - n0["jacobian"], chord_its)
         self.records.append(rec)
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+            log.warning("Newton's linear solve failed: %s",
+                        stability.mumps_status(self.snes.getKSP()) or "no MUMPS factor")
         if reason <= 0:
             self._set_term_refs(refs_start)
             z_start.copy(self.z)
@@ -1067,7 +1070,8 @@ class Ferrogel:
         while its < max_it:
             ksp.solve(self.r, self._dz)
             if ksp.getConvergedReason() <= 0:
-                why = f"KSP reason {ksp.getConvergedReason()}"
+                why = (f"KSP reason {ksp.getConvergedReason()} "
+                       f"{stability.mumps_status(ksp)}")
                 break
             self.z.axpy(-1.0, self._dz)
             self.set_state(self.z)
@@ -1163,7 +1167,8 @@ class Ferrogel:
                     q.axpy(-a, y_k)
                 ksp.solve(q, d)
                 if ksp.getConvergedReason() <= 0:
-                    why = f"KSP reason {ksp.getConvergedReason()}"
+                    why = (f"KSP reason {ksp.getConvergedReason()} "
+                       f"{stability.mumps_status(ksp)}")
                     break
                 for s_k, y_k, rho_k, a in zip(S, Y, rho, reversed(alphas), strict=True):
                     d.axpy(a - rho_k * y_k.dot(d), s_k)
@@ -1445,14 +1450,15 @@ class Ferrogel:
             ksp.setOperators(A)
         dz = self._dz
         ksp.solve(rhs, dz)
+        if (ksp.getConvergedReason() <= 0 and kept is None
+                and stability.retry_with_workspace(ksp, A)):
+            ksp.solve(rhs, dz)
         if ksp.getConvergedReason() <= 0:
             self._set_load(*old)
             z_old.copy(self.z)
             self.set_state(self.z)
-            pc = ksp.getPC()
-            why = pc.getFailedReason() if hasattr(pc, "getFailedReason") else "?"
             raise SolveError(f"predictor linear solve failed: KSP reason "
-                             f"{ksp.getConvergedReason()}, PC failure {why}")
+                             f"{ksp.getConvergedReason()} {stability.mumps_status(ksp)}")
         self.z.axpy(1.0, dz)
         if not solve:
             self.set_state(self.z)

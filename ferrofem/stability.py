@@ -65,6 +65,88 @@ def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True,
     return ksp
 
 
+#: MUMPS's INFOG(1) error codes (MUMPS 5 user's guide, Sec. "Error diagnostics") that a
+#: larger workspace (ICNTL(14), percent above the analysis's estimate) can cure
+MUMPS_WORKSPACE_ERRORS = {-8: "integer workspace too small for factorisation",
+                          -9: "real workspace too small for factorisation",
+                          -11: "real workspace too small for the solution",
+                          -12: "real workspace too small for iterative refinement",
+                          -14: "integer workspace too small for the solution",
+                          -15: "integer workspace too small for refinement",
+                          -17: "internal send buffer too small",
+                          -20: "internal reception buffer too small"}
+MUMPS_ERRORS = {-10: "numerically singular matrix", -13: "memory allocation failed",
+                -5: "memory allocation failed in the analysis",
+                -6: "matrix structurally singular", **MUMPS_WORKSPACE_ERRORS}
+
+
+def mumps_infog(ksp: PETSc.KSP) -> tuple[int, int] | None:
+    """MUMPS's (INFOG(1), INFOG(2)) of the KSP's factorisation.
+
+    None if the KSP has no MUMPS factor. INFOG is global: the same on every rank.
+    """
+    try:
+        pc = ksp.getPC()
+        if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+            return None
+        F = pc.getFactorMatrix()
+        return int(F.getMumpsInfog(1)), int(F.getMumpsInfog(2))
+    except PETSc.Error:
+        return None
+
+
+def mumps_status(ksp: PETSc.KSP) -> str:
+    """A readable account of MUMPS's last status on `ksp` ("" without a MUMPS factor)."""
+    info = mumps_infog(ksp)
+    if info is None:
+        return ""
+    what = MUMPS_ERRORS.get(info[0], "ok" if info[0] == 0 else "see the MUMPS user's guide")
+    return f"MUMPS INFOG(1) = {info[0]} ({what}), INFOG(2) = {info[1]}"
+
+
+#: the MUMPS controls `retry_with_workspace` carries over to the fresh factorisation
+#: (ordering, sequential root, null pivots, block low-rank and its precision)
+_KEPT_ICNTL = (7, 13, 24, 35, 36)
+
+
+def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 2) -> bool:
+    """Factorise A afresh with a larger workspace after a MUMPS workspace error.
+
+    After a failed factorisation of A on `ksp`, the margin ICNTL(14) is doubled (at least
+    40 %) while MUMPS reports a workspace error, up to `tries` times.
+
+    Returns True once a factorisation succeeded. MUMPS sizes its workspace from the analysis'
+    estimate plus ICNTL(14) percent; dynamic pivoting in a nearly singular matrix can
+    exceed it (INFOG(1) = -9). Other failures are not retried (False). PETSc skips the
+    numerical factorisation after a failed one (INFOG(1) < 0 is kept), so the PC is reset
+    and analyses A again; the controls in `_KEPT_ICNTL` are carried over.
+    """
+    for _ in range(tries):
+        info = mumps_infog(ksp)
+        if info is None or info[0] not in MUMPS_WORKSPACE_ERRORS:
+            return False
+        pc = ksp.getPC()
+        F = pc.getFactorMatrix()
+        kept = {k: int(F.getMumpsIcntl(k)) for k in _KEPT_ICNTL}
+        cntl7 = float(F.getMumpsCntl(7))
+        margin = max(2 * int(F.getMumpsIcntl(14)), 40)
+        log.warning("%s: factorising again with ICNTL(14) = %d", mumps_status(ksp), margin)
+        pc.reset()
+        ksp.setOperators(A)
+        pc.setFactorSetUpSolverType()
+        F = pc.getFactorMatrix()
+        for k, v in kept.items():
+            F.setMumpsIcntl(k, v)
+        if kept[35]:
+            F.setMumpsCntl(7, cntl7)
+        F.setMumpsIcntl(14, margin)
+        ksp.setUp()
+        info = mumps_infog(ksp)
+        if info is not None and info[0] >= 0:
+            return True
+    return False
+
+
 def inertia(fg) -> Inertia:
     """Return the inertia of the reduced Hessian of `fg` at its current state (collective).
 

@@ -244,3 +244,66 @@ def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
     assert e1 == pytest.approx(e0, rel=1e-9)
     assert np.allclose(m1, m0, atol=1e-6)
     assert j1 <= j0, (j0, j1)
+
+
+def _indefinite_matrix(n=2000, seed=1):
+    """Sparse symmetric, nearly zero diagonal: MUMPS's LDLᵀ must delay pivots."""
+    from petsc4py import PETSc
+    rng = np.random.default_rng(seed)
+    A = PETSc.Mat().createAIJ([n, n], nnz=30, comm=MPI.COMM_SELF)
+    for i in range(n):
+        A.setValue(i, i, 1e-12 * rng.standard_normal(), addv=True)
+        for j in rng.integers(0, n, 6):
+            if j != i:
+                v = rng.standard_normal()
+                A.setValue(i, j, v, addv=True)
+                A.setValue(j, i, v, addv=True)
+    A.assemble()
+    return A
+
+
+def test_mumps_workspace_error_is_named_and_retried():
+    """A workspace below MUMPS's estimate fails with INFOG(1) = −9, and the retry cures it.
+
+    ICNTL(14) = −50 % makes the workspace too small. The status names the error; the
+    retry's larger margin factorises the same matrix, whose solve then satisfies A x = b to
+    1e-8 relative (round-off, with entries of order 1 and pivots delayed by a near-zero
+    diagonal).
+    """
+    A = _indefinite_matrix()
+    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True, icntl={14: -50})
+    assert stability.mumps_infog(ksp)[0] == -9
+    assert "INFOG(1) = -9 (real workspace too small" in stability.mumps_status(ksp)
+    assert stability.retry_with_workspace(ksp, A)
+    F = ksp.getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(14) == 40 and stability.mumps_infog(ksp)[0] == 0
+    # the fresh factorisation keeps ferrofem's controls: exact inertia, null pivots
+    assert F.getMumpsIcntl(13) == 1 and F.getMumpsIcntl(24) == 1
+    b, x = A.createVecs()
+    b.setArray(np.linspace(-1.0, 1.0, b.getSize()))
+    ksp.solve(b, x)
+    assert ksp.getConvergedReason() > 0
+    r = b.duplicate()
+    A.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() < 1e-8 * b.norm()
+    for v in (A, b, x, r):
+        v.destroy()
+    ksp.destroy()
+
+
+def test_mumps_singular_matrix_is_named_and_not_retried():
+    """LU of a matrix with a zero row: INFOG(1) = −10, not a workspace error (no retry)."""
+    from petsc4py import PETSc
+
+    n = 50
+    A = PETSc.Mat().createAIJ([n, n], nnz=1, comm=MPI.COMM_SELF)
+    for i in range(n - 1):
+        A.setValue(i, i, 1.0)
+    A.assemble()
+    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=False)
+    assert stability.mumps_infog(ksp)[0] == -10
+    assert "numerically singular" in stability.mumps_status(ksp)
+    assert not stability.retry_with_workspace(ksp, A)
+    ksp.destroy()
+    A.destroy()
