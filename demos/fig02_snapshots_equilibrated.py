@@ -19,6 +19,8 @@ import sys
 import numpy as np
 from figures_common import Demo, cross_section, parser, pyplot, snapshot
 
+from ferrofem.magnetics import dipole_derivatives
+
 
 def chain_signs(st):
     """Per chain (particles sharing y, z in the reference), the signs of m_x."""
@@ -76,8 +78,28 @@ def free_checks(demo, st) -> None:
     """The free system's equilibrated state: head to tail along the chains, both senses."""
     mf = np.asarray(st["moments"])
     nx = np.abs(mf[:, 0]) / np.linalg.norm(mf, axis=1)
-    demo.check("free: moments along the chains (|n_x| > 0.9)", bool(nx.min() > 0.9),
-               f"smallest |n_x| {nx.min():.3f}")
+    # A free moment feels no elastic torque: at equilibrium it lies along its local field,
+    # the other particles' dipole field b_i = −∂E/∂m_i (Fig. 2 is at zero external field).
+    # Where a moment leaves the chain axis, the field there says why.
+    x = np.asarray(st["centers"]) + np.asarray(st["U"])
+    _, gm, *_ = dipole_derivatives(x, mf)
+    b = -gm
+    bn = np.linalg.norm(b, axis=1)
+    cos = np.einsum("ij,ij->i", mf, b) / (np.linalg.norm(mf, axis=1) * bn)
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    tilted = nx < 0.9
+    detail = f"smallest |n_x| {nx.min():.3f}"
+    if tilted.any():
+        rel = bn[tilted] / np.median(bn)
+        bx = np.abs(b[tilted, 0]) / bn[tilted]
+        detail += (f"; {int(tilted.sum())} moments below 0.9, where the local field is "
+                   f"{rel.min():.2f}–{rel.max():.2f} of its median strength and "
+                   f"|b_x|/|b| = {bx.min():.2f}–{bx.max():.2f}")
+    demo.check("free: moments along the chains (|n_x| > 0.9)", bool(nx.min() > 0.9), detail)
+    # the equilibrium condition itself: 1e-3° is far below any tilt a figure shows and far
+    # above the solver's tolerance (a residual torque of 1e-10 m B gives 1e-8 rad)
+    demo.check("free: every moment along its local dipole field (within 1e-3°)",
+               bool(angle.max() < 1e-3), f"largest angle {angle.max():.1e}°")
     signs = chain_signs(st)
     uniform = all(abs(sg.sum()) == len(sg) for sg in signs)
     demo.check("free: head to tail within each chain (one sign of m_x per chain)", uniform,
