@@ -28,11 +28,11 @@ def timed(comm, fn):
     return time.perf_counter() - t0, out
 
 
-def reference_jacobian(scene_path, comm):
-    """(Ferrogel, K_z) of the unmag paper sample, seed 1, at its reference state."""
+def reference_jacobian(scene_path, comm, coupling: str = "unmag"):
+    """(Ferrogel, K_z) of the paper sample, seed 1, at its reference state (unmag default)."""
     sc = load_scene(scene_path)
     d = sc.to_dict()
-    d["magnetics"].update(coupling="unmag")
+    d["magnetics"].update(coupling=coupling)
     d["chains"].update(seed=1)
     fg = Ferrogel(sc.replace(magnetics=d["magnetics"], chains=d["chains"]), comm)
     fg.fix_clamps()

@@ -51,29 +51,40 @@ def _pairs_all(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
+def _accumulate(n: int, idx: np.ndarray, vals: np.ndarray) -> np.ndarray:
+    """Σ over entries e with idx[e] = p of vals[e], for p < n: (n,) + vals.shape[1:].
+
+    np.bincount per component: an order of magnitude faster than np.add.at here.
+    """
+    flat = vals.reshape(len(vals), int(np.prod(vals.shape[1:])))
+    out = np.empty((n, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.bincount(idx, weights=flat[:, c], minlength=n)
+    return out.reshape((n,) + vals.shape[1:])
+
+
 def _scatter_pair_blocks(n: int, i: np.ndarray, j: np.ndarray, Hii: np.ndarray,
                          Hij: np.ndarray, Hji: np.ndarray, Hjj: np.ndarray) -> np.ndarray:
     """Assemble per-pair 3×3 blocks into a dense (3n, 3n) matrix.
 
     Args:
         n: number of particles.
-        i: first pair indices (P,).
+        i: first pair indices (P,); each unordered pair occurs at most once, i ≠ j.
         j: second pair indices (P,).
         Hii: blocks (P, 3, 3) added at (i, i).
-        Hij: blocks added at (i, j).
-        Hji: blocks added at (j, i).
+        Hij: blocks set at (i, j).
+        Hji: blocks set at (j, i).
         Hjj: blocks added at (j, j).
-        Hii, Hij, Hji, Hjj: blocks (P, 3, 3) added at block rows/columns (i,i), (i,j), (j,i),
-            (j,j).
 
     Returns:
         Dense matrix (3n, 3n) with block (p, q) at rows 3p:3p+3, columns 3q:3q+3.
     """
     H = np.zeros((n, n, 3, 3))
-    np.add.at(H, (i, i), Hii)
-    np.add.at(H, (i, j), Hij)
-    np.add.at(H, (j, i), Hji)
-    np.add.at(H, (j, j), Hjj)
+    # off-diagonal blocks: each (i, j) once, so plain fancy-index assignment adds them
+    H[i, j] = Hij
+    H[j, i] = Hji
+    diag = np.arange(n)
+    H[diag, diag] = _accumulate(n, i, Hii) + _accumulate(n, j, Hjj)
     return H.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
 
 
@@ -115,13 +126,15 @@ def dipole_energy(x: np.ndarray, m: np.ndarray, B=None) -> float:
     return E
 
 
-def dipole_derivatives(x: np.ndarray, m: np.ndarray, B=None):
+def dipole_derivatives(x: np.ndarray, m: np.ndarray, B=None, hessian: bool = True):
     """Return the exact gradient and Hessian of `dipole_energy` with respect to x and m.
 
     Args:
         x: positions (N, 3).
         m: moments (N, 3).
         B: external field (3,) or None.
+        hessian: False skips the Hessians (returned as None): a residual needs the gradient
+            only, and the dense (3N, 3N) blocks cost most of the time.
 
     Returns:
         gx (N, 3), gm (N, 3), Hxx (3N, 3N), Hxm (3N, 3N), Hmm (3N, 3N), where
@@ -145,16 +158,14 @@ def dipole_derivatives(x: np.ndarray, m: np.ndarray, B=None):
 
     # gradients
     gr = (-3.0 * c * r5 + 15.0 * a * b * r7)[:, None] * r - 3.0 * r5[:, None] * s
-    gx = np.zeros((n, 3))
-    np.add.at(gx, i, gr)
-    np.add.at(gx, j, -gr)
+    gx = _accumulate(n, i, gr) - _accumulate(n, j, gr)
     gmi = r3[:, None] * mj - 3.0 * (b * r5)[:, None] * r
     gmj = r3[:, None] * mi - 3.0 * (a * r5)[:, None] * r
-    gm = np.zeros((n, 3))
-    np.add.at(gm, i, gmi)
-    np.add.at(gm, j, gmj)
+    gm = _accumulate(n, i, gmi) + _accumulate(n, j, gmj)
     if B is not None:
         gm -= np.asarray(B, dtype=float)[None, :]
+    if not hessian:
+        return gx, gm, None, None, None
 
     # Hessians
     eye = np.eye(3)[None, :, :]
@@ -215,8 +226,11 @@ def wca_energy(x: np.ndarray, eps: float, sigma: float = 2.0) -> float:
     return float(np.sum(4.0 * eps * (s6 * s6 - s6 + 0.25)))
 
 
-def wca_derivatives(x: np.ndarray, eps: float, sigma: float = 2.0):
-    """Return the gradient (N, 3) and Hessian (3N, 3N) of `wca_energy` with respect to x."""
+def wca_derivatives(x: np.ndarray, eps: float, sigma: float = 2.0, hessian: bool = True):
+    """Return the gradient (N, 3) and Hessian (3N, 3N) of `wca_energy` with respect to x.
+
+    hessian False: the Hessian is skipped (None).
+    """
     x = np.asarray(x, dtype=float)
     n = len(x)
     i, j, r, d = _wca_pairs(x, sigma)
@@ -225,9 +239,9 @@ def wca_derivatives(x: np.ndarray, eps: float, sigma: float = 2.0):
     d2 = 4.0 * eps * (156.0 * s6 * s6 - 42.0 * s6) / (d * d)  # φ''(r)
     u = r / d[:, None]
     gr = d1[:, None] * u
-    gx = np.zeros((n, 3))
-    np.add.at(gx, i, gr)
-    np.add.at(gx, j, -gr)
+    gx = _accumulate(n, i, gr) - _accumulate(n, j, gr)
+    if not hessian:
+        return gx, None
     uu = u[:, :, None] * u[:, None, :]
     Hrr = d2[:, None, None] * uu + (d1 / d)[:, None, None] * (np.eye(3)[None] - uu)
     Hxx = _scatter_pair_blocks(n, i, j, Hrr, -Hrr, -Hrr, Hrr)
@@ -263,8 +277,7 @@ class _RotatingMoments:
 
     def _state(self, U, theta):
         x = self.centers + U
-        m = self.moment * np.stack(
-            [rotations.expm(t) @ a for t, a in zip(theta, self.a, strict=True)])
+        m = self.moment * np.einsum("pij,pj->pi", rotations.expm_many(theta), self.a)
         return x, m
 
     def _energy_ut(self, U, theta) -> float:
@@ -292,14 +305,13 @@ class _RotatingMoments:
     def _derivs_ut(self, U, theta, hessian: bool):
         """Return the (U, θ) gradient blocks and optionally Hessian blocks (N, N, 3, 3)."""
         x, m = self._state(U, theta)
-        gx, gm, Hxx, Hxm, Hmm = dipole_derivatives(x, m, self.field)
+        gx, gm, Hxx, Hxm, Hmm = dipole_derivatives(x, m, self.field, hessian)
         if self.wca:
-            gw, Hw = wca_derivatives(x, self.eps, self.sigma)
+            gw, Hw = wca_derivatives(x, self.eps, self.sigma, hessian)
             gx = gx + gw
-            Hxx = Hxx + Hw
-        J = self.moment * np.stack(
-            [rotations.jacobian(t, a[None, :])[0]
-             for t, a in zip(theta, self.a, strict=True)])  # (N,3,3)
+            if hessian:
+                Hxx = Hxx + Hw
+        J = self.moment * rotations.jacobian_many(theta, self.a)  # (N, 3, 3)
         gt = np.einsum("pck,pc->pk", J, gm)
         if not hessian:
             return gx, gt, None, None, None
@@ -407,8 +419,7 @@ class FreeMoments(_RotatingMoments):
     def rebase(self, q) -> None:
         """Make the current directions (at q_aug) the reference: afterwards s = 0 means them."""
         _, phi = self._split(q)  # directions without the moment size (m may be 0)
-        self.set_reference(np.stack([rotations.expm(t) @ a
-                                     for t, a in zip(phi, self.a, strict=True)]))
+        self.set_reference(np.einsum("pij,pj->pi", rotations.expm_many(phi), self.a))
 
     def _split(self, q):
         q = np.asarray(q, dtype=float)
@@ -467,7 +478,7 @@ def search_directions(x, moment: float, field=None, starts: int = 8, seed: int =
         nn = v / norm
         m = moment * nn
         E = dipole_energy(x, m, field)
-        _, gm, _, _, _ = dipole_derivatives(x, m, field)
+        _, gm, _, _, _ = dipole_derivatives(x, m, field, hessian=False)
         gn = moment * gm
         gv = (gn - np.sum(gn * nn, axis=1, keepdims=True) * nn) / norm
         return E, gv.ravel()

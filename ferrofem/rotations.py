@@ -78,6 +78,82 @@ def expm(theta: np.ndarray) -> np.ndarray:
     return a * np.eye(3) + b * skew(theta) + g * np.outer(theta, theta)
 
 
+# ------------------------------------------------------------------ many rotations at once
+# The same formulas over arrays of rotation vectors (N, 3): one numpy pass instead of N
+# Python calls (a residual evaluates them for every particle; tests/test_rotations.py checks
+# them against the scalar versions above).
+def _series_many(s: np.ndarray, shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_series` for an array of s."""
+    c = _SERIES[shift]
+    f = np.zeros_like(s)
+    df = np.zeros_like(s)
+    d2f = np.zeros_like(s)
+    for n in range(_NTERMS - 1, -1, -1):
+        d2f = d2f * s + 2.0 * df
+        df = df * s + f
+        f = f * s + c[n]
+    return f, df, d2f
+
+
+def coefficients_many(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`coefficients` for rotation vectors theta (N, 3): c0, c1, c2, each (N, 3)."""
+    theta = np.asarray(theta, dtype=float).reshape(-1, 3)
+    s = np.einsum("pk,pk->p", theta, theta)
+    series = [_series_many(s, shift) for shift in (0, 1, 2)]
+    c = [np.stack([v[i] for v in series], axis=1) for i in range(3)]
+    big = s >= 1.0
+    if big.any():
+        sb = s[big]
+        t = np.sqrt(sb)
+        al, be, ga = np.cos(t), np.sin(t) / t, (1.0 - np.cos(t)) / sb
+        al1, be1, ga1 = -be / 2, (al - be) / (2 * sb), (be - 2 * ga) / (2 * sb)
+        al2 = -be1 / 2
+        be2 = (al1 - be1) / (2 * sb) - (al - be) / (2 * sb * sb)
+        ga2 = (be1 - 2 * ga1) / (2 * sb) - (be - 2 * ga) / (2 * sb * sb)
+        c[0][big] = np.stack([al, be, ga], axis=1)
+        c[1][big] = np.stack([al1, be1, ga1], axis=1)
+        c[2][big] = np.stack([al2, be2, ga2], axis=1)
+    return c[0], c[1], c[2]
+
+
+def skew_many(v: np.ndarray) -> np.ndarray:
+    """[v_p]× for vectors v (N, 3): (N, 3, 3)."""
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -v[:, 2], v[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = v[:, 2], -v[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -v[:, 1], v[:, 0]
+    return S
+
+
+def expm_many(theta: np.ndarray) -> np.ndarray:
+    """exp([θ_p]×) for rotation vectors theta (N, 3): (N, 3, 3)."""
+    theta = np.asarray(theta, dtype=float).reshape(-1, 3)
+    c0, _, _ = coefficients_many(theta)
+    return (c0[:, 0, None, None] * _EYE + c0[:, 1, None, None] * skew_many(theta)
+            + c0[:, 2, None, None] * theta[:, :, None] * theta[:, None, :])
+
+
+def jacobian_basis_many(theta: np.ndarray) -> np.ndarray:
+    """`jacobian_basis` for rotation vectors theta (N, 3): (N, 3, 3, 3), [p, d, c, k]."""
+    theta = np.asarray(theta, dtype=float).reshape(-1, 3)
+    c0, c1, _ = coefficients_many(theta)
+    be, ga = c0[:, 1, None, None, None], c0[:, 2, None, None, None]
+    outer = theta[:, :, None] * theta[:, None, :]
+    v = (c1[:, 0, None, None] * _EYE + c1[:, 1, None, None] * skew_many(theta).transpose(0, 2, 1)
+         + c1[:, 2, None, None] * outer)
+    J = 2.0 * v[:, :, :, None] * theta[:, None, None, :] - be * _SKEW_E[None]
+    J = J + ga * (theta[:, None, :, None] * _EYE[None, :, None, :]
+                  + theta[:, :, None, None] * _EYE[None, None])
+    return J
+
+
+def jacobian_many(theta: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """∂(exp([θ_p]×) a_p)/∂θ_p for one vector a_p per rotation: (N, 3, 3), [p, c, k]."""
+    return np.einsum("pd,pdck->pck", np.asarray(a, dtype=float).reshape(-1, 3),
+                     jacobian_basis_many(theta))
+
+
 def logm(R: np.ndarray) -> np.ndarray:
     """Return the rotation vector θ with exp([θ]×) = R (|θ| ≤ π)."""
     c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)

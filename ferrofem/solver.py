@@ -566,10 +566,11 @@ class Ferrogel:
         """
         indptr, indices, data = self._P_csr
         T = self.par.T
+        JB = rotations.jacobian_basis_many(self.q.reshape(self.N, 6)[:, 3:])  # [p, d, c, k]
         for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos, strict=True):
             p = s.particle
             Tp = T[6 * p:6 * p + 6][:, cols]
-            Je = rotations.jacobian_basis(self.q[6 * p + 3:6 * p + 6])  # [d, c, k]
+            Je = JB[p]
             W = np.einsum("dck,km->dcm", Je, Tp[3:])
             a = s.arms @ self.R_ref[p].T
             data[pos] = Tp[None, :3] + (a @ W.reshape(3, -1)).reshape(len(a), 3, len(cols))
@@ -592,10 +593,12 @@ class Ferrogel:
         ua = self.u.x.array
         ua[self.free] = zarr[:self.n_free]
         ua[self.dir_dofs] = self.dir_values
+        qp = self.q.reshape(self.N, 6)
+        # u = U + (exp([θ]×) R_ref − I) X̃ on each surface node (`rigid.slave_displacement`)
+        RmI = np.einsum("pij,pjk->pik", rotations.expm_many(qp[:, 3:]), self.R_ref) - np.eye(3)
         for s in self.surfaces:
             p = s.particle
-            disp = rigid.slave_displacement(self.q[6 * p:6 * p + 3], self.q[6 * p + 3:6 * p + 6],
-                                            self.R_ref[p], s.arms)
+            disp = qp[p, None, :3] + s.arms @ RmI[p].T
             for c in range(3):
                 ua[3 * s.nodes + c] = disp[:, c]
         self.u.x.scatter_forward()

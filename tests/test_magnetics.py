@@ -278,3 +278,21 @@ def test_taylor_detects_wrong_hessian():
     r1, r2, r3 = _taylor(model.energy, model.gradient, bad_hessian, q, dq)
     assert np.all(r1 > 1.9)
     assert np.all(r2 < 2.5) and np.all(r3 < 1.5)
+
+
+def test_gradient_only_path_equals_the_full_one():
+    """hessian=False (the residual's path) returns the full call's gradients, bitwise.
+
+    The same expressions, only the Hessians skipped; with WCA pairs in contact.
+    """
+    rng = np.random.default_rng(7)
+    x = np.array([[0.0, 0.0, 0.0], [2.05, 0.1, 0.0], [4.0, -0.2, 0.3], [0.5, 2.1, 0.0]])
+    m = rng.standard_normal((4, 3))
+    B = np.array([0.2, -0.1, 0.3])
+    full = magnetics.dipole_derivatives(x, m, B)
+    fast = magnetics.dipole_derivatives(x, m, B, hessian=False)
+    assert np.array_equal(full[0], fast[0]) and np.array_equal(full[1], fast[1])
+    assert all(h is None for h in fast[2:])
+    gw, Hw = magnetics.wca_derivatives(x, 1.0 / 32, 2.0)
+    gw2, none = magnetics.wca_derivatives(x, 1.0 / 32, 2.0, hessian=False)
+    assert np.array_equal(gw, gw2) and none is None and np.abs(gw).max() > 0

@@ -53,3 +53,26 @@ def test_geometric_term_at_zero():
     M = np.arange(9.0).reshape(3, 3)
     G = rotations.second_contraction(np.zeros(3), M)
     assert np.allclose(G, 0.5 * (M + M.T) - np.trace(M) * np.eye(3))
+
+
+def test_batched_rotations_equal_the_scalar_ones():
+    """The batched exponential map and its derivatives equal the one-θ functions.
+
+    At angles on both sides of the series/closed-form switch (|θ|² = 1), at 0 and near it,
+    to round-off (1e-14: entries of order 1, a different order of operations).
+    """
+    rng = np.random.default_rng(3)
+    th = np.concatenate([1e-9 * rng.standard_normal((4, 3)), 0.3 * rng.standard_normal((10, 3)),
+                         2.0 * rng.standard_normal((10, 3)), np.zeros((1, 3)),
+                         [[0.9999999, 0.0, 0.0], [0.0, 1.0000001, 0.0]]])
+    a = rng.standard_normal((len(th), 3))
+    assert np.allclose(np.stack([rotations.expm(t) for t in th]), rotations.expm_many(th),
+                       rtol=0, atol=1e-14)
+    assert np.allclose(np.stack([rotations.jacobian_basis(t) for t in th]),
+                       rotations.jacobian_basis_many(th), rtol=0, atol=1e-14)
+    one = [rotations.jacobian(t, x[None])[0] for t, x in zip(th, a, strict=True)]
+    assert np.allclose(np.stack(one), rotations.jacobian_many(th, a), rtol=0, atol=1e-14)
+    many = rotations.coefficients_many(th)
+    for k in range(3):
+        assert np.allclose(np.stack([rotations.coefficients(t)[k] for t in th]), many[k],
+                           rtol=1e-14, atol=1e-15)
