@@ -316,8 +316,10 @@ class _RotatingMoments:
         if not hessian:
             return gx, gt, None, None, None
         Huu = _dense_to_blocks(Hxx, 3, 3)
-        Hut = np.einsum("pqkc,qcl->pqkl", _dense_to_blocks(Hxm, 3, 3), J)
-        Htt = np.einsum("pck,pqcd,qdl->pqkl", J, _dense_to_blocks(Hmm, 3, 3), J)
+        # block products as batched matmul (np.einsum here took most of the Hessian's time)
+        Jt = J.transpose(0, 2, 1)
+        Hut = _dense_to_blocks(Hxm, 3, 3) @ J[None]  # [p, q] = Hxm[p, q] J_q
+        Htt = Jt[:, None] @ _dense_to_blocks(Hmm, 3, 3) @ J[None]  # J_pᵀ Hmm[p, q] J_q
         for p in range(self.n):
             Htt[p, p] += rotations.second_contraction(
                 theta[p], self.moment * np.outer(self.a[p], gm[p]))
@@ -439,8 +441,8 @@ class FreeMoments(_RotatingMoments):
         """Return the symmetric Hessian ∂²E/∂q_aug² (8N, 8N)."""
         n = self.n
         _, _, Huu, Hut, Htt = self._derivs_ut(*self._split(q), hessian=True)
-        Hus = np.einsum("pqkl,qlj->pqkj", Hut, self.E)
-        Hss = np.einsum("pki,pqkl,qlj->pqij", self.E, Htt, self.E)
+        Hus = Hut @ self.E[None]  # [p, q] = Hut[p, q] E_q
+        Hss = self.E.transpose(0, 2, 1)[:, None] @ Htt @ self.E[None]
         Hqq = np.zeros((n, n, 6, 6))
         Hqq[:, :, :3, :3] = Huu
         Hqs = np.zeros((n, n, 6, 2))
