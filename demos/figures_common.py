@@ -318,9 +318,13 @@ def mean_slope(loading, a: float, b: float) -> float:
 
 
 def hysteresis_area(loading, unloading) -> float:
-    """∫F dε on loading minus ∫F dε on unloading (averaged curves, common grid)."""
+    """∫F dε on loading minus ∫F dε on unloading (averaged curves, common grid).
+
+    NaN (the check is then a SKIP) unless the unloading branch covers every strain the
+    loading branch has: an unloading still under way would give the area of a part only.
+    """
     ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
-    if ok.sum() < 2:
+    if ok.sum() < 2 or (np.isfinite(loading.mean) & ~np.isfinite(unloading.mean)).any():
         return float("nan")
     e = loading.strain[ok]
     return float(np.trapz(loading.mean[ok] - unloading.mean[ok], e))
