@@ -54,12 +54,18 @@ def coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         vals = [_series(s, shift) for shift in (0, 1, 2)]
         return tuple(np.array([v[i] for v in vals]) for i in range(3))
     t = math.sqrt(s)
-    al, be, ga = math.cos(t), math.sin(t) / t, (1.0 - math.cos(t)) / s
+    c = _closed_forms(s, t, math.cos(t), math.sin(t))
+    return np.array(c[0:3]), np.array(c[3:6]), np.array(c[6:9])
+
+
+def _closed_forms(s, t, cos_t, sin_t) -> tuple:
+    """(α, β, γ, α', β', γ', α'', β'', γ'') at s = t² from cos t and sin t (floats or arrays)."""
+    al, be, ga = cos_t, sin_t / t, (1.0 - cos_t) / s
     al1, be1, ga1 = -be / 2, (al - be) / (2 * s), (be - 2 * ga) / (2 * s)
     al2 = -be1 / 2
     be2 = (al1 - be1) / (2 * s) - (al - be) / (2 * s * s)
     ga2 = (be1 - 2 * ga1) / (2 * s) - (be - 2 * ga) / (2 * s * s)
-    return np.array([al, be, ga]), np.array([al1, be1, ga1]), np.array([al2, be2, ga2])
+    return al, be, ga, al1, be1, ga1, al2, be2, ga2
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -105,14 +111,9 @@ def coefficients_many(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     if big.any():
         sb = s[big]
         t = np.sqrt(sb)
-        al, be, ga = np.cos(t), np.sin(t) / t, (1.0 - np.cos(t)) / sb
-        al1, be1, ga1 = -be / 2, (al - be) / (2 * sb), (be - 2 * ga) / (2 * sb)
-        al2 = -be1 / 2
-        be2 = (al1 - be1) / (2 * sb) - (al - be) / (2 * sb * sb)
-        ga2 = (be1 - 2 * ga1) / (2 * sb) - (be - 2 * ga) / (2 * sb * sb)
-        c[0][big] = np.stack([al, be, ga], axis=1)
-        c[1][big] = np.stack([al1, be1, ga1], axis=1)
-        c[2][big] = np.stack([al2, be2, ga2], axis=1)
+        f = _closed_forms(sb, t, np.cos(t), np.sin(t))
+        for k in range(3):
+            c[k][big] = np.stack(f[3 * k:3 * k + 3], axis=1)
     return c[0], c[1], c[2]
 
 
