@@ -91,6 +91,9 @@ LBFGS_BACKTRACKS = 12
 #: memory (the pairs belong to the old coordinates); H₀ stays, positive definite as before.
 LBFGS_MAX_TANGENT = 1.5
 
+#: step lengths the tangent predictor is tried at, longest first (`_safeguard_predictor`)
+PREDICTOR_BACKTRACK = (1.0, 0.5, 0.25, 0.125)
+
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
 
@@ -1466,6 +1469,7 @@ class Ferrogel:
         if not solve:
             self.set_state(self.z)
             return None
+        self._safeguard_predictor(z_old, dz)
         try:
             return self.solve(chord=kept)
         except SolveError:
@@ -1473,6 +1477,41 @@ class Ferrogel:
             z_old.copy(self.z)
             self.set_state(self.z)
             raise
+
+    def _safeguard_predictor(self, z_old: PETSc.Vec, dz: PETSc.Vec) -> float:
+        """Keep the tangent predictor z_old + dz only where it beats no predictor at all.
+
+        Near an instability K_z is nearly singular and the tangent step can overshoot by
+        orders of magnitude (the free member of the paper's sample, unloading at 29 %: a
+        residual of 1e6 against 1e1 without a predictor; neither L-BFGS nor Newton recovered).
+        The residual at z_old + α dz is compared with that at z_old (the new loads on the
+        old state) for α = 1, 1/2, 1/4, 1/8, and the first α that does not exceed it is
+        taken; α = 0 if none. Sets self.z (and the state) and returns α. Costs two residual
+        assemblies per step when the tangent step is good (α = 1, the usual case).
+        """
+        def norm_at(alpha: float) -> float:
+            z_old.copy(self.z)
+            if alpha:
+                self.z.axpy(alpha, dz)
+            self.set_state(self.z)
+            self.residual(self.r)
+            return self.r.norm()
+
+        r0 = norm_at(0.0)
+        chosen, tried = 0.0, []
+        for alpha in PREDICTOR_BACKTRACK:
+            ra = norm_at(alpha)
+            tried.append((alpha, ra))
+            if np.isfinite(ra) and ra <= r0:
+                chosen = alpha
+                break
+        if chosen != 1.0:
+            log.info("tangent predictor cut to α = %g: residual %s, %.3e without a predictor",
+                     chosen, ", ".join(f"{r:.3e} at α = {a:g}" for a, r in tried), r0)
+            if chosen == 0.0:
+                norm_at(0.0)
+            # (else self.z is z_old + chosen dz, the state set at it)
+        return chosen
 
     def relax(self, min_fraction: float = 1.0 / 256) -> list[SolveRecord]:
         """Reach the scene's prescriptions from the current state by adaptive continuation.

@@ -450,3 +450,54 @@ def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
     fg._phase = 1
     assert fg._converged(Snes(), last, (0, 0, 0.5 * floor)) == Reason.DIVERGED_MAX_IT
     fg.destroy()
+
+
+def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
+    """`_safeguard_predictor` on a pair at its equilibrium z*, from z_old = z* + δ.
+
+    dz = −δ leads to z* (residual ≈ 0): kept, α = 1. dz = −3δ overshoots to z* − 2δ (about
+    twice the residual at z_old, the problem nearly linear for a small δ): cut to α = 1/2,
+    which lands at z* − δ/2. dz of 1e3 × random entries: every α is worse than no
+    predictor, so α = 0 and the state is z_old again.
+    """
+    from ferrofem.scene import scene_from_dict
+
+    sc = scene_from_dict({
+        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.45, "outer": "fixed"},
+        "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.0, 3.0]}],
+        "magnetics": {"coupling": "free", "moment": 1.0, "field": [0.0, 0.0, 0.0],
+                      "initial": "x"},
+        "mesh": {"size": 0.5, "far_size": 1.0},
+        "solver": {"rtol": 1e-12, "atol": 1e-13, "max_it": 20},
+    })
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg.equilibrate()
+    z_star = fg.z.copy()
+    delta = z_star.duplicate()
+    delta.setRandom()  # (PETSc's generator: the same on every run and rank count)
+    delta.scale(1e-4 / delta.norm())
+    z_old = z_star.copy()
+    z_old.axpy(1.0, delta)
+
+    def run(dz):
+        alpha = fg._safeguard_predictor(z_old, dz)
+        d = fg.z.copy()
+        d.axpy(-1.0, z_old)
+        return alpha, d
+
+    dz = delta.copy()
+    dz.scale(-1.0)
+    alpha, moved = run(dz)
+    assert alpha == 1.0
+    moved.axpy(-1.0, dz)
+    assert moved.norm() < 1e-14
+    dz.scale(3.0)
+    alpha, moved = run(dz)
+    assert alpha == 0.5
+    moved.axpy(-0.5, dz)
+    assert moved.norm() < 1e-14
+    rng = np.random.default_rng(0)
+    dz.setArray(1e3 * rng.standard_normal(dz.getLocalSize()))
+    alpha, moved = run(dz)
+    assert alpha == 0.0 and moved.norm() == 0.0
+    fg.destroy()
