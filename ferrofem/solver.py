@@ -93,6 +93,10 @@ LBFGS_MAX_TANGENT = 1.5
 
 #: step lengths the tangent predictor is tried at, longest first (`_safeguard_predictor`)
 PREDICTOR_BACKTRACK = (1.0, 0.5, 0.25, 0.125)
+#: how much larger than the unpredicted state's residual the predicted one may be: a tangent
+#: step can raise the residual and still lead into the right basin (the detachment scene's
+#: moment continuation needs it), so only a gross overshoot is cut
+PREDICTOR_TOLERANCE = 10.0
 
 _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
             if not k.startswith("_")}
@@ -1485,8 +1489,8 @@ class Ferrogel:
         orders of magnitude (the free member of the paper's sample, unloading at 29 %: a
         residual of 1e6 against 1e1 without a predictor; neither L-BFGS nor Newton recovered).
         The residual at z_old + α dz is compared with that at z_old (the new loads on the
-        old state) for α = 1, 1/2, 1/4, 1/8, and the first α that does not exceed it is
-        taken; α = 0 if none. Sets self.z (and the state) and returns α. Costs two residual
+        old state) for α = 1, 1/2, 1/4, 1/8, and the first α whose residual is at most
+        `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none. Sets self.z (and the state) and returns α. Costs two residual
         assemblies per step when the tangent step is good (α = 1, the usual case).
         """
         def norm_at(alpha: float) -> float:
@@ -1502,7 +1506,7 @@ class Ferrogel:
         for alpha in PREDICTOR_BACKTRACK:
             ra = norm_at(alpha)
             tried.append((alpha, ra))
-            if np.isfinite(ra) and ra <= r0:
+            if np.isfinite(ra) and ra <= PREDICTOR_TOLERANCE * r0:
                 chosen = alpha
                 break
         if chosen != 1.0:

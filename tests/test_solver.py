@@ -455,10 +455,12 @@ def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
 def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     """`_safeguard_predictor` on a pair at its equilibrium z*, from z_old = z* + δ.
 
-    dz = −δ leads to z* (residual ≈ 0): kept, α = 1. dz = −3δ overshoots to z* − 2δ (about
-    twice the residual at z_old, the problem nearly linear for a small δ): cut to α = 1/2,
-    which lands at z* − δ/2. dz of 1e3 × random entries: every α is worse than no
-    predictor, so α = 0 and the state is z_old again.
+    The problem is nearly linear for a small δ, so the residual at z* + kδ is about |k|
+    times that at z_old. dz = −δ leads to z* (residual ≈ 0): kept, α = 1. dz = −30δ
+    overshoots to z* − 29δ, beyond `PREDICTOR_TOLERANCE` = 10 times the residual at z_old;
+    α = 1/2 gives z* − 14δ, still beyond; α = 1/4 gives z* − 6.5δ, within. dz of
+    1e3 × random entries: every α is far worse than no predictor, so α = 0 and the state is
+    z_old again.
     """
     from ferrofem.scene import scene_from_dict
 
@@ -491,10 +493,10 @@ def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     assert alpha == 1.0
     moved.axpy(-1.0, dz)
     assert moved.norm() < 1e-14
-    dz.scale(3.0)
+    dz.scale(30.0)
     alpha, moved = run(dz)
-    assert alpha == 0.5
-    moved.axpy(-0.5, dz)
+    assert alpha == 0.25
+    moved.axpy(-0.25, dz)
     assert moved.norm() < 1e-14
     rng = np.random.default_rng(0)
     dz.setArray(1e3 * rng.standard_normal(dz.getLocalSize()))
