@@ -1490,8 +1490,9 @@ class Ferrogel:
         residual of 1e6 against 1e1 without a predictor; neither L-BFGS nor Newton recovered).
         The residual at z_old + α dz is compared with that at z_old (the new loads on the
         old state) for α = 1, 1/2, 1/4, 1/8, and the first α whose residual is at most
-        `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none. Sets self.z (and the state) and returns α. Costs two residual
-        assemblies per step when the tangent step is good (α = 1, the usual case).
+        `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none. Sets self.z (and the
+        state) and returns α. Costs two residual assemblies per step when the tangent step
+        is good (α = 1, the usual case).
         """
         def norm_at(alpha: float) -> float:
             z_old.copy(self.z)
