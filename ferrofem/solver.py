@@ -1491,8 +1491,9 @@ class Ferrogel:
         The residual at z_old + α dz is compared with that at z_old (the new loads on the
         old state) for α = 1, 1/2, 1/4, 1/8, and the first α whose residual is at most
         `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none (α = 1 if the unpredicted
-        state's residual is not finite). Sets self.z (and the state) and returns α. Costs two residual assemblies per step when the tangent step
-        is good (α = 1, the usual case).
+        state's residual is not finite). Sets self.z (and the state) and returns α. Costs
+        two residual assemblies per step when the tangent step is good (α = 1, the usual
+        case).
         """
         def norm_at(alpha: float) -> float:
             z_old.copy(self.z)
