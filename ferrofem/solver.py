@@ -1490,10 +1490,9 @@ class Ferrogel:
         residual of 1e6 against 1e1 without a predictor; neither L-BFGS nor Newton recovered).
         The residual at z_old + α dz is compared with that at z_old (the new loads on the
         old state) for α = 1, 1/2, 1/4, 1/8, and the first α whose residual is at most
-        `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none (α = 1 if the unpredicted
-        state's residual is not finite). Sets self.z (and the state) and returns α. Costs
-        two residual assemblies per step when the tangent step is good (α = 1, the usual
-        case).
+        `PREDICTOR_TOLERANCE` times it is taken; α = 0 if none. Sets self.z (and the
+        state) and returns α. Costs two residual assemblies per step when the tangent step
+        is good (α = 1, the usual case).
         """
         def norm_at(alpha: float) -> float:
             z_old.copy(self.z)
@@ -1504,9 +1503,6 @@ class Ferrogel:
             return self.r.norm()
 
         r0 = norm_at(0.0)
-        if not np.isfinite(r0):  # no comparison possible: keep the tangent step
-            norm_at(1.0)
-            return 1.0
         chosen, tried = 0.0, []
         for alpha in PREDICTOR_BACKTRACK:
             ra = norm_at(alpha)
