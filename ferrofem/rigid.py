@@ -219,7 +219,11 @@ class SurfaceNodes:
 def slave_displacement(U: np.ndarray, theta: np.ndarray, R_ref: np.ndarray,
                        arms: np.ndarray) -> np.ndarray:
     """Return u = U + (exp([θ]×) R_ref − I) X̃ for the reference arms X̃ (n, 3)."""
-    R = rotations.expm(theta) @ R_ref
+    return rigid_displacement(U, rotations.expm(theta) @ R_ref, arms)
+
+
+def rigid_displacement(U: np.ndarray, R: np.ndarray, arms: np.ndarray) -> np.ndarray:
+    """Return u = U + (R − I) X̃ for the reference arms X̃ (n, 3) and a rotation R."""
     return U[None, :] + arms @ (R - np.eye(3)).T
 
 

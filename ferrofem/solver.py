@@ -601,11 +601,10 @@ class Ferrogel:
         ua[self.free] = zarr[:self.n_free]
         ua[self.dir_dofs] = self.dir_values
         qp = self.q.reshape(self.N, 6)
-        # u = U + (exp([θ]×) R_ref − I) X̃ on each surface node (`rigid.slave_displacement`)
-        RmI = np.einsum("pij,pjk->pik", rotations.expm_many(qp[:, 3:]), self.R_ref) - np.eye(3)
+        R = rotations.expm_many(qp[:, 3:]) @ self.R_ref  # all particles at once
         for s in self.surfaces:
             p = s.particle
-            disp = qp[p, None, :3] + s.arms @ RmI[p].T
+            disp = rigid.rigid_displacement(qp[p, :3], R[p], s.arms)
             for c in range(3):
                 ua[3 * s.nodes + c] = disp[:, c]
         self.u.x.scatter_forward()
@@ -1178,7 +1177,7 @@ class Ferrogel:
                 ksp.solve(q, d)
                 if ksp.getConvergedReason() <= 0:
                     why = (f"KSP reason {ksp.getConvergedReason()} "
-                       f"{stability.mumps_status(ksp)}")
+                           f"{stability.mumps_status(ksp)}")
                     break
                 for s_k, y_k, rho_k, a in zip(S, Y, rho, reversed(alphas), strict=True):
                     d.axpy(a - rho_k * y_k.dot(d), s_k)
