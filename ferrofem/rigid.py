@@ -115,6 +115,65 @@ class ParticleConstraints:
                                    "clamps: x_left + x_right = 0")
         return xrow
 
+    def add_gauge(self, centers: np.ndarray) -> list[int]:
+        """Fix the rigid motions of a floating sample that the existing rows leave free.
+
+        A matrix held nowhere (traction-free faces, no face load, no clamps) has the six
+        rigid motions of the whole sample as zero-energy modes: K is singular, and the
+        tangent predictor or a Newton step can move the sample along them by amounts set by
+        round-off (a rigid rotation of ~50° of two free chains was seen). The gauge fixes the
+        translation and rotation components of the particle nearest the centroid, one row
+        each, keeping only rows that fix a rigid mode the existing rows (prescriptions) leave
+        free. The rows are transversal to the rigid motions, so where the energy is invariant
+        under them (no net applied force or torque, no field) their reaction vanishes in
+        equilibrium: they remove the zero modes and change nothing else.
+
+        Returns:
+            The indices of the added rows.
+        """
+        centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+        if self.n_particles == 0:
+            return []
+        V = rigid_modes(centers)
+        C = np.zeros((len(self.rows), 6 * self.n_particles))
+        for i, row in enumerate(self.rows):
+            for k, c in row.items():
+                C[i, k] = c
+        CV = C @ V
+        rank = np.linalg.matrix_rank(CV) if CV.size else 0
+        anchor = int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
+        added = []
+        for j in range(6):
+            if rank == 6:
+                break
+            trial = np.vstack([CV, V[6 * anchor + j]])
+            if np.linalg.matrix_rank(trial) > rank:
+                what = f"u[{j}]" if j < 3 else f"rotation[{j - 3}]"
+                added.append(self.add({6 * anchor + j: 1.0}, 0.0,
+                                      f"gauge: particle {anchor} {what} = 0"))
+                CV, rank = trial, rank + 1
+        return added
+
+
+def rigid_modes(centers: np.ndarray) -> np.ndarray:
+    """Return the six rigid motions of the whole sample in particle unknowns, (6N, 6).
+
+    Columns: unit translations along x, y, z; unit (infinitesimal) rotations about x, y, z
+    through the centroid X̄, U_p = e × (X_p − X̄) and rotation vector e.
+    """
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    n = centers.shape[0]
+    V = np.zeros((6 * n, 6))
+    arms = centers - centers.mean(axis=0)
+    for c in range(3):
+        e = np.eye(3)[c]
+        V[np.arange(n) * 6 + c, c] = 1.0
+        rot = np.cross(e, arms)
+        for k in range(3):
+            V[np.arange(n) * 6 + k, 3 + c] = rot[:, k]
+        V[np.arange(n) * 6 + 3 + c, 3 + c] = 1.0
+    return V
+
 
 @dataclass
 class Parametrisation:

@@ -775,7 +775,59 @@ class Scene:
                     "is a clamp particle: its translation is set by the clamps",
                 )
 
+        if self.floating:
+            self._check_floating_balance()
+
+    def _check_floating_balance(self) -> None:
+        """A floating sample needs applied particle forces and torques free of net load.
+
+        The rigid motions the prescriptions leave free are gauged (`rigid.ParticleConstraints.
+        add_gauge`); a net applied force or torque along one has no equilibrium, and the
+        gauge would silently hold it.
+        """
+        from .rigid import ParticleConstraints, rigid_modes
+
+        n = len(self.particles)
+        f = np.zeros(6 * n)
+        for pl in self.load.particle:
+            if pl.force is not None:
+                f[6 * pl.index:6 * pl.index + 3] = pl.force
+            if pl.torque is not None:
+                f[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
+        if n == 0 or not np.any(f):
+            return
+        cons = ParticleConstraints(n)
+        for pl in self.load.particle:
+            cons.prescribe(pl.index, pl.displacement, pl.rotation)
+        V = rigid_modes(self.centers)
+        C = np.zeros((len(cons.rows), 6 * n))
+        for i, row in enumerate(cons.rows):
+            for k, c in row.items():
+                C[i, k] = c
+        # rigid motions the prescriptions leave free: the null space of C V
+        _, sv, vt = np.linalg.svd(C @ V) if C.size else (None, np.zeros(0), np.eye(6))
+        free = vt[int(np.sum(sv > 1e-10 * max(sv.max(initial=0.0), 1.0))):]
+        load = free @ (V.T @ f)
+        if np.linalg.norm(load) > 1e-9 * max(np.linalg.norm(f), 1.0):
+            net = V.T @ f
+            raise SceneError(
+                "load.particle: the matrix is held nowhere (matrix.outer = \"free\", no face "
+                "load, no clamps) and the applied forces and torques have a net force "
+                f"{_fmt(net[:3].tolist())} F0 and torque about the centroid "
+                f"{_fmt(net[3:].tolist())} F0 R along a free rigid motion: there is no "
+                "equilibrium (balance them, prescribe a particle, or hold a face)")
+
     # --- derived data -------------------------------------------------------------------------
+
+    @property
+    def floating(self) -> bool:
+        """True if nothing holds the matrix: traction-free faces, no face load, no clamps.
+
+        The solver then gauges the sample's rigid motions (`rigid.ParticleConstraints.
+        add_gauge`).
+        """
+        return (self.matrix.outer == "free" and not self.load.face
+                and not (self.load.kind == "stretch" or self.load.clamped))
 
     @property
     def centers(self) -> np.ndarray:

@@ -530,6 +530,15 @@ class Ferrogel:
             if disp is not None:
                 cons.set_rhs(self.clamp_rows["left"], disp[0])
                 cons.set_rhs(self.clamp_rows["right"], disp[1])
+        if self.scene.floating:
+            rows = cons.add_gauge(self.centers)
+            if rows:
+                log.info("floating sample: %s", "; ".join(cons.labels[i] for i in rows))
+            mag = self.scene.magnetics
+            if rows and np.any(mag.field) and mag.coupling != "unmag":
+                log.warning("floating sample in a field: the gauge particle holds the net "
+                            "magnetic torque M × B (hold a face or use clamps to hold it "
+                            "elsewhere)")
         return cons
 
     def _build_prolongation(self) -> None:
