@@ -7,7 +7,8 @@
 #
 # 1. the magnetised systems show a superelastic plateau: after a steep initial rise the mean
 #    slope over 10–50 % strain is below a third of the initial slope; *unmag* does not;
-# 2. *free* has more hysteresis (area between loading and unloading) than *cov⇉*;
+# 2. "in contrast to the other systems" *free* shows considerable hysteresis: its area between
+#    loading and unloading is larger than that of *cov⇉*, *cov⇆* and *unmag*;
 # 3. *unmag* is reversible: no hysteresis.
 #
 # Run: `python demos/fig03_stress_strain.py` (quick, a few minutes here),
@@ -18,6 +19,7 @@
 # %%
 import sys
 
+import numpy as np
 from figures_common import (
     COLOURS,
     LABELS,
@@ -78,9 +80,12 @@ def main(argv=None) -> int:
             demo.check(f"{LABELS[s]}: superelastic plateau (slope over {a:g}–{b:g} < "
                        "initial/3)", ok, f"initial {k0:.4g}, plateau {kp:.4g} F0")
     area = {s: hysteresis_area(*table[s]) for s in SYSTEMS}
-    demo.check("free has more hysteresis than cov⇉", area["free"] > area["cov-aligned"]
-               if can_plateau else None,
-               f"areas free {area['free']:.4g}, cov⇉ {area['cov-aligned']:.4g} F0")
+    others = [s for s in SYSTEMS if s != "free"]
+    finite = all(np.isfinite(area[s]) for s in SYSTEMS)
+    demo.check("free has more hysteresis than every other system (cov⇉, cov⇆, unmag)",
+               all(area["free"] > area[s] for s in others) if can_plateau and finite
+               else None,
+               ", ".join(f"{LABELS[s]} {area[s]:.4g}" for s in SYSTEMS) + " F0")
     scale = max((abs(float(v)) for v in table["unmag"][0].mean if v == v), default=1.0) or 1.0
     demo.check("unmag is reversible (hysteresis area < 1e-4 × max F × max strain)",
                abs(area["unmag"]) < 1e-4 * scale * top, f"area {area['unmag']:.3g}")
