@@ -4,8 +4,10 @@
 # The same particle placement equilibrated with free moments (a) and with moments anchored
 # along +x (cov⇉, b), with a cut perpendicular to the chains (inset: y–z positions coloured
 # by the sign of m_x). The paper's statements checked here: in the free system the moments
-# point along the chains, head to tail within a chain (one sign per chain), and different
-# chains can be aligned oppositely; in cov⇉ every moment points along +x.
+# "tend to align parallel to the chain axis" (checked inside the chains; the chain ends,
+# with a neighbour on one side only, are reported), head to tail within a chain (one sign
+# per chain), and different chains can be aligned oppositely; in cov⇉ every moment points
+# along +x.
 #
 # Run: `python demos/fig02_snapshots_equilibrated.py` (quick), `--full`, `--tiny` (tests).
 # The ParaView files of every run (particles.pvd, matrix_series.xdmf) are in the ensemble
@@ -22,15 +24,20 @@ from figures_common import Demo, cross_section, parser, pyplot, snapshot
 from ferrofem.magnetics import dipole_derivatives
 
 
-def chain_signs(st):
-    """Per chain (particles sharing y, z in the reference), the signs of m_x."""
-    c = st["centers"]
+def chains(st):
+    """The chains (particles sharing y, z in the reference), each as indices sorted along x."""
+    c = np.asarray(st["centers"])
     keys = {}
     for p in range(len(c)):
         key = (round(float(c[p, 1]), 6), round(float(c[p, 2]), 6))
         keys.setdefault(key, []).append(p)
+    return [np.array(sorted(idx, key=lambda p: c[p, 0])) for idx in keys.values()]
+
+
+def chain_signs(st):
+    """Per chain, the signs of m_x."""
     m = np.asarray(st["moments"])
-    return [np.sign(m[idx, 0]) for idx in keys.values()]
+    return [np.sign(m[idx, 0]) for idx in chains(st)]
 
 
 def main(argv=None) -> int:
@@ -87,15 +94,25 @@ def free_checks(demo, st) -> None:
     bn = np.linalg.norm(b, axis=1)
     cos = np.einsum("ij,ij->i", mf, b) / (np.linalg.norm(mf, axis=1) * bn)
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    tilted = nx < 0.9
-    detail = f"smallest |n_x| {nx.min():.3f}"
+    # The paper (Sec. III): "within the particles constituting one chain, the magnetic moments
+    # tend to align parallel to the chain axis". Checked on the chains' interior; a chain-end
+    # moment has a neighbour on one side only, and its field is weaker and tilted (reported).
+    ends = np.zeros(len(nx), dtype=bool)
+    for idx in chains(st):
+        ends[idx[[0, -1]]] = True
+    inner = ~ends
+    tilted = ends & (nx < 0.9)
+    detail = (f"smallest |n_x| inside the chains {nx[inner].min():.3f}" if inner.any()
+              else "no chain has an interior")
+    detail += f"; chain ends: {int(tilted.sum())} of {int(ends.sum())} below 0.9"
     if tilted.any():
         rel = bn[tilted] / np.median(bn)
         bx = np.abs(b[tilted, 0]) / bn[tilted]
-        detail += (f"; {int(tilted.sum())} moments below 0.9, where the local field is "
+        detail += (f" (smallest {nx[ends].min():.3f}), where the local field is "
                    f"{rel.min():.2f}–{rel.max():.2f} of its median strength and "
                    f"|b_x|/|b| = {bx.min():.2f}–{bx.max():.2f}")
-    demo.check("free: moments along the chains (|n_x| > 0.9)", bool(nx.min() > 0.9), detail)
+    demo.check("free: moments inside the chains along the chains (|n_x| > 0.9)",
+               bool(nx[inner].min() > 0.9) if inner.any() else None, detail)
     # the equilibrium condition itself: 1e-3° is far below any tilt a figure shows and far
     # above the solver's tolerance (a residual torque of 1e-10 m B gives 1e-8 rad)
     demo.check("free: every moment along its local dipole field (within 1e-3°)",
