@@ -1287,7 +1287,7 @@ class Ferrogel:
         try:
             for attempt in range(SHIFT_TRIES + 1):
                 self._snes_solve(None if budget is None else budget - its)
-                reason = self.snes.getConvergedReason()
+                reason = self._snes_reason()
                 its += self.snes.getIterationNumber()
                 if reason != PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
                     break
@@ -1319,7 +1319,7 @@ class Ferrogel:
             finally:
                 self.snes.setTolerances(max_it=old_max)
                 self._set_linesearch(self._linesearch)
-            reason = self.snes.getConvergedReason()
+            reason = self._snes_reason()
             its += self.snes.getIterationNumber()
             if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:  # not expected in phase 2
                 reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
@@ -1332,11 +1332,34 @@ class Ferrogel:
                 z_basin.copy(self.z)
                 self._phase = 3
                 self.snes.solve(None, self.z)
-                reason = self.snes.getConvergedReason()
+                reason = self._snes_reason()
                 its += self.snes.getIterationNumber()
                 if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
                     reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         return reason, its
+
+    def _snes_reason(self) -> int:
+        """SNES's converged reason, where CONVERGED_SNORM_RELATIVE is judged by the residual.
+
+        PETSc's newtonls (SNESSolve_NEWTONLS, 3.18) returns CONVERGED_SNORM_RELATIVE without
+        calling the convergence test when the line search fails on a step below stol ‖z‖. That
+        is convergence only if the residual meets the tolerances or lies at the round-off of
+        the forces (ROUNDOFF_FLOOR ‖f‖₁, ROUNDOFF_ABS E R² √unknowns); otherwise it is the
+        line search's failure, DIVERGED_LINE_SEARCH (phase 1 then retries with a shift).
+        """
+        reason = self.snes.getConvergedReason()
+        if reason != PETSc.SNES.ConvergedReason.CONVERGED_SNORM_RELATIVE:
+            return reason
+        fnorm = float(self.snes.getFunctionNorm())
+        rtol, atol, _, _ = self.snes.getTolerances()
+        r_first = self._r_first if self._r_first is not None else np.inf
+        floor = max(ROUNDOFF_FLOOR * self._scale,
+                    ROUNDOFF_ABS * self.scene.matrix.youngs_modulus * np.sqrt(self.N_z))
+        if np.isfinite(fnorm) and (fnorm <= atol or fnorm <= rtol * r_first or fnorm <= floor):
+            log.debug("Newton's step fell below stol ‖z‖ at ‖r‖ = %.3e: converged", fnorm)
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
+        log.debug("line search failed on a step below stol ‖z‖ at ‖r‖ = %.3e", fnorm)
+        return PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
 
     def _snes_solve(self, max_it: int | None = None) -> None:
         """snes.solve from z, with at most `max_it` iterations (≥ 1) if given."""

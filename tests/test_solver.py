@@ -452,6 +452,54 @@ def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
     fg.destroy()
 
 
+def test_snorm_relative_counts_only_at_the_tolerances_or_round_off():
+    """PETSc's CONVERGED_SNORM_RELATIVE (a failed line search on a tiny step) is judged.
+
+    SNESSolve_NEWTONLS returns it without asking the convergence test. `_snes_reason` makes
+    it a convergence below atol, rtol ‖r_first‖ or the round-off floor (ROUNDOFF_FLOOR ‖f‖₁),
+    and DIVERGED_LINE_SEARCH above; other reasons pass unchanged.
+    """
+    from petsc4py import PETSc
+
+    from ferrofem import solver
+
+    fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0]), MPI.COMM_WORLD)
+    Reason = PETSc.SNES.ConvergedReason
+
+    class Snes:
+        def __init__(self, fnorm, reason=Reason.CONVERGED_SNORM_RELATIVE):
+            self.fnorm, self.reason = fnorm, reason
+
+        def getConvergedReason(self):
+            return self.reason
+
+        def getFunctionNorm(self):
+            return self.fnorm
+
+        def getTolerances(self):
+            return 1e-9, 1e-10, 1e-14, 50
+
+    real = fg.snes
+    try:
+        fg._r_first, fg._scale = 1e-2, 1e3
+        floor = solver.ROUNDOFF_FLOOR * 1e3  # 1e-8, above atol and rtol × r_first
+        cases = [(1e-3, Reason.DIVERGED_LINE_SEARCH), (2.0 * floor, Reason.DIVERGED_LINE_SEARCH),
+                 (0.5 * floor, Reason.CONVERGED_FNORM_ABS), (np.nan, Reason.DIVERGED_LINE_SEARCH)]
+        for fnorm, expected in cases:
+            fg.snes = Snes(fnorm)
+            assert fg._snes_reason() == expected, fnorm
+        fg._scale = 1.0  # now the floor (1e-11) is below atol: atol decides
+        fg.snes = Snes(0.5e-10)
+        assert fg._snes_reason() == Reason.CONVERGED_FNORM_ABS
+        fg.snes = Snes(2e-10)
+        assert fg._snes_reason() == Reason.DIVERGED_LINE_SEARCH
+        fg.snes = Snes(1e-3, Reason.DIVERGED_MAX_IT)
+        assert fg._snes_reason() == Reason.DIVERGED_MAX_IT
+    finally:
+        fg.snes = real
+        fg.destroy()
+
+
 def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     """`_safeguard_predictor` on a pair at its equilibrium z*, from z_old = z* + δ.
 
