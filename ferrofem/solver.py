@@ -1594,9 +1594,14 @@ class Ferrogel:
             dt = min(dt, 1.0 - t)
             tn = t + dt
             apply(tn)
+            failure = None
             try:
                 rec = self.solve(max_it=RAMP_STAGE_IT)
             except SolveError as err:
+                failure = err
+                rec = self._ramp_descend(what, tn, err)
+            if rec is None:
+                err = failure
                 apply(t)
                 if dt / 2 < min_fraction:
                     raise SolveError(f"{what} continuation stalled at fraction {t:.4g}: {err}",
@@ -1611,6 +1616,40 @@ class Ferrogel:
             if rec.iterations <= 4:
                 dt *= 2
         return recs
+
+    def _ramp_descend(self, what: str, tn: float, err: SolveError) -> SolveRecord | None:
+        """Re-minimise a ramp stage whose Newton failed, by L-BFGS from the stage's start.
+
+        Where the branch a ramp follows folds (moments flipping under the field), Newton's
+        direction stops being a descent direction, its line search fails, and the shifted
+        retries use up the stage's iterations (the quick free sample at B_x = 3 B0 stalled
+        at ‖r‖ = 2e-2 with the field at 51 %). L-BFGS with H₀ = (K + σI)⁻¹, σ grown until
+        K + σI is positive definite (`stability._shifted_hessian`, as the saddle escape
+        does), only goes downhill: it finds the minimum past the fold at the same t. Returns
+        its record, or None (the caller halves the stage) if that fails too or is off.
+        """
+        if err.reason in (PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE,
+                          PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN):
+            return None
+        from . import stability
+
+        diag = self.jacobian().getDiagonal()
+        scale = diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
+        diag.destroy()
+        H = stability._shifted_hessian(self, 1e-3 * scale)
+        if H is None:
+            return None
+        try:
+            rec = self.solve(qn=H.ksp)
+        except SolveError as err2:
+            log.info("%s step to fraction %.4g: descent re-minimisation failed too (%s)",
+                     what, tn, err2)
+            return None
+        finally:
+            H.destroy()
+        log.info("%s step to fraction %.4g: Newton stalled (%s); re-minimised by descent",
+                 what, tn, err)
+        return rec
 
     def ramp_field(self, B=None) -> list[SolveRecord]:
         """Switch the external field on, from the applied one to B, by adaptive continuation.

@@ -551,3 +551,57 @@ def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     alpha, moved = run(dz)
     assert alpha == 0.0 and moved.norm() == 0.0
     fg.destroy()
+
+
+def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
+    """A field ramp past the folds of its branch reaches a stable minimum by descent.
+
+    cov⇆, 2 chains of 3, B_x = 10 B0: the particles whose moments point against the field
+    turn over while it is ramped, and Newton stalls at the folds of that branch.
+
+    With `_ramp_descend` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp reaches the
+    full field in a converged, stable state (no negative eigenvalue); without it, halving
+    the stages does not get past the fold and the ramp stalls.
+    """
+    from pathlib import Path
+
+    from ferrofem import stability
+    from ferrofem.scene import load_scene
+    from ferrofem.solver import SolveError
+
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "quick_sample.toml")
+    d = sc.to_dict()
+    d["matrix"]["size"] = [10.0, 3.0, 6.0]
+    d["chains"].update(count=2, length=3)
+    d["mesh"].update(size=0.5, far_size=1.0)
+    sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"],
+                    magnetics={**d["magnetics"], "coupling": "cov-alternating",
+                               "field": [10.0, 0.0, 0.0]},
+                    load={"kind": "relax", "clamped": True})
+    calls = []
+    descend = Ferrogel._ramp_descend
+
+    def counted(self, *args):
+        rec = descend(self, *args)
+        calls.append(rec is not None)
+        return rec
+
+    monkeypatch.setattr(Ferrogel, "_ramp_descend", counted)
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    try:
+        fg.equilibrate()
+        assert any(calls)
+        assert np.array_equal(fg.field, [10.0, 0.0, 0.0])
+        rec = fg.records[-1]
+        assert rec.reason in ("CONVERGED_FNORM_ABS", "CONVERGED_FNORM_RELATIVE"), rec.reason
+        assert rec.residual_norms[-1] <= max(sc.solver.atol, sc.solver.rtol * rec.residual_norms[0])
+        assert stability.inertia(fg).negative == 0
+    finally:
+        fg.destroy()
+    monkeypatch.setattr(Ferrogel, "_ramp_descend", lambda self, *args: None)
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    try:
+        with pytest.raises(SolveError, match="field continuation stalled"):
+            fg.equilibrate()
+    finally:
+        fg.destroy()
