@@ -391,7 +391,7 @@ def test_cov_alternating_fixes_equilibrated_moments():
 
 
 def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
-    """A ramp stage over `RAMP_STAGE_IT` Newton iterations is halved, to the same minimum.
+    """A ramp stage over `RAMP_STAGE_IT` Newton iterations is halved (or re-minimised), alike.
 
     The tiny magnetised sample (cov-aligned, m = 10) switches its moments on in one stage of
     several iterations; capped at 4 the ramp must split into more, smaller stages (each with
@@ -408,18 +408,27 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
 
     sc = tiny_sample(coupling="cov-aligned")
     results, default = {}, solver.RAMP_STAGE_IT
-    for cap in (default, 4):
+    descend = Ferrogel._ramp_descend
+    for cap, rescue in ((default, True), (4, False), (4, True)):
         monkeypatch.setattr(solver, "RAMP_STAGE_IT", cap)
+        # without the descent re-minimisation (`_ramp_descend`) a capped stage is halved
+        monkeypatch.setattr(Ferrogel, "_ramp_descend",
+                            descend if rescue else (lambda self, *args: None))
         fg = Ferrogel(sc, MPI.COMM_WORLD)
         recs = fg.ramp_moments()
-        results[cap] = (recs, fg.energy(), fg.q.copy())
+        results[cap, rescue] = (recs, fg.energy(), fg.q.copy())
         fg.destroy()
-    (free, e_free, q_free), (capped, e_cap, q_cap) = results[default], results[4]
+    free, e_free, q_free = results[default, True]
+    capped, e_cap, q_cap = results[4, False]
     assert max(r.iterations for r in free) > 4  # the cap can bite
     assert len(capped) > len(free)
     assert all(r.iterations <= 4 + solver.POLISH_STEPS for r in capped)
     assert e_cap == pytest.approx(e_free, rel=1e-9)
     assert np.max(np.abs(q_cap - q_free)) < 1e-7
+    # with it, the capped stage is re-minimised by L-BFGS instead, to the same minimum
+    _, e_desc, q_desc = results[4, True]
+    assert e_desc == pytest.approx(e_free, rel=1e-9)
+    assert np.max(np.abs(q_desc - q_free)) < 1e-7
 
 
 def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
