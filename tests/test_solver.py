@@ -568,15 +568,16 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
     cov⇆, 2 chains of 3, B_x = 10 B0: the particles whose moments point against the field
     turn over while it is ramped, and Newton stalls at the folds of that branch.
 
-    With `_ramp_descend` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp reaches the
-    full field in a converged, stable state (no negative eigenvalue); without it, halving
-    the stages does not get past the fold and the ramp stalls.
+    With `_ramp_descend` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp uses it and
+    reaches the full field in a converged, stable state (no negative eigenvalue). (Without
+    it, halving the stages stalled at 95 % of the field here, but not on a freshly built
+    mesh of a clean clone: whether halving alone gets past the fold depends on round-off,
+    so that is not asserted.)
     """
     from pathlib import Path
 
     from ferrofem import stability
     from ferrofem.scene import load_scene
-    from ferrofem.solver import SolveError
 
     sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "quick_sample.toml")
     d = sc.to_dict()
@@ -605,12 +606,5 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
         assert rec.reason in ("CONVERGED_FNORM_ABS", "CONVERGED_FNORM_RELATIVE"), rec.reason
         assert rec.residual_norms[-1] <= max(sc.solver.atol, sc.solver.rtol * rec.residual_norms[0])
         assert stability.inertia(fg).negative == 0
-    finally:
-        fg.destroy()
-    monkeypatch.setattr(Ferrogel, "_ramp_descend", lambda self, *args: None)
-    fg = Ferrogel(sc, MPI.COMM_WORLD)
-    try:
-        with pytest.raises(SolveError, match="field continuation stalled"):
-            fg.equilibrate()
     finally:
         fg.destroy()
