@@ -1586,7 +1586,9 @@ class Ferrogel:
         """Adaptive continuation in a parameter: apply(t) sets it at t ∈ [0, 1], t = 0 current.
 
         Tries t = 1 first; steps halve on failure (also after `RAMP_STAGE_IT` Newton iterations
-        without convergence) and double after easy solves (≤ 4 Newton iterations). On a stall
+        without convergence), except that a failed stage after the first is first
+        re-minimised by descent (`_ramp_descend`), and double after easy solves (≤ 4 Newton
+        iterations). On a stall
         the last converged t stays applied and `SolveError` says where.
         """
         t, dt, recs = 0.0, 1.0, []
@@ -1599,7 +1601,10 @@ class Ferrogel:
                 rec = self.solve(max_it=RAMP_STAGE_IT)
             except SolveError as err:
                 failure = err
-                rec = self._ramp_descend(what, tn, err)
+                # not for the first, whole jump: from that far, halving is cheaper (the
+                # paper's sample switching its moments on: 4 + 10 iterations in halves,
+                # 15 + 26 with a descent at full moment)
+                rec = self._ramp_descend(what, tn, err) if dt < 1.0 else None
             if rec is None:
                 err = failure
                 apply(t)
