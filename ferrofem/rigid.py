@@ -51,6 +51,14 @@ class ParticleConstraints:
         self.labels.append(label)
         return len(self.rows) - 1
 
+    def dense(self) -> np.ndarray:
+        """Return C as a dense (rows, 6N) array."""
+        C = np.zeros((len(self.rows), 6 * self.n_particles))
+        for i, row in enumerate(self.rows):
+            for k, c in row.items():
+                C[i, k] = c
+        return C
+
     def set_rhs(self, row: int, value: float) -> None:
         """Change the right-hand side of one row (e.g. the clamp position)."""
         self.rhs[row] = float(value)
@@ -135,11 +143,7 @@ class ParticleConstraints:
         if self.n_particles == 0:
             return []
         V = rigid_modes(centers)
-        C = np.zeros((len(self.rows), 6 * self.n_particles))
-        for i, row in enumerate(self.rows):
-            for k, c in row.items():
-                C[i, k] = c
-        CV = C @ V
+        CV = self.dense() @ V
         rank = np.linalg.matrix_rank(CV) if CV.size else 0
         anchor = int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
         added = []

@@ -800,10 +800,7 @@ class Scene:
         for pl in self.load.particle:
             cons.prescribe(pl.index, pl.displacement, pl.rotation)
         V = rigid_modes(self.centers)
-        C = np.zeros((len(cons.rows), 6 * n))
-        for i, row in enumerate(cons.rows):
-            for k, c in row.items():
-                C[i, k] = c
+        C = cons.dense()
         # rigid motions the prescriptions leave free: the null space of C V
         _, sv, vt = np.linalg.svd(C @ V) if C.size else (None, np.zeros(0), np.eye(6))
         free = vt[int(np.sum(sv > 1e-10 * max(sv.max(initial=0.0), 1.0))):]

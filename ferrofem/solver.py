@@ -1588,8 +1588,8 @@ class Ferrogel:
         Tries t = 1 first; steps halve on failure (also after `RAMP_STAGE_IT` Newton iterations
         without convergence), except that a failed stage after the first is first
         re-minimised by descent (`_ramp_descend`), and double after easy solves (≤ 4 Newton
-        iterations). On a stall
-        the last converged t stays applied and `SolveError` says where.
+        iterations). On a stall the last converged t stays applied and `SolveError` says
+        where.
         """
         t, dt, recs = 0.0, 1.0, []
         while t < 1.0 - 1e-14:

@@ -37,23 +37,16 @@ def test_gauge_fixes_exactly_the_free_rigid_motions():
     x = np.array([[0.0, 0.0, 0.0], [2.5, 0.0, 0.0], [5.0, 0.0, 0.0], [2.5, 3.0, 1.0]])
     V = rigid.rigid_modes(x)
 
-    def matrix(cons):
-        C = np.zeros((len(cons.rows), 24))
-        for i, row in enumerate(cons.rows):
-            for k, c in row.items():
-                C[i, k] = c
-        return C
-
     cons = rigid.ParticleConstraints(4)
     assert len(cons.add_gauge(x)) == 6
-    assert np.linalg.matrix_rank(matrix(cons) @ V) == 6
+    assert np.linalg.matrix_rank(cons.dense() @ V) == 6
     anchor = {k // 6 for row in cons.rows for k in row}
     assert anchor == {1}  # the particle nearest the centroid
 
     cons = rigid.ParticleConstraints(4)
     cons.prescribe(0, translation=(0.1, 0.0, 0.0))
     rows = cons.add_gauge(x)
-    assert len(rows) == 3 and np.linalg.matrix_rank(matrix(cons) @ V) == 6  # the rotations
+    assert len(rows) == 3 and np.linalg.matrix_rank(cons.dense() @ V) == 6  # the rotations
 
     cons = rigid.ParticleConstraints(4)
     cons.prescribe(2, translation=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0))
