@@ -574,20 +574,16 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
     mesh of a clean clone: whether halving alone gets past the fold depends on round-off,
     so that is not asserted.)
     """
+    import sys
     from pathlib import Path
 
-    from ferrofem import stability
-    from ferrofem.scene import load_scene
+    sys.path.insert(0, str(Path(__file__).parent))
+    from samples import tiny_sample
 
-    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "quick_sample.toml")
-    d = sc.to_dict()
-    d["matrix"]["size"] = [10.0, 3.0, 6.0]
-    d["chains"].update(count=2, length=3)
-    d["mesh"].update(size=0.5, far_size=1.0)
-    sc = sc.replace(matrix=d["matrix"], chains=d["chains"], mesh=d["mesh"],
-                    magnetics={**d["magnetics"], "coupling": "cov-alternating",
-                               "field": [10.0, 0.0, 0.0]},
-                    load={"kind": "relax", "clamped": True})
+    from ferrofem import stability
+
+    sc = tiny_sample(coupling="cov-alternating", field=[10.0, 0.0, 0.0])
+    sc = sc.replace(load={"kind": "relax", "clamped": True})
     calls = []
     descend = Ferrogel._ramp_descend
 
