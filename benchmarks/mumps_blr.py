@@ -6,14 +6,16 @@ Usage (from the repository root):
     mpirun -n 2 .venv/bin/python benchmarks/mumps_blr.py
 
 Every Jacobian of a load step costs one MUMPS LDLᵀ factorisation of K_z (93 680 unknowns on
-the paper's sample); it is the largest single cost of a step. MUMPS can compress the off-
-diagonal blocks of its fronts to low rank (ICNTL(35), dropping at relative accuracy CNTL(7);
-Amestoy et al., SIAM J. Sci. Comput. 37 (2015) A1451) and orders by METIS or SCOTCH
-(ICNTL(7)). For the unmag member of `scenes/paper_stretch.toml` (seed 1, fixed clamps, the
-reference state) this prints, per setting, side by side in one run: the first factorisation
-(analysis included), the median refactorisation and triangular solve, the solve's relative
-residual ‖K x − b‖/‖b‖, and the inertia of K − σI with σ = 1e-3 · mean diag K (a matrix with
-negative eigenvalues, as at a saddle) against the full-rank count.
+the paper's sample); it is the largest single cost of a step. MUMPS can compress the
+off-diagonal blocks of its fronts to low rank (ICNTL(35), dropping at relative accuracy
+CNTL(7); Amestoy et al., SIAM J. Sci. Comput. 37 (2015) A1451) and orders by METIS or SCOTCH
+(ICNTL(7)); its parallel analysis (ICNTL(28) = 2) needs PT-SCOTCH or ParMETIS, which
+Debian's MUMPS 5.5 is not built with (INFOG(1) = -38). For the unmag member of
+`scenes/paper_stretch.toml` (seed 1, fixed clamps, the reference state) this prints, per
+setting, side by side in one run: the first factorisation (analysis included), the median
+refactorisation and triangular solve, the solve's relative residual ‖K x − b‖/‖b‖, and the
+inertia of K − σI with σ = 1e-3 · mean diag K (a matrix with negative eigenvalues, as at a
+saddle) against the full-rank count.
 """
 
 
@@ -27,6 +29,7 @@ SETTINGS = (
     ("full rank, ordering auto", {}, {}),
     ("full rank, METIS", {7: 5}, {}),
     ("full rank, SCOTCH", {7: 3}, {}),
+    ("full rank, PORD", {7: 4}, {}),
     ("BLR 1e-10", {35: 2}, {7: 1e-10}),
     ("BLR 1e-8", {35: 2}, {7: 1e-8}),
     ("BLR 1e-6", {35: 2}, {7: 1e-6}),
@@ -53,10 +56,15 @@ def main():
         A.shift(-sigma)  # in place: the same factor matrix (and controls) refactorises
         ksp.setOperators(A)
         ksp.setUp()
-        neg = stability.inertia_of(ksp).negative
+        try:
+            neg = stability.inertia_of(ksp).negative
+        except PETSc.Error:  # the factorisation of K − σI failed
+            neg = f"failed ({stability.mumps_status(ksp)})"
         A.shift(sigma)
         rows.append(f"| {name} | {first:.2f} | {refactor:.2f} | "
                     f"{solve:.3f} | {resid:.1e} | {neg} |")
+        if comm.rank == 0:
+            print(rows[-1], flush=True)
         ksp.destroy()
     if comm.rank == 0:
         print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s), "
