@@ -7,7 +7,7 @@ mode cannot decide it). Modes:
 
 - ``quick`` (default): `scenes/quick_sample.toml`, 4 chains of 4, one sample, to 60 %;
 - ``--full``: `scenes/paper_stretch.toml`, the paper's 96 particles, lc 0.35 R, 20 samples,
-  to 150 % (a cluster job: ``mpirun -n N python demos/figNN_….py --full --ranks-per-member 2``
+  to 150 % (a cluster job: ``mpirun -n N python demos/figNN_….py --full``, N members at once
   or a Slurm array, demos/cluster/);
 - ``--tiny``: a 6-particle cut of the quick sample to 6 %, for the test suite only.
 """

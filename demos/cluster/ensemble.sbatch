@@ -9,6 +9,11 @@
 #   # afterwards:
 #   python demos/fig03_stress_strain.py --full --plot-only
 #
+# One rank per member is the default: two serial members at once give 1.89x the throughput
+# of one, one member on 2 ranks 1.44x (benchmarks/RESULTS.md, "Two members at once"). Set
+# RANKS_PER_MEMBER=2 (or more) only for the last few members of an ensemble or when one
+# member (1.65 GiB for the paper's sample) does not fit a core's share of the memory.
+#
 # Adapt the partition, the time limit and the environment set-up to your cluster.
 #SBATCH --job-name=ferrofem-ensemble
 #SBATCH --ntasks=4
@@ -19,7 +24,7 @@
 
 set -euo pipefail
 DEMO=${1:?usage: sbatch --array=0-N demos/cluster/ensemble.sbatch demos/figNN_name.py}
-RANKS_PER_MEMBER=${RANKS_PER_MEMBER:-2}
+RANKS_PER_MEMBER=${RANKS_PER_MEMBER:-1}
 OUT=${OUT:-out}
 cd "${SLURM_SUBMIT_DIR}"
 source .venv/bin/activate   # made by .ci/install.sh (or your own FEniCSx environment)
