@@ -266,12 +266,19 @@ def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
            "cells": s.get("mesh", {}).get("cells", 0),
            "wall_s": float(s.get("wall_s", math.nan)),
            "s_per_step": (float(s.get("wall_s", math.nan)) / max(len(rows) - 1, 1)),
-           "newton_per_step": (np.mean([int(r["newton_its"]) for r in rows[1:]])
-                               if len(rows) > 1 else math.nan),
+           "newton_per_step": _per_step(rows, "newton_its"),
+           "jacobians_per_step": _per_step(rows, "jacobians"),
+           "chord_per_step": _per_step(rows, "chord_its"),
            "peak_gib": float(s.get("peak_rss_gib", math.nan)),
            "detail": status}
     res.update(qois(rows))
     return res
+
+
+def _per_step(rows: list[dict], key: str) -> float:
+    """Mean of a steps.csv column over the load steps (NaN without steps or column)."""
+    vals = [float(r[key]) for r in rows[1:] if r.get(key) not in (None, "")]
+    return float(np.mean(vals)) if vals else math.nan
 
 
 def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = None,
@@ -292,7 +299,7 @@ def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = Non
 # ------------------------------------------------------------------ outputs
 COLUMNS = ("name", "group", "degree", "size", "far_size", "atol", "step", "status",
            "max_strain_reached", "dofs", "cells", "wall_s", "s_per_step", "newton_per_step",
-           "peak_gib", *QOIS, *(f"err_{k}" for k in QOIS), "error", "detail")
+           "jacobians_per_step", "chord_per_step", "peak_gib", *QOIS, *(f"err_{k}" for k in QOIS), "error", "detail")
 
 
 def _fmt(v: Any) -> str:
@@ -316,14 +323,16 @@ def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
              f"ν = {base.matrix.poisson_ratio:g}, stretch to {base.load.max_strain:g}; "
              f"{time.strftime('%Y-%m-%d')}.", "",
              "| variant | group | unknowns | status (max ε) | wall s | s/step | Newton/step "
-             "| peak GiB | F10 | F30 | F50 | plateau | hysteresis | modulus | error |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| Jacobians/step | chord/step | peak GiB | F10 | F30 | F50 | plateau | hysteresis "
+             "| modulus | error |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(results, key=lambda r: (r["group"] != "grid", r["group"], r["degree"],
                                             -r["size"])):
         lines.append(
             f"| {r['name']} | {r['group']} | {r['dofs']} | {r['status']} "
             f"({_fmt(r['max_strain_reached'])}) | {_fmt(r['wall_s'])} | {_fmt(r['s_per_step'])}"
-            f" | {_fmt(r['newton_per_step'])} | {_fmt(r['peak_gib'])} | {_fmt(r['F10'])} | "
+            f" | {_fmt(r['newton_per_step'])} | {_fmt(r['jacobians_per_step'])} | "
+            f"{_fmt(r['chord_per_step'])} | {_fmt(r['peak_gib'])} | {_fmt(r['F10'])} | "
             f"{_fmt(r['F30'])} | {_fmt(r['F50'])} | {_fmt(r['plateau'])} | "
             f"{_fmt(r['hysteresis'])} | {_fmt(r['modulus'])} | {_fmt(r['error'])} |")
     lines += ["", "Reference values:", ""]
