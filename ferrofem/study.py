@@ -299,7 +299,8 @@ def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = Non
 # ------------------------------------------------------------------ outputs
 COLUMNS = ("name", "group", "degree", "size", "far_size", "atol", "step", "status",
            "max_strain_reached", "dofs", "cells", "wall_s", "s_per_step", "newton_per_step",
-           "jacobians_per_step", "chord_per_step", "peak_gib", *QOIS, *(f"err_{k}" for k in QOIS), "error", "detail")
+           "jacobians_per_step", "chord_per_step", "peak_gib", *QOIS,
+           *(f"err_{k}" for k in QOIS), "error", "detail")
 
 
 def _fmt(v: Any) -> str:
