@@ -275,7 +275,10 @@ class Magnetics:
         coupling: "free", "cov-aligned", "cov-alternating" or "unmag" (paper Sec. II).
         moment: Magnitude of every particle's moment, in m0.
         field: External field B, in B0. It is switched on after the moments are set up and
-            equilibrated without it (paper Sec. III), then ramped by continuation.
+            equilibrated without it (paper Sec. III), as `apply_field` says.
+        apply_field: "ramp" (default): by continuation from zero, a saddle at the end escaped
+            (`Ferrogel.ramp_field`); "fire": at once, then FIRE and Newton re-equilibrate, as
+            the paper does (`Ferrogel.switch_field`). The two can end in different minima.
         initial: Initial moment directions of the free and cov-alternating couplings:
             "search" (default) takes the lowest dipole energy, at the reference positions, of
             `starts` seeded random orientations and the all-+x one, each minimised over the
@@ -288,6 +291,7 @@ class Magnetics:
     coupling: str = "unmag"
     moment: float = 10.0
     field: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    apply_field: str = "ramp"
     initial: str = "search"
     starts: int = 8
     seed: int = 1
@@ -514,6 +518,9 @@ def _table_array(cls: type) -> Callable[[Any, str], tuple]:
     return convert
 
 
+#: (section, key): default of keys added later, left out of `Scene.scene_hash` at the default.
+_HASH_OMIT_AT_DEFAULT = {("magnetics", "apply_field"): "ramp"}
+
 # fmt: off
 _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Matrix: {"size": _vec3, "poisson_ratio": _float, "youngs_modulus": _float,
@@ -522,7 +529,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Chains: {"count": _int, "length": _int, "gap": _float, "wall_margin": _float,
              "max_shift": _float, "seed": _int, "min_axis_distance": _optional(_float)},
     Magnetics: {"coupling": _choice(*COUPLINGS), "moment": _float, "field": _vec3,
-                "initial": _choice("search", "x"), "starts": _int, "seed": _int},
+                "apply_field": _choice("ramp", "fire"), "initial": _choice("search", "x"),
+                "starts": _int, "seed": _int},
     MeshOptions: {"size": _float, "far_size": _optional(_float), "degree": _choice(1, 2),
                   "geometry_order": _choice(1, 2), "grading_distance": _float,
                   "algorithm": _choice(*GMSH_ALGORITHMS_3D)},
@@ -892,8 +900,16 @@ class Scene:
         return _hash(key)
 
     def scene_hash(self) -> str:
-        """16 hex digits of a hash of the resolved scene (:meth:`to_dict`)."""
-        return _hash(self.to_dict())
+        """16 hex digits of a hash of the resolved scene (:meth:`to_dict`).
+
+        Keys added after runs were made with their behaviour (`_HASH_OMIT_AT_DEFAULT`) are
+        left out at their default, so that finished runs and checkpoints keep their hash.
+        """
+        d = self.to_dict()
+        for (section, key), default in _HASH_OMIT_AT_DEFAULT.items():
+            if d.get(section, {}).get(key) == default:
+                del d[section][key]
+        return _hash(d)
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved scene as TOML-shaped data: defaults filled, particles explicit.

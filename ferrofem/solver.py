@@ -952,7 +952,7 @@ class Ferrogel:
         db.delValue(name)
 
     def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
-              qn: PETSc.KSP | None = None) -> SolveRecord:
+              qn: PETSc.KSP | None = None, method: str | None = None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
 
         With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
@@ -966,7 +966,8 @@ class Ferrogel:
         `max_it` caps the Newton iterations of the energy line search phase below
         ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`). With `qn` (a positive definite
         factorisation; the saddle escape's shifted Hessian) and no `chord`, L-BFGS with it as
-        H₀ comes first (`_lbfgs`), Newton only if that does not converge.
+        H₀ comes first (`_lbfgs`), Newton only if that does not converge. `method` ("newton"
+        or "fire") overrides ``solver.method`` for this solve.
 
         Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
         energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
@@ -983,7 +984,8 @@ class Ferrogel:
         self.z.copy(z_start)
         refs_start = self._term_refs()  # moment references move with `_rebase_moments`
         chord_its = 0
-        if self.scene.solver.method == "fire":
+        method = method or self.scene.solver.method
+        if method == "fire":
             reason, its = self._fire()
         else:
             reason, r_first = None, None
@@ -1020,7 +1022,7 @@ class Ferrogel:
             z_start.copy(self.z)
             self.set_state(self.z)
             norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
-            raise SolveError(f"{self.scene.solver.method} did not converge: {rec.reason} after "
+            raise SolveError(f"{method} did not converge: {rec.reason} after "
                              f"{its} iterations (residual norms {norms})", reason, its)
         bad = None
         if not np.isfinite(self.energy()):
@@ -1668,6 +1670,25 @@ class Ferrogel:
             return []
         return self._ramp(lambda t: self.set_field(start + t * (target - start)), "field")
 
+    def switch_field(self, B=None) -> list[SolveRecord]:
+        """Switch the field on at once and re-equilibrate by FIRE, then Newton: the paper's way.
+
+        The paper applies the field to the equilibrated, anchored sample and lets FIRE relax it
+        (Sec. II–III), a damped dynamics from the zero-field state. The minimum it ends in can
+        differ from the one the continuation of `ramp_field` follows (benchmarks/
+        field_switch.py). FIRE stops at ``solver.rtol`` relative to its first residual; a
+        Newton solve then polishes to the solver's tolerances. Default B: the scene's
+        ``magnetics.field``.
+        """
+        target = self.field_target if B is None else np.asarray(B, dtype=float)
+        self.set_field(target)
+        if not self.terms:
+            return []
+        recs = [self.solve(method="fire")]
+        log.info("field switched on: FIRE %s in %d steps", recs[0].reason, recs[0].iterations)
+        recs.append(self.solve(method="newton"))
+        return recs
+
     def ramp_moments(self) -> list[SolveRecord]:
         """Switch the moments on (dipoles and WCA at scale t·m, t: 0 → 1) from a rest state.
 
@@ -1692,14 +1713,18 @@ class Ferrogel:
         2. Reach the scene's prescriptions (`relax`), still without field.
         3. cov-alternating: fix the equilibrated free moments to the particle frames and
            re-equilibrate (a no-op solve when nothing changes).
-        4. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate.
+        4. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate; with
+           ``magnetics.apply_field = "fire"`` switch it on at once instead (`switch_field`).
         """
         recs = self.ramp_moments()
         recs += self.relax()
         if self.fix_moments_pending:
             self.fix_moments_to_frames()
             recs.append(self.solve())
-        recs += self.ramp_field()
+        if self.scene.magnetics.apply_field == "fire":
+            recs += self.switch_field()
+        else:
+            recs += self.ramp_field()
         return recs
 
     def rebase(self) -> None:

@@ -381,6 +381,21 @@ def test_scene_hash():
     assert load_scene_string(chain_toml(3)).scene_hash() == scene.scene_hash()
 
 
+def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
+    """magnetics.apply_field: "ramp" (default) leaves the hash as before the key existed."""
+    from ferrofem.scene import _hash
+
+    scene = load_scene_string(chain_toml(3))
+    d = scene.to_dict()
+    assert d["magnetics"].pop("apply_field") == "ramp"
+    assert scene.scene_hash() == _hash(d)
+    fire = scene.replace(magnetics=Magnetics(apply_field="fire"))
+    assert fire.scene_hash() != scene.scene_hash()
+    assert load_scene_string(fire.to_toml()).magnetics.apply_field == "fire"
+    with pytest.raises(SceneError, match="magnetics.apply_field"):
+        load_scene_string('[magnetics]\napply_field = "jump"\n')
+
+
 def test_replace_revalidates_and_regenerates():
     """Scene.replace validates again and regenerates chains."""
     scene = load_scene_string(chain_toml(3))

@@ -69,13 +69,16 @@ def test_translation_and_rotation_p1_nu03_richardson():
     assert extrap == pytest.approx([1.0, 1.0], abs=0.01), (coarse, fine, order)
 
 
-def test_cov_particle_turned_by_a_field():
+@pytest.mark.parametrize("apply_field", [
+    "ramp", pytest.param("fire", marks=pytest.mark.slow)])  # FIRE: 250 s here
+def test_cov_particle_turned_by_a_field(apply_field):
     """A cov particle turned by a field: the matrix torque balances the magnetic one.
 
     With m ∥ x and B ∥ y the particle turns about z until 8πμa³θ/(1 − k³) = m B cos θ
     (paper Sec. IV.C, single particle; 1/(1 − k³) is the exact rigid-shell correction of the
     rotation stiffness). P2, ν = 0.3: the torque discretisation error is 0.75 % (see above),
-    so 2 % holds with margin.
+    so 2 % holds with margin. The minimum is unique, so the field ramped by continuation
+    and switched on at once and relaxed by FIRE (the paper's way) must both reach it.
     """
     from ferrofem.scene import scene_from_dict
 
@@ -83,13 +86,16 @@ def test_cov_particle_turned_by_a_field():
     sc = scene_from_dict({
         "matrix": {"size": [2 * B_SHELL] * 3, "poisson_ratio": nu, "outer": "fixed"},
         "particle": [{"center": [B_SHELL] * 3}],
-        "magnetics": {"coupling": "cov-aligned", "moment": m, "field": [0.0, B, 0.0]},
+        "magnetics": {"coupling": "cov-aligned", "moment": m, "field": [0.0, B, 0.0],
+                      "apply_field": apply_field},
         "mesh": {"size": 0.3, "far_size": 1.0, "degree": 2, "geometry_order": 2,
                  "grading_distance": B_SHELL - 1},
         "solver": {"rtol": 1e-11, "atol": 1e-14},
     })
     fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
-    fg.equilibrate()
+    recs = fg.equilibrate()
+    if apply_field == "fire":  # FIRE, then Newton's polish, were the field's solves
+        assert recs[-2].residuals > 100 and recs[-1].iterations <= 3, recs[-2:]
     theta = fg.particle_state()[1][0]
     mu, k = sc.matrix.mu, 1 / B_SHELL
     # solve 8πμθ/(1−k³) = m B cos θ for θ by fixed-point iteration
@@ -102,3 +108,32 @@ def test_cov_particle_turned_by_a_field():
     m_now = fg.terms[0].moments(fg.q)[0]
     assert m_now[1] > 0  # the moment turned towards the field
     fg.destroy()
+
+
+def test_field_switched_on_by_fire_reaches_the_ramps_minimum():
+    """Field switched on at once + FIRE + Newton (the paper's way) = the ramp's minimum.
+
+    A cov particle in a field perpendicular to its moment has one minimum (see above), so
+    both ways of applying the field must end in it: the rotation to 1e-6 of its size (both
+    end with Newton to atol 1e-12), on a coarse P1 shell that keeps FIRE short.
+    """
+    from ferrofem.scene import scene_from_dict
+
+    thetas = []
+    for apply_field in ("ramp", "fire"):
+        sc = scene_from_dict({
+            "matrix": {"size": [8.0] * 3, "poisson_ratio": 0.3, "outer": "fixed"},
+            "particle": [{"center": [4.0] * 3}],
+            "magnetics": {"coupling": "cov-aligned", "moment": 1.0, "field": [0.0, 0.3, 0.0],
+                          "apply_field": apply_field},
+            "mesh": {"size": 0.5, "far_size": 2.0},
+            "solver": {"rtol": 1e-11, "atol": 1e-12},
+        })
+        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        recs = fg.equilibrate()
+        if apply_field == "fire":
+            assert recs[-2].residuals > 100, recs[-2]  # FIRE ran (then Newton polished)
+        thetas.append(fg.particle_state()[1][0])
+        fg.destroy()
+    assert thetas[0][2] > 0.01
+    assert np.allclose(thetas[1], thetas[0], rtol=0, atol=1e-6 * thetas[0][2]), thetas

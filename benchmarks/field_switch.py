@@ -1,0 +1,78 @@
+"""Does the way the field is applied decide the state? Ramp + escape against switch + FIRE.
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/field_switch.py [--coupling cov-alternating] [--field 6,0,0]
+
+The paper applies the field to the anchored, equilibrated sample and "reequilibrates" it
+with FIRE (its Sec. II–III): the field is switched on at once and a damped dynamics finds a
+minimum. ferrofem ramps the field by continuation (`Ferrogel.ramp_field`) and escapes the
+saddles the ramp may end on (`stability.escape`, as the stretch protocol's verification
+does). For `scenes/quick_sample.toml` with the given coupling and field this prints, for
+both ways from the same zero-field state: the energy, S_m, S_r, inverted cells, the number
+of negative eigenvalues of the reduced Hessian and the wall time.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from ferrofem import observables, stability
+from ferrofem.ensemble import Member
+from ferrofem.scene import load_scene
+from ferrofem.solver import Ferrogel
+
+TOP = Path(__file__).resolve().parents[1]
+
+
+def report(fg, tag: str, t0: float) -> None:
+    """One line: energy, order parameters, inverted cells, negative eigenvalues, time."""
+    x = fg.centers + fg.q.reshape(-1, 6)[:, :3]
+    op = observables.order_parameters(x, fg.moments())
+    neg = stability.inertia(fg).negative
+    if fg.comm.rank == 0:
+        print(f"| {tag} | {fg.energy():.6f} | {op['S_m']:.4f} | {op['S_r']:.4f} | "
+              f"{fg.inverted_cells()} | {neg} | {time.perf_counter() - t0:.1f} |", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", default=str(TOP / "scenes" / "quick_sample.toml"))
+    ap.add_argument("--coupling", default="cov-alternating")
+    ap.add_argument("--field", default="6,0,0", help="B in B0, as x,y,z")
+    args = ap.parse_args()
+    B = tuple(float(v) for v in args.field.split(","))
+    sc = Member(args.coupling, B).scene(load_scene(args.scene))
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg.set_field((0.0, 0.0, 0.0))
+    # the protocol's set-up up to the field (Ferrogel.equilibrate, steps 1–3)
+    fg.ramp_moments()
+    fg.relax()
+    if fg.fix_moments_pending:
+        fg.fix_moments_to_frames()
+        fg.solve()
+    start = fg.snapshot()
+    if fg.comm.rank == 0:
+        print(f"\n{args.coupling}, B = {B} B0, {fg.N} particles\n")
+        print("| way | energy E R³ | S_m | S_r | inverted cells | negative eigenvalues | s |")
+        print("|---|---|---|---|---|---|---|")
+    report(fg, "zero field", time.perf_counter())
+    t0 = time.perf_counter()
+    fg.ramp_field(np.array(B))
+    report(fg, "ramp (end of the continuation)", t0)
+    stability.escape(fg)
+    report(fg, "ramp + escape (ferrofem's protocol)", t0)
+    fg.restore(start)
+    fg.set_field(np.array(B))
+    t0 = time.perf_counter()
+    reason, steps = fg._fire()
+    report(fg, f"switched on + FIRE ({steps} steps, reason {reason})", t0)
+    fg.destroy()
+
+
+if __name__ == "__main__":
+    main()
