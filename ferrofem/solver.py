@@ -1681,8 +1681,9 @@ class Ferrogel:
         ``magnetics.field``.
         """
         target = self.field_target if B is None else np.asarray(B, dtype=float)
+        unchanged = np.array_equal(self.field, target)
         self.set_field(target)
-        if not self.terms:
+        if not self.terms or unchanged:
             return []
         recs = [self.solve(method="fire")]
         log.info("field switched on: FIRE %s in %d steps", recs[0].reason, recs[0].iterations)

@@ -133,6 +133,7 @@ def test_field_switched_on_by_fire_reaches_the_ramps_minimum():
         recs = fg.equilibrate()
         if apply_field == "fire":
             assert recs[-2].residuals > 100, recs[-2]  # FIRE ran (then Newton polished)
+            assert fg.switch_field() == []  # the field is on already: nothing to relax
         thetas.append(fg.particle_state()[1][0])
         fg.destroy()
     assert thetas[0][2] > 0.01
