@@ -67,10 +67,9 @@ def main() -> None:
     stability.escape(fg)
     report(fg, "ramp + escape (ferrofem's protocol)", t0)
     fg.restore(start)
-    fg.set_field(np.array(B))
     t0 = time.perf_counter()
-    reason, steps = fg._fire()
-    report(fg, f"switched on + FIRE ({steps} steps, reason {reason})", t0)
+    recs = fg.switch_field(np.array(B))  # as magnetics.apply_field = "fire"
+    report(fg, f"switched on + FIRE ({recs[0].iterations} steps) + Newton", t0)
     fg.destroy()
 
 
