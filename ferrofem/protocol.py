@@ -464,6 +464,52 @@ class StretchRun:
         d[fg.clamp_rows["right"]] = prog.x0_right + half
         return d
 
+    def _fail_attempt(self, fg: Ferrogel, prog: Progress, target: float, h: float,
+                      t_try: float, counts: dict, err: SolveError, control, h_min: float
+                      ) -> None:
+        """Record a failed step; cut the step, or stop (checkpointed) below the smallest."""
+        self._write_attempt({
+            "step": prog.step + 1, "cycle": prog.cycle, "phase": prog.phase,
+            "strain_from": prog.strain, "target": target, "step_size": h,
+            "wall_s_lost": time.perf_counter() - t_try,
+            "residuals": fg.counts["residual"] - counts["residual"],
+            "jacobians": fg.counts["jacobian"] - counts["jacobian"],
+            "reason": str(err)})
+        if prog.h / 2 < h_min:
+            self._checkpoint(fg, prog)
+            raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
+                             f"({prog.phase}): {err}") from err
+        control.failed()
+        log.info("step to strain %.5g failed (%s); step %.3g", target, err, prog.h)
+
+    def _descend_past_fold(self, fg: Ferrogel, prog: Progress, target: float, before: dict,
+                           err: SolveError):
+        """Past a fold of the load path: re-minimise the smallest step by descent.
+
+        Where the equilibrium branch ends (a limit point), no state near the previous one
+        balances the next load, and the step's Newton fails however small the step (the
+        paper sample's cov⇆ member at B_x = 6 B0 failed from 1 % down to 0.03 % at 86 %
+        strain, each last state a verified minimum). As in a field ramp's fold
+        (`Ferrogel._ramp_descend`), L-BFGS with H₀ = (K + σI)⁻¹ from the predicted state only
+        goes downhill, to the branch the sample snaps to. Returns (record, stability) of the
+        accepted state, or (None, None) with the state restored to `before` (also when the
+        failure was a linear solve or NaN, which `_ramp_descend` does not retry).
+        """
+        try:
+            fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target), solve=False)
+        except SolveError:
+            fg.restore(before)
+            return None, None
+        rec = fg._ramp_descend("load step", target, err)
+        if rec is not None:
+            stab = self._verify(fg)
+            if stab["stable"]:
+                log.warning("strain %.5g: past a fold of the load path by descent "
+                            "(%d L-BFGS iterations)", target, rec.chord_iterations)
+                return rec, stab
+        fg.restore(before)
+        return None, None
+
     def _loop(self, fg: Ferrogel, prog: Progress) -> str:
         load = self.scene.load
         self._prog = prog
@@ -493,21 +539,14 @@ class StretchRun:
                                      f"({stab['negative_before']} negative eigenvalues, "
                                      "escape failed)")
             except SolveError as err:
-                fg.drop(before)
-                self._write_attempt({
-                    "step": prog.step + 1, "cycle": prog.cycle, "phase": prog.phase,
-                    "strain_from": prog.strain, "target": target, "step_size": h,
-                    "wall_s_lost": time.perf_counter() - t_try,
-                    "residuals": fg.counts["residual"] - counts["residual"],
-                    "jacobians": fg.counts["jacobian"] - counts["jacobian"],
-                    "reason": str(err)})
-                if prog.h / 2 < h_min:
-                    self._checkpoint(fg, prog)
-                    raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
-                                     f"({prog.phase}): {err}") from err
-                control.failed()
-                log.info("step to strain %.5g failed (%s); step %.3g", target, err, prog.h)
-                continue
+                rec = stab = None
+                if prog.h / 2 < h_min:  # the last try before giving up: a fold?
+                    rec, stab = self._descend_past_fold(fg, prog, target, before, err)
+                if rec is None:
+                    fg.drop(before)
+                    self._fail_attempt(fg, prog, target, h, t_try, counts, err, control,
+                                       h_min)
+                    continue
             fg.drop(before)
             prog.step += 1
             prog.strain = target

@@ -83,6 +83,10 @@ CHORD_REFRESHES = 2
 #: positive definite every direction is a descent direction, so it goes downhill into a
 #: minimum where Newton, solving r = 0, lands on saddles as readily.
 LBFGS_MAX_IT = 40
+#: L-BFGS iterations of a descent re-minimisation past a fold (`Ferrogel._ramp_descend`):
+#: it may have far to go downhill (the paper sample's cov⇆ member at B_x = 6 B0, 86 %
+#: strain, still had ‖r‖ = 1e-2 after LBFGS_MAX_IT), so it is not cut at LBFGS_MAX_IT.
+DESCENT_LBFGS_IT = 2000
 LBFGS_MEMORY = 8
 LBFGS_ARMIJO = 1e-4
 LBFGS_BACKTRACKS = 12
@@ -251,6 +255,7 @@ class Ferrogel:
         self.field_target = np.asarray(scene.magnetics.field, dtype=float)
         self.field = np.zeros(3)  # field currently applied (switched on by `equilibrate`)
         self.fix_moments_pending = False
+        self._descent_it = None  # L-BFGS iterations of a running descent (`_ramp_descend`)
         self._add_magnetics(scene.magnetics)
 
         # --- PETSc objects for the full system
@@ -1135,7 +1140,8 @@ class Ferrogel:
 
     def _lbfgs_max_it(self) -> int:
         v = self.scene.solver.lbfgs_max_it
-        return LBFGS_MAX_IT if v is None else v
+        v = LBFGS_MAX_IT if v is None else v
+        return v if v == 0 or self._descent_it is None else self._descent_it
 
     def _max_tangent(self) -> float:
         """The largest moment tangent coordinate |s_i| in z (0 without free moments)."""
@@ -1646,6 +1652,7 @@ class Ferrogel:
         H = stability._shifted_hessian(self, 1e-3 * scale)
         if H is None:
             return None
+        self._descent_it = DESCENT_LBFGS_IT
         try:
             rec = self.solve(qn=H.ksp)
         except SolveError as err2:
@@ -1653,6 +1660,7 @@ class Ferrogel:
                      what, tn, err2)
             return None
         finally:
+            self._descent_it = None
             H.destroy()
         log.info("%s step to fraction %.4g: Newton stalled (%s); re-minimised by descent",
                  what, tn, err)

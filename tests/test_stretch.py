@@ -4,6 +4,7 @@ import csv
 from pathlib import Path
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
@@ -345,3 +346,54 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
     info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in qn]
     assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
                and int(r["chord_its"]) > 2 for r in qn), info
+
+
+
+def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
+    """A load step whose solve fails down to the smallest step is re-minimised by descent.
+
+    A fold of the load path is imitated: every solving `step_load` beyond 2.5 % strain fails
+    (as Newton's line search does past a limit point) until the step has been cut to its
+    smallest, h/64. Then the loop must re-minimise the predicted state by L-BFGS from the
+    shifted Hessian, accept it as a verified minimum, and carry on. This scene has one
+    equilibrium per strain, so the state found by descent is Newton's: its force must lie on
+    the undisturbed run's curve (linear interpolation over the 2.5 % step; the offset is
+    0.04 %, so the curvature error is below 1e-3 of the force). Without the descent the run
+    stops with "step size below".
+    """
+    from ferrofem import protocol
+    from ferrofem.solver import Ferrogel, SolveError
+
+    sc = small_stretch(max_strain=0.05)
+    ref, out_ref = run(tmp_path, "ref", sc)
+    assert ref["status"] == "completed", ref["status"]
+    real_step, real_values = Ferrogel.step_load, protocol.StretchRun._clamp_values
+    seen = {"target": 0.0, "failed": 0, "armed": True}
+
+    def clamp_values(self, fg, prog, strain):
+        seen["target"] = strain
+        return real_values(self, fg, prog, strain)
+
+    def folding(self, dir_values, d, solve=True):
+        if solve and seen["armed"] and seen["target"] > 0.025 + 1e-12:
+            seen["failed"] += 1
+            raise SolveError("imitated fold", PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH,
+                             1)
+        if not solve:
+            seen["armed"] = False  # the descent's predictor: past the fold
+        return real_step(self, dir_values, d, solve)
+
+    monkeypatch.setattr(protocol.StretchRun, "_clamp_values", clamp_values)
+    monkeypatch.setattr(Ferrogel, "step_load", folding)
+    summary, out = run(tmp_path, "fold", sc)
+    assert summary["status"] == "completed", summary["status"]
+    assert seen["failed"] == 7 and not seen["armed"]  # 2.5 % halved to 2.5/64 %, then descent
+    rows = [r for r in read_steps(out / "steps.csv") if r["phase"] == "load"]
+    past = [r for r in rows if 0.025 < float(r["strain"]) < 0.05]
+    assert past and float(past[0]["strain"]) == pytest.approx(0.025 * (1 + 1 / 64))
+    assert past[0]["stable"] == "1"
+    ref_rows = [r for r in read_steps(out_ref / "steps.csv") if r["phase"] == "load"]
+    e, f = column(ref_rows, "strain"), column(ref_rows, "force")
+    want = np.interp(float(past[0]["strain"]), e, f)
+    assert float(past[0]["force"]) == pytest.approx(want, rel=1e-3)
+    assert float(rows[-1]["force"]) == pytest.approx(f[-1], rel=1e-6)  # back on the branch
