@@ -31,6 +31,8 @@ from figures_common import (
     pyplot,
 )
 
+from ferrofem.ensemble import branch_difference
+
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 #: Strain window of the plateau check and the "initial" slope window.
 PLATEAU = (0.1, 0.5)
@@ -87,8 +89,12 @@ def main(argv=None) -> int:
                else None,
                ", ".join(f"{LABELS[s]} {area[s]:.4g}" for s in SYSTEMS) + " F0")
     scale = max((abs(float(v)) for v in table["unmag"][0].mean if v == v), default=1.0) or 1.0
+    # Where the branches part: the member whose loading and unloading particle states differ
+    # most (saved states at the same strain), so a FAIL names its particles.
+    diffs = [d for d in map(branch_difference, demo.dirs("unmag")) if d is not None]
+    where = max(diffs, key=lambda d: d.angle).describe() if diffs else "no unloading states"
     demo.check("unmag is reversible (hysteresis area < 1e-4 × max F × max strain)",
-               abs(area["unmag"]) < 1e-4 * scale * top, f"area {area['unmag']:.3g}")
+               abs(area["unmag"]) < 1e-4 * scale * top, f"area {area['unmag']:.3g}; {where}")
     return demo.finish()
 
 

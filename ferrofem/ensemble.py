@@ -240,3 +240,78 @@ def write_average(path: Path, loading: Averaged, unloading: Averaged, column: st
             w.writerow([f"{e:.6g}", repr(float(loading.mean[i])), repr(float(loading.std[i])),
                         int(loading.count[i]), repr(float(unloading.mean[i])),
                         repr(float(unloading.std[i])), int(unloading.count[i])])
+
+
+# ------------------------------------------------------------------ where branches differ
+@dataclass
+class BranchDifference:
+    """Where the loading and unloading branches of one run differ most (first cycle).
+
+    Loading and unloading states at the same strain (to 1e-6) are compared particle by
+    particle: ``displacement`` is |U_load − U_unload| (in R) and ``angle`` the angle of the
+    relative rotation R_loadᵀ R_unload (degrees), both at the strain and particle where the
+    angle is largest. ``rot_load`` / ``rot_unload`` are that particle's rotation vectors
+    (degrees) on the two branches; ``particles`` counts those turned apart by more than
+    ``threshold`` degrees there; ``pairs`` is the number of strains compared.
+    """
+
+    strain: float
+    particle: int
+    displacement: float
+    angle: float
+    rot_load: np.ndarray
+    rot_unload: np.ndarray
+    particles: int
+    pairs: int
+    threshold: float = 1.0
+
+    def describe(self) -> str:
+        """One line for a check's detail."""
+        if self.angle <= self.threshold:
+            return (f"the branches' particle states agree at the {self.pairs} strains compared "
+                    f"(largest relative rotation {self.angle:.2g}°)")
+        return (f"the branches differ most at {self.strain:.0%}: particle {self.particle} "
+                f"turned {self.angle:.1f}° apart (rotation vector "
+                f"{np.array2string(self.rot_load, precision=1)}° loading, "
+                f"{np.array2string(self.rot_unload, precision=1)}° unloading) and moved "
+                f"{self.displacement:.2f} R; {self.particles} particle(s) > "
+                f"{self.threshold:g}° apart there")
+
+
+def branch_difference(out: Path, threshold: float = 1.0) -> BranchDifference | None:
+    """Compare the saved particle states of a run's loading and unloading branches.
+
+    None when the run has no unloading state at a strain that loading also visited (not
+    unloaded yet, or no states saved).
+    """
+    from .rotations import expm_many
+
+    rows = [r for r in read_steps(out) if int(r["cycle"]) == 1]
+    load = {}
+    for r in rows:
+        if r["phase"] in ("equilibrate", "load"):
+            load[round(float(r["strain"]), 6)] = int(r["step"])
+    pairs = [(load[k], int(r["step"]), float(r["strain"])) for r in rows
+             if r["phase"] == "unload" and (k := round(float(r["strain"]), 6)) in load]
+    best = None
+    compared = 0
+    for i_load, i_unload, strain in pairs:
+        paths = [out / "states" / f"step_{i:05d}.npz" for i in (i_load, i_unload)]
+        if not all(p.exists() for p in paths):
+            continue
+        a, b = (np.load(p) for p in paths)
+        compared += 1
+        rel = np.einsum("pji,pjk->pik", expm_many(a["rot"]), expm_many(b["rot"]))
+        cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+        angle = np.degrees(np.arccos(cos))
+        p = int(np.argmax(angle)) if len(angle) else 0
+        if len(angle) and (best is None or angle[p] > best.angle):
+            best = BranchDifference(
+                strain=strain, particle=p,
+                displacement=float(np.linalg.norm(a["U"][p] - b["U"][p])),
+                angle=float(angle[p]), rot_load=np.degrees(a["rot"][p]),
+                rot_unload=np.degrees(b["rot"][p]),
+                particles=int(np.sum(angle > threshold)), pairs=0, threshold=threshold)
+    if best is not None:
+        best.pairs = compared
+    return best

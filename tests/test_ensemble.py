@@ -55,6 +55,43 @@ def test_average_of_identical_members_is_the_member(tmp_path):
     assert lo3.mean[4] == pytest.approx(1.5)
 
 
+def test_branch_difference_names_the_particle_whose_branches_part(tmp_path):
+    """Saved states: particle 1 turned about z by +20° loading and −25° unloading at 0.1.
+
+    The relative rotation is 45° about z (exact for a common axis); its translation differs
+    by (0, 0.3, 0.4), 0.5 R. A run whose branches agree reports 0°; a run without unloading
+    states reports None.
+    """
+    eps = [0.0, 0.1, 0.2, 0.1, 0.0]
+    ph = ["equilibrate", "load", "load", "unload", "unload"]
+    run = tmp_path / "run"
+    _write_steps(run, eps, [0.0] * 5, ph)
+    (run / "states").mkdir()
+    zero = np.zeros((3, 3))
+    turn = {1: 20.0, 3: -25.0}
+    for i in range(5):
+        rot, U = zero.copy(), zero.copy()
+        if i in turn:
+            rot[1, 2] = np.radians(turn[i])
+            rot[0] = [0.1, -0.2, 0.05]          # a common rotation of particle 0 on both
+            U[1] = [0.0, 0.3, 0.4] if i == 3 else 0.0
+        np.savez(run / "states" / f"step_{i:05d}.npz", strain=eps[i], centers=zero, U=U,
+                 rot=rot, moments=zero, F=zero, T=zero)
+    d = ensemble.branch_difference(run)
+    assert (d.particle, d.pairs, d.particles) == (1, 2, 1)
+    assert d.strain == pytest.approx(0.1) and d.angle == pytest.approx(45.0, abs=1e-9)
+    assert d.displacement == pytest.approx(0.5, abs=1e-12)
+    assert d.rot_load[2] == pytest.approx(20.0) and d.rot_unload[2] == pytest.approx(-25.0)
+    assert "particle 1 turned 45.0° apart" in d.describe()
+    for i in (1, 3):                                     # the same state on both branches
+        np.savez(run / "states" / f"step_{i:05d}.npz", strain=eps[i], centers=zero, U=zero,
+                 rot=zero, moments=zero, F=zero, T=zero)
+    same = ensemble.branch_difference(run)
+    assert same.angle == pytest.approx(0.0, abs=1e-6) and "agree" in same.describe()
+    _write_steps(tmp_path / "loading_only", eps[:3], [0.0] * 3, ph[:3])
+    assert ensemble.branch_difference(tmp_path / "loading_only") is None
+
+
 def test_resumed_ensemble_skips_finished_members(tmp_path):
     """Second call: finished members are reused (files untouched); a deleted one is rerun."""
     if MPI.COMM_WORLD.size > 1:
