@@ -464,17 +464,21 @@ class StretchRun:
         d[fg.clamp_rows["right"]] = prog.x0_right + half
         return d
 
+    def _attempt_row(self, fg: Ferrogel, prog: Progress, target: float, h: float,
+                     t_try: float, counts: dict, reason: str) -> dict:
+        """A row of attempts.csv: the attempt since `t_try` and `counts`, up to now."""
+        return {"step": prog.step + 1, "cycle": prog.cycle, "phase": prog.phase,
+                "strain_from": prog.strain, "target": target, "step_size": h,
+                "wall_s_lost": time.perf_counter() - t_try,
+                "residuals": fg.counts["residual"] - counts["residual"],
+                "jacobians": fg.counts["jacobian"] - counts["jacobian"],
+                "reason": reason}
+
     def _fail_attempt(self, fg: Ferrogel, prog: Progress, target: float, h: float,
                       t_try: float, counts: dict, err: SolveError, control, h_min: float
                       ) -> None:
         """Record a failed step; cut the step, or stop (checkpointed) below the smallest."""
-        self._write_attempt({
-            "step": prog.step + 1, "cycle": prog.cycle, "phase": prog.phase,
-            "strain_from": prog.strain, "target": target, "step_size": h,
-            "wall_s_lost": time.perf_counter() - t_try,
-            "residuals": fg.counts["residual"] - counts["residual"],
-            "jacobians": fg.counts["jacobian"] - counts["jacobian"],
-            "reason": str(err)})
+        self._write_attempt(self._attempt_row(fg, prog, target, h, t_try, counts, str(err)))
         if prog.h / 2 < h_min:
             self._checkpoint(fg, prog)
             raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
@@ -541,7 +545,15 @@ class StretchRun:
             except SolveError as err:
                 rec = stab = None
                 if prog.h / 2 < h_min:  # the last try before giving up: a fold?
+                    failed = self._attempt_row(fg, prog, target, h, t_try, counts,
+                                               f"{err} (then passed by descent)")
+                    counts_fold = dict(fg.counts)
                     rec, stab = self._descend_past_fold(fg, prog, target, before, err)
+                    if rec is not None:
+                        # the solve that failed is a failed attempt like any other; the
+                        # accepted step's row counts the descent only
+                        self._write_attempt(failed)
+                        counts = counts_fold
                 if rec is None:
                     fg.drop(before)
                     self._fail_attempt(fg, prog, target, h, t_try, counts, err, control,

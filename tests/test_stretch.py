@@ -397,3 +397,14 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
     want = np.interp(float(past[0]["strain"]), e, f)
     assert float(past[0]["force"]) == pytest.approx(want, rel=1e-3)
     assert float(rows[-1]["force"]) == pytest.approx(f[-1], rel=1e-6)  # back on the branch
+    # every failed solve is in attempts.csv, the one the descent passed included; the
+    # accepted step's row counts the descent's evaluations only
+    with open(out / "attempts.csv") as f:
+        attempts = list(csv.DictReader(f))
+    assert [float(a["step_size"]) for a in attempts] == pytest.approx(
+        [0.025 / 2**k for k in range(7)])
+    assert [a["reason"].endswith("(then passed by descent)") for a in attempts] == \
+        [False] * 6 + [True]
+    assert all(float(a["wall_s_lost"]) >= 0 for a in attempts)
+    assert summary["failed_attempts"] == 7
+    assert int(past[0]["residuals"]) > 0
