@@ -275,6 +275,7 @@ class Ferrogel:
         self._kept = None  # (z, key, Jacobian serial) of the factorisation in _ldlt
         self._ldlt = None  # the persistent LDLᵀ KSP of `factorise`
         self._jac_serial = 0  # counts every Jacobian assembly (never reset)
+        self._Hq = None  # the particle block of the last Jacobian (on the owner rank)
         self._setup_reduced()
         self.timings["setup"] = time.perf_counter() - t0
         log.info("ferrogel: %d particles, %d matrix dofs, %d reduced unknowns (%d particle)",
@@ -699,10 +700,16 @@ class Ferrogel:
             M[s.particle] = a.T @ f
         return self.comm.allreduce(M, op=MPI.SUM)
 
-    def particle_block(self) -> np.ndarray:
-        """Return the dense q_aug-space Hessian part: geometric stiffness G plus particle terms."""
-        H = np.zeros((6 * self.N + self.n_extra,) * 2)
+    def particle_block(self) -> np.ndarray | None:
+        """Return the dense q_aug-space Hessian part: geometric stiffness G plus particle terms.
+
+        Collective (the surface moments are summed over ranks); the block is formed on the
+        rank that owns the particle unknowns only, the others get None.
+        """
         M = self.surface_moments()
+        if self.rank != self.owner:
+            return None
+        H = np.zeros((6 * self.N + self.n_extra,) * 2)
         for p in range(self.N):
             sl = slice(6 * p + 3, 6 * p + 6)
             H[sl, sl] = rotations.second_contraction(self.q[sl], M[p])
@@ -751,7 +758,7 @@ class Ferrogel:
         A = self.A if A is None else A
         A.zeroEntries()
         A.axpy(1.0, self.Kz, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-        Hq = self.particle_block()
+        Hq = self._Hq = self.particle_block()  # kept for the tangent predictor at this state
         if self.rank == self.owner and self.n_w:
             Hw = self.T_aug.T @ Hq @ self.T_aug
             idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
@@ -1485,7 +1492,9 @@ class Ferrogel:
         self.K.mult(du, Kdu)
         rhs = self._rhs
         self.P.multTranspose(Kdu, rhs)
-        Hq = self.particle_block()  # collective
+        # K and K_z are the last Jacobian's, at this state (kept, or assembled above): so is
+        # its particle block
+        Hq = self._Hq
         if self.rank == self.owner and self.n_w:
             rarr = rhs.getArray()
             dqa = np.concatenate([dq, np.zeros(self.n_extra)])
