@@ -10,7 +10,7 @@ Builds the paper's sample (`scenes/paper_stretch.toml`, seed 1, clamps fixed; co
 default) at its reference state and times, as medians of --repeats calls between barriers,
 the parts a load step is made of: `set_state` (z → u, q and the prolongation P), the
 residual's FE assembly, PᵀR, the particle terms' gradient, the whole residual, the energy,
-the Jacobian (assembly, PᵀKP, particle block), the LDLᵀ refactorisation (MUMPS, as the
+the Jacobian (assembly, PᵀKP, particle block) and its dense particle block alone, the LDLᵀ refactorisation (MUMPS, as the
 stability check makes it) and one solve with it. With --against, a column gives the speed-up
 over that earlier run's figures. A load step of the present solver is one Jacobian, one
 refactorisation and, per chord or L-BFGS iteration, one solve, one `set_state` and one
@@ -60,6 +60,7 @@ def main():
         "residual (whole)": lambda: fg.residual(fg.r),
         "energy": fg.energy,
         "Jacobian (K, PᵀKP, particle block)": fg.jacobian,
+        "Jacobian: particle block (dense, on the owner rank)": fg.particle_block,
         "LDLᵀ refactorisation (MUMPS)": refactorise,
         "solve with the factors": lambda: ksp.solve(b, x),
     }
