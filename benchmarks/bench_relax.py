@@ -17,8 +17,6 @@ import time
 
 from mpi4py import MPI
 
-import dolfinx.fem.petsc
-
 from ferrofem.meshing import build_mesh
 from ferrofem.scene import load_scene
 from ferrofem.solver import Ferrogel
@@ -47,8 +45,7 @@ def main():
     info = comm.bcast(info, root=0)
     t_mesh = time.perf_counter() - t0
     fg = Ferrogel(sc, comm)
-    t_assemble = median_time(lambda: (fg.K.zeroEntries(), dolfinx.fem.petsc.assemble_matrix(
-        fg.K, fg.forms.jacobian), fg.K.assemble()))
+    t_assemble = median_time(fg.assemble_K)
     t_residual = median_time(lambda: fg.residual(fg.r))
     fg.jacobian()  # creates K P and K_z; then the numeric products as `jacobian` makes them
     t_ptap = median_time(lambda: (fg.K.matMult(fg.P, result=fg._KP),

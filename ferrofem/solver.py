@@ -260,7 +260,12 @@ class Ferrogel:
 
         # --- PETSc objects for the full system
         self.b = dolfinx.fem.petsc.create_vector(self.forms.residual)
-        self.K = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+        # K is assembled blockwise into a BAIJ matrix (block size 3) and converted into the
+        # AIJ matrix K that the products and MUMPS take: dolfinx's blocked insertion into AIJ
+        # searches every one of a cell's 144 entries (0.93 s on the paper's sample against
+        # 0.32 s into BAIJ, and 0.12 s to convert; PETSc 3.18 has no BAIJ × AIJ product)
+        self._Kb = dolfinx.fem.petsc.create_matrix(self.forms.jacobian, "baij")
+        self.K = None  # (created by the first `assemble_K`)
         # work vectors, created once and destroyed collectively in `destroy` (see there)
         self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
         self.q = np.zeros(6 * self.N)
@@ -718,13 +723,18 @@ class Ferrogel:
             H += t.hessian(qa)
         return H
 
+    def assemble_K(self) -> None:
+        """Assemble the full-space elastic Hessian K at the current u (into BAIJ, then AIJ)."""
+        self._Kb.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(self._Kb, self.forms.jacobian)
+        self._Kb.assemble()
+        self.K = self._Kb.convert("aij", out=self.K if self.K is not None else PETSc.Mat())
+
     def jacobian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
         """Assemble the reduced Jacobian K_z at the current state (requires b from `residual`)."""
         self.counts["jacobian"] += 1
         self._jac_serial += 1
-        self.K.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(self.K, self.forms.jacobian)
-        self.K.assemble()
+        self.assemble_K()
         self._assemble_b()  # the geometric term needs r_e at this state
         # Pᵀ(KP) as two products: PETSc 3.18's sequential PtAP takes 2.1 s per numeric
         # product on the paper's sample, the two products 0.14 s (2 ranks: about equal)
@@ -1769,7 +1779,8 @@ class Ferrogel:
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
         self._destroy_factorisation()
-        for obj in (self.snes, self.A, self.Kz, self._KP, self.K, self.P, self.b, self.r, self.z,
+        for obj in (self.snes, self.A, self.Kz, self._KP, self.K, self._Kb, self.P, self.b,
+                    self.r, self.z,
                     self._du, self._Kdu, *self._zwork, *self._nns):
             if obj is not None:
                 obj.destroy()
