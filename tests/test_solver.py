@@ -563,16 +563,21 @@ def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
 
 
 def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
-    """A field ramp past the folds of its branch reaches a stable minimum by descent.
+    """A field ramp past the folds of its branch converges at full field by descent.
 
     cov⇆, 2 chains of 3, B_x = 10 B0: the particles whose moments point against the field
     turn over while it is ramped, and Newton stalls at the folds of that branch.
 
     With `_ramp_descend` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp uses it and
-    reaches the full field in a converged, stable state (no negative eigenvalue). (Without
-    it, halving the stages stalled at 95 % of the field here, but not on a freshly built
-    mesh of a clean clone: whether halving alone gets past the fold depends on round-off,
-    so that is not asserted.)
+    reaches the full field in a converged state. The descent only goes downhill, but a
+    converged critical point need not be a minimum: on most meshes it is stable, on the
+    mesh CI built on 2026-12-15 it was a saddle with one negative eigenvalue (HXT builds a
+    new mesh every time, README). The protocol verifies the equilibrated state and
+    escapes a saddle (`stability.escape`, `StretchRun._equilibrate`), and that is what is
+    asserted here: a minimum at full field, at or below the ramp's energy. (Without the
+    descent, halving the stages stalled at 95 % of the field here, but not on a freshly
+    built mesh of a clean clone: whether halving alone gets past the fold depends on
+    round-off, so that is not asserted.)
     """
     import sys
     from pathlib import Path
@@ -601,6 +606,14 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
         rec = fg.records[-1]
         assert rec.reason in ("CONVERGED_FNORM_ABS", "CONVERGED_FNORM_RELATIVE"), rec.reason
         assert rec.residual_norms[-1] <= max(sc.solver.atol, sc.solver.rtol * rec.residual_norms[0])
+        esc = stability.escape(fg)
+        assert esc["stable"], esc
+        assert np.array_equal(fg.field, [10.0, 0.0, 0.0])
         assert stability.inertia(fg).negative == 0
+        E = esc["energy_saddle"]
+        if esc["negative_before"]:  # a saddle escaped: strictly downhill
+            assert esc["energy_after"] < E - 1e-10 * abs(E), esc
+        else:  # the ramp ended in a minimum: escape leaves it as it is
+            assert esc["tries"] == 0 and esc["energy_after"] == E, esc
     finally:
         fg.destroy()
