@@ -83,6 +83,9 @@ def parser(description: str) -> argparse.ArgumentParser:
                          "ensemble_<mode>/ and are shared by all demos")
     ap.add_argument("--ensemble", type=Path, default=None,
                     help="ensemble directory (default <out>/../ensemble_<mode>)")
+    ap.add_argument("--archive", type=Path, default=None,
+                    help="archived members to reuse (default docs/data/ensemble_<mode>, "
+                         "written by demos/archive_members.py)")
     ap.add_argument("--ranks-per-member", type=int, default=1,
                     help="MPI ranks per run; mpirun -n N runs N/this members at once")
     ap.add_argument("--task", type=int, default=0, help="Slurm array: this task's index")
@@ -102,12 +105,15 @@ class Demo:
     mode: Mode = None
     out: Path = None
     runs: Path = None
+    archive: Path = None
     checks: list = field(default_factory=list)
 
     def __post_init__(self):
         self.mode = mode_of(self.args)
         self.out = self.args.out or (ROOT / "out" / self.figure)
         self.runs = self.args.ensemble or (self.out.parent / f"ensemble_{self.mode.name}")
+        self.archive = self.args.archive or (ROOT / "docs" / "data"
+                                             / f"ensemble_{self.mode.name}")
         self.comm = MPI.COMM_WORLD
         if self.comm.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
@@ -118,7 +124,8 @@ class Demo:
         for noisy in ("UFL", "FFCX"):
             logging.getLogger(noisy).setLevel(logging.WARNING)
         self.say(f"{self.figure}: {self.mode.note}; data and figure in {self.out}, runs in "
-                 f"{self.runs}")
+                 f"{self.runs}" + (f", archived members in {self.archive}"
+                                   if self.archive.is_dir() else ""))
 
     def say(self, text: str) -> None:
         """Print on rank 0."""
@@ -136,15 +143,20 @@ class Demo:
             return {}
         status = ensemble.run_members(self.mode.scene, ms, self.runs, self.comm,
                                       ranks_per_member=self.args.ranks_per_member,
-                                      task=self.args.task, tasks=self.args.tasks)
+                                      task=self.args.task, tasks=self.args.tasks,
+                                      archives=(self.archive,))
         for name, s in status.items():
             if not s.startswith("completed"):
                 self.say(f"  member {name}: {s}")
         return status
 
     def dirs(self, system: str, field=(0.0, 0.0, 0.0)) -> list[Path]:
-        """The run directories of one (system, field) over the seeds."""
-        return [self.runs / m.name for m in self.members([system], [field])]
+        """The run directories of one (system, field) over the seeds (runs, else archive)."""
+        return [self.member_dir(m) for m in self.members([system], [field])]
+
+    def member_dir(self, m: ensemble.Member) -> Path:
+        """Where member m's results are: the ensemble directory, else the archive."""
+        return ensemble.locate(m.name, [self.runs, self.archive])
 
     def curves(self, system: str, column: str, field=(0.0, 0.0, 0.0), grid=None):
         """Averaged (loading, unloading) of `column` for one system and field."""
@@ -161,11 +173,12 @@ class Demo:
         """The saved particle state nearest to `strain` on the first loading (seed 1).
 
         None if the run has no state within half a load step of `strain` (not computed, or
-        not that far yet).
+        not that far yet; an archive keeps the states every 5 % only).
         """
-        d = self.runs / ensemble.Member(system, tuple(field), seed or self.mode.seeds[0]).name
+        d = self.member_dir(ensemble.Member(system, tuple(field), seed or self.mode.seeds[0]))
         rows = [r for r in ensemble.read_steps(d)
-                if int(r["cycle"]) == 1 and r["phase"] in ("equilibrate", phase)]
+                if int(r["cycle"]) == 1 and r["phase"] in ("equilibrate", phase)
+                and (d / "states" / f"step_{int(r['step']):05d}.npz").exists()]
         if not rows:
             return None
         r = min(rows, key=lambda r: abs(float(r["strain"]) - strain))

@@ -9,7 +9,13 @@ field. `run_members` runs them:
 - on a Slurm job array, ``task`` / ``tasks`` give each array task its share of the members
   (``demos/cluster/ensemble.sbatch``);
 - finished members (a ``summary.json`` with status ``completed`` and the member's scene hash)
-  are not recomputed; an interrupted member continues from its checkpoint.
+  are not recomputed, nor are members completed in an archive (``archives``); an interrupted
+  member continues from its checkpoint.
+
+`archive` keeps the compact results of completed members (``steps.csv``, ``summary.json``,
+``scene.toml``, ``attempts.csv`` and the particle states every 5 % strain) in a directory
+of the same layout, small enough to commit: ``docs/data/ensemble_full/`` holds the paper
+sample's members computed so far, which the figure demos reuse (`locate`).
 
 `average` interpolates one column of every member's ``steps.csv`` onto a common strain grid,
 loading and unloading separately (first cycle), and returns the mean, the standard deviation
@@ -21,6 +27,8 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,8 +89,8 @@ def is_done(out: Path, scene: Scene) -> bool:
 
 
 def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.COMM_WORLD,
-                ranks_per_member: int = 1, task: int = 0, tasks: int = 1, **run_opts
-                ) -> dict[str, str]:
+                ranks_per_member: int = 1, task: int = 0, tasks: int = 1,
+                archives: tuple[Path, ...] = (), **run_opts) -> dict[str, str]:
     """Run every member not yet done; return {member name: status} (on every rank).
 
     Args:
@@ -93,6 +101,8 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
         ranks_per_member: Ranks per member run.
         task: This job's share (Slurm arrays): members task, task + tasks, …
         tasks: The number of jobs sharing the members.
+        archives: Directories of archived members (`archive`); a member completed in one of
+            them with its scene hash is not run again (status "completed (archived)").
         **run_opts: Passed to `ferrofem.protocol.run_stretch` (e.g. checkpoint_every).
     """
     from .protocol import run_stretch
@@ -101,12 +111,19 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
         raise ValueError(f"ranks_per_member = {ranks_per_member} does not fit {comm.size} ranks")
     if not 0 <= task < tasks:
         raise ValueError(f"task {task} not in 0..{tasks - 1}")
-    mine = [m for i, m in enumerate(ms) if i % tasks == task]
+    status: dict[str, str] = {}
+    mine = []
+    for i, m in enumerate(ms):
+        if i % tasks != task:
+            continue
+        if any(is_done(Path(a) / m.name, m.scene(base)) for a in archives):
+            status[m.name] = "completed (archived)"
+        else:
+            mine.append(m)
     _build_meshes(base, mine, comm)
     groups = comm.size // ranks_per_member
     color = comm.rank // ranks_per_member
     sub = comm.Split(color if color < groups else MPI.UNDEFINED, comm.rank)
-    status: dict[str, str] = {}
     if sub != MPI.COMM_NULL:
         for i, m in enumerate(mine):
             if i % groups != color:
@@ -155,6 +172,86 @@ def _build_meshes(base: Scene, ms: list[Member], comm: MPI.Comm) -> None:
             except MeshError as err:
                 log.error("ensemble: mesh of %s failed: %s", sc.geometry_hash(), err)
     comm.barrier()
+
+
+def locate(name: str, dirs) -> Path:
+    """The directory of member `name` among ensemble directories `dirs` (in order).
+
+    The first that holds it completed, else the first that holds any steps of it (a run in
+    progress), else ``dirs[0] / name``.
+    """
+    cands = [Path(d) / name for d in dirs]
+    for want in ("completed", None):
+        for c in cands:
+            p = c / "summary.json"
+            if want and p.exists() and json.loads(p.read_text()).get("status") == want:
+                return c
+            if not want and (c / "steps.csv").exists():
+                return c
+    return cands[0]
+
+
+# ------------------------------------------------------------------ archive
+#: The strain interval of the particle states an archive keeps (Fig. 4 needs 35 %).
+ARCHIVE_EVERY = 0.05
+#: The files of a run an archive copies whole.
+ARCHIVE_FILES = ("steps.csv", "summary.json", "scene.toml", "attempts.csv")
+
+
+def archive_member(run: Path, dest: Path, every: float = ARCHIVE_EVERY) -> int:
+    """Copy the compact results of the completed run `run` into `dest`; return bytes written.
+
+    `ARCHIVE_FILES` whole, and ``states/step_*.npz`` of the steps whose strain is a multiple
+    of `every` (to 1e-6; both branches, every cycle), compressed. A full paper member is then
+    about 1 MB instead of its run directory's matrix series and checkpoints. The copy is
+    written next to `dest` and renamed into place, so an interrupted archive leaves no half
+    member that would count as completed.
+    """
+    run, dest = Path(run), Path(dest)
+    s = run / "summary.json"
+    if not s.exists() or json.loads(s.read_text()).get("status") != "completed":
+        raise ValueError(f"{run} is not a completed run (summary.json status)")
+    tmp = dest.with_name(dest.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "states").mkdir(parents=True)
+    for name in ARCHIVE_FILES:
+        if (run / name).exists():
+            shutil.copy2(run / name, tmp / name)
+    for r in read_steps(run):
+        k = float(r["strain"]) / every
+        if abs(k - round(k)) > 1e-6 / every:
+            continue
+        src = run / "states" / f"step_{int(r['step']):05d}.npz"
+        if src.exists():
+            with np.load(src) as z:
+                np.savez_compressed(tmp / "states" / src.name, **{a: z[a] for a in z.files})
+    if dest.exists():
+        shutil.rmtree(dest)
+    os.replace(tmp, dest)
+    return sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
+
+
+def archive(runs: Path, dest: Path, every: float = ARCHIVE_EVERY) -> dict[str, int]:
+    """Archive every completed member of the ensemble directory `runs` into `dest`.
+
+    Members already archived with the same scene hash are left as they are. Returns
+    {member name: bytes} of the members archived now.
+    """
+    done = {}
+    for run in sorted(Path(runs).iterdir()):
+        s = run / "summary.json"
+        if not s.is_file():
+            continue
+        summary = json.loads(s.read_text())
+        if summary.get("status") != "completed":
+            continue
+        old = Path(dest) / run.name / "summary.json"
+        if old.exists() and json.loads(old.read_text()).get("scene_hash") == summary.get(
+                "scene_hash"):
+            continue
+        done[run.name] = archive_member(run, Path(dest) / run.name, every)
+        log.info("archived %s: %.0f kB", run.name, done[run.name] / 1e3)
+    return done
 
 
 # ------------------------------------------------------------------ curves

@@ -61,3 +61,37 @@ def test_demo_tiny(name, work):
                 assert np.all(np.isfinite(vals)), (path.name, key)
         else:  # particle states
             assert all(np.isfinite(float(v)) for r in rows for v in r.values())
+
+
+def _demo(name, *args):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(DEMOS.parent), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, str(DEMOS / f"{name}.py"), "--tiny", "--quiet",
+                           *map(str, args)], capture_output=True, text=True, env=env,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_archived_members_are_plotted_without_running(work):
+    """Fig. 3 from an archive alone: no member runs, the same averaged curves to the byte.
+
+    The members of the shared ensemble (made by the tiny demos above, or here) are archived
+    by demos/archive_members.py; Fig. 3 then runs with an empty ensemble directory and that
+    archive. Its curves come from the archived steps.csv, so they equal the original's.
+    """
+    _demo("fig03_stress_strain", "--out", work / "fig03_stress_strain", "--ensemble",
+          work / "ensemble")
+    proc = _demo("archive_members", "--ensemble", work / "ensemble", "--archive",
+                 work / "archive")
+    assert "member(s) archived now" in proc.stdout, proc.stdout
+    completed = {d.name for d in (work / "ensemble").iterdir()
+                 if '"completed"' in (d / "summary.json").read_text()}
+    assert len(completed) >= 4 and completed == {d.name for d in (work / "archive").iterdir()}
+    empty = work / "empty_ensemble"
+    _demo("fig03_stress_strain", "--out", work / "fig03_archived", "--ensemble", empty,
+          "--archive", work / "archive")
+    assert list(empty.iterdir()) == []  # nothing ran
+    a = (work / "fig03_stress_strain" / "fig03_stress_strain.csv").read_text()
+    b = (work / "fig03_archived" / "fig03_stress_strain.csv").read_text()
+    assert a == b

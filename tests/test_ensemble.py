@@ -1,5 +1,6 @@
 """Ensembles: members, averaging on a common grid, resuming, MPI sub-communicators."""
 
+import json
 import shutil
 from pathlib import Path
 
@@ -122,6 +123,62 @@ def test_task_split_covers_every_member_once(tmp_path, monkeypatch):
     assert sorted(ran) == sorted(m.name for m in ms)
     with pytest.raises(ValueError, match="task"):
         ensemble.run_members(tiny(), ms, tmp_path, MPI.COMM_SELF, task=4, tasks=4)
+
+
+def _completed_run(d, scene_hash, eps, phases):
+    """A run directory as run_stretch leaves it: steps, a state per step, summary."""
+    _write_steps(d, eps, [float(i) for i in range(len(eps))], phases)
+    (d / "states").mkdir()
+    rng = np.random.default_rng(3)
+    for i, e in enumerate(eps):
+        np.savez(d / "states" / f"step_{i:05d}.npz", strain=e, U=rng.normal(size=(2, 3)),
+                 rot=rng.normal(size=(2, 3)))
+    (d / "summary.json").write_text(json.dumps({"status": "completed",
+                                                "scene_hash": scene_hash}))
+    (d / "checkpoint").mkdir()
+    (d / "matrix_series.h5").write_bytes(b"x" * 1000)
+
+
+def test_archive_keeps_the_compact_results_and_is_reused(tmp_path, monkeypatch):
+    """An archived member: its steps, summary and the states every 5 % only, bit-equal.
+
+    The strains 0.07 and 0.02 are off the 5 % grid, so their states are left out; the matrix
+    series and checkpoints are not copied. run_members then skips the member (nothing runs),
+    a second archive call copies nothing, and an incomplete run is refused by name.
+    """
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("serial")
+    ms = ensemble.members(["unmag", "free"])
+    runs, arch = tmp_path / "runs", tmp_path / "archive"
+    eps = [0.0, 0.05, 0.07, 0.1, 0.05, 0.02, 0.0]
+    ph = ["equilibrate", "load", "load", "load", "unload", "unload", "unload"]
+    _completed_run(runs / ms[0].name, ms[0].scene(tiny()).scene_hash(), eps, ph)
+    _write_steps(runs / ms[1].name, eps[:2], [0.0, 1.0], ph[:2])      # still running
+    done = ensemble.archive(runs, arch)
+    assert list(done) == [ms[0].name]
+    a = arch / ms[0].name
+    kept = sorted(f.name for f in (a / "states").iterdir())
+    assert kept == [f"step_{i:05d}.npz" for i in (0, 1, 3, 4, 6)]
+    with np.load(a / "states" / "step_00003.npz") as z, \
+            np.load(runs / ms[0].name / "states" / "step_00003.npz") as y:
+        assert np.array_equal(z["rot"], y["rot"]) and np.array_equal(z["U"], y["U"])
+    assert (a / "steps.csv").read_bytes() == (runs / ms[0].name / "steps.csv").read_bytes()
+    assert not (a / "checkpoint").exists() and not (a / "matrix_series.h5").exists()
+    assert ensemble.archive(runs, arch) == {}
+    with pytest.raises(ValueError, match="not a completed run"):
+        ensemble.archive_member(runs / ms[1].name, arch / ms[1].name)
+    # the figures find it: the archive when the ensemble directory lacks the member, the
+    # ensemble's run in progress over nothing
+    shutil.rmtree(runs / ms[0].name)
+    assert ensemble.locate(ms[0].name, [runs, arch]) == a
+    assert ensemble.locate(ms[1].name, [runs, arch]) == runs / ms[1].name
+    assert ensemble.locate("other", [runs, arch]) == runs / "other"
+    ran = []
+    monkeypatch.setattr("ferrofem.protocol.run_stretch",
+                        lambda sc, d, comm, **kw: ran.append(d.name) or {"status": "completed"})
+    st = ensemble.run_members(tiny(), ms, runs, MPI.COMM_SELF, archives=(arch,))
+    assert st == {ms[0].name: "completed (archived)", ms[1].name: "completed"}
+    assert ran == [ms[1].name]
 
 
 @pytest.mark.mpi
