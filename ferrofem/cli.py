@@ -146,8 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     if comm.rank == 0 and not args.quiet:
         its = sum(c["iterations"] for c in s["convergence"])
         chord = sum(c.get("chord_iterations", 0) for c in s["convergence"])
-        print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {s['dofs']['reduced']} "
-              f"unknowns, {its} Newton + {chord} chord iterations, {s['wall_s']:.1f} s")
+        st = s["stability"]
+        verified = ("a verified minimum" if st["stable"] else "not verified as a minimum") + (
+            f" (a saddle escaped in {st['tries']} tries)" if st["tries"] else "")
+        print(f"ferrofem: {args.scene} -> {args.out}: {s['status']}, {verified}, "
+              f"{s['dofs']['reduced']} unknowns, {its} Newton + {chord} chord iterations, "
+              f"{s['wall_s']:.1f} s")
     return 0
 
 

@@ -10,7 +10,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from . import io
+from . import io, stability
 from .solver import Ferrogel, SolveError
 
 log = logging.getLogger(__name__)
@@ -47,6 +47,11 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
 def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     """Solve one equilibrium (load.kind = "relax") and write the outputs to `out`.
 
+    The equilibrium is verified as a minimum (the inertia of the reduced Hessian), and a
+    saddle is escaped along its unstable direction (`stability.escape`), as the stretch
+    protocol does for each state: a converged equilibrium can be a saddle (a field ramp past a
+    fold ended in one on CI's mesh, 2026-12-15). summary.json's ``stability`` records it.
+
     Raises:
         SolveError: if the equilibrium could not be reached (summary.json says why).
     """
@@ -66,13 +71,31 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
                  "particle": fg.n_w},
     }
     status = "converged"
+    stab = None
     try:
         recs = fg.equilibrate()
     except SolveError as err:
         status = f"failed: {err}"
         recs = []
         log.error("relax failed: %s", err)
+    if recs:
+        try:
+            stab = stability.escape(fg)
+        except SolveError as err:  # the saddle is kept (escape restores it)
+            stab = {"stable": False, "tries": 0, "escape_failed": str(err),
+                    "negative_before": stability.inertia(fg).negative}
+        if stab["tries"] and comm.rank == 0:
+            log.warning("the equilibrium was a saddle (%d negative eigenvalues): escaped in "
+                        "%d tries, energy %.10g -> %.10g", stab["negative_before"],
+                        stab["tries"], stab["energy_saddle"], stab["energy_after"])
+        if not stab["stable"]:
+            status = (f"converged, not a verified minimum ({stab['negative_before']} negative "
+                      "eigenvalues" + (f"; {stab['escape_failed']}" if "escape_failed" in stab
+                                       else "") + ")")
+            if comm.rank == 0:
+                log.error("relax: %s", status)
     summary["status"] = status
+    summary["stability"] = stab
     summary["convergence"] = [
         {"reason": r.reason, "iterations": r.iterations, "chord_iterations": r.chord_iterations,
          "residual_norms": r.residual_norms, "seconds": r.seconds} for r in fg.records]
@@ -84,4 +107,6 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     fg.destroy()
     if not recs:
         raise SolveError(f"relax did not converge; partial outputs in {out}")
+    if not stab["stable"]:
+        raise SolveError(f"relax {status}; its outputs are in {out}")
     return summary

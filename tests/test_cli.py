@@ -114,3 +114,67 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
     assert main(["run", str(scene), "--out", str(tmp_path / "empty"), "--resume",
                  "--quiet"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+FLIPPED = """
+[matrix]
+size = [8.0, 8.0, 8.0]
+poisson_ratio = 0.3
+outer = "fixed"
+[[particle]]
+center = [4.0, 4.0, 4.0]
+[mesh]
+size = 0.5
+far_size = 1.5
+[magnetics]
+coupling = "cov-aligned"
+moment = 1.0
+field = [{B}, 0.0, 0.0]
+[load]
+kind = "relax"
+"""
+
+
+def test_relax_verifies_the_minimum_and_escapes_a_saddle(tmp_path, capsys):
+    """A sphere whose anchored moment points against the field: stable iff m B < k.
+
+    By symmetry the antiparallel state is an equilibrium at every field, and Newton stays on
+    it (no torque). Its reduced Hessian along a rotation about y or z is k − m B, with k the
+    sphere's rotational stiffness in this box, measured here as T/θ for a prescribed 0.01 rad
+    (the linear 8πμR³ stiffened by the box). At B = 0.9 k/m the state is a verified minimum,
+    untouched. At B = 1.05 k/m it is a saddle: `ferrofem run` escapes it, the particle turns
+    away from the antiparallel state, the energy drops below the saddle's m B, and the torque
+    the matrix exerts balances the field's, m × B (the reported reaction).
+    """
+    rot = tmp_path / "rot.toml"
+    rot.write_text(FLIPPED.format(B=0.0).replace("[magnetics]", "[unused]").split("[unused]")[0]
+                   + '[load]\nkind = "relax"\n[[load.particle]]\nindex = 0\n'
+                   "rotation = [0.0, 0.0, 0.01]\n")
+    assert main(["run", str(rot), "--out", str(tmp_path / "rot"), "--quiet"]) == 0
+    k = io.read_particles_csv(tmp_path / "rot" / "particles.csv")["tz"][0] / 0.01
+    mu = 1 / (2 * 1.3)
+    assert 1.0 < k / (8 * np.pi * mu) < 1.5  # the box stiffens the infinite-medium value
+
+    for factor, saddle in ((0.9, False), (1.05, True)):
+        B = -factor * k
+        scene = tmp_path / f"flip{factor}.toml"
+        scene.write_text(FLIPPED.format(B=B))
+        out = tmp_path / f"flip{factor}"
+        assert main(["run", str(scene), "--out", str(out)]) == 0
+        s = json.loads((out / "summary.json").read_text())
+        st = s["stability"]
+        assert s["status"] == "converged" and st["stable"]
+        assert "a verified minimum" in capsys.readouterr().out
+        cols = io.read_particles_csv(out / "particles.csv")
+        m = np.array([cols[c][0] for c in ("mx", "my", "mz")])
+        T = np.array([cols[c][0] for c in ("tx", "ty", "tz")])
+        if not saddle:
+            assert st["negative_before"] == 0 and st["tries"] == 0
+            assert np.allclose(m, [1, 0, 0], atol=1e-12)
+            assert s["energy_total"] == pytest.approx(abs(B), rel=1e-12)
+            continue
+        assert st["negative_before"] >= 1 and st["tries"] >= 1
+        assert st["energy_saddle"] == pytest.approx(abs(B), rel=1e-12)
+        assert s["energy_total"] < abs(B) - 1e-3
+        assert m[0] < 0.99  # turned away from the antiparallel state
+        assert np.allclose(T, np.cross(m, [B, 0.0, 0.0]), atol=1e-6 * abs(B))
