@@ -506,7 +506,11 @@ class StretchRun:
             return None, None
         rec = fg._ramp_descend("load step", target, err)
         if rec is not None:
-            stab = self._verify(fg)
+            try:
+                stab = self._verify(fg)
+            except SolveError as err2:  # a saddle the escape could not leave
+                log.info("strain %.5g: the descent's state is a saddle: %s", target, err2)
+                stab = {"stable": False}
             if stab["stable"]:
                 log.warning("strain %.5g: past a fold of the load path by descent "
                             "(%d L-BFGS iterations)", target, rec.chord_iterations)

@@ -373,12 +373,35 @@ def _shifted_hessian(fg, rho: float):
     return None
 
 
+def _reminimise(fg, H, long: bool):
+    """Re-minimise a perturbed saddle: the solver as configured, or (long) a long descent.
+
+    The solver's L-BFGS stops after ``solver.lbfgs_max_it`` iterations and hands over to
+    Newton, which fails where the perturbed state is still far from the basin of a minimum
+    (the paper sample's cov⇉ member, seed 2, at 137 % strain: Newton's line search failed
+    from both sides of the saddle, 6–11 iterations each). The long descent lets L-BFGS with
+    H₀ = (K + σI)⁻¹ run for `solver.DESCENT_LBFGS_IT` iterations, as past a fold
+    (`Ferrogel._ramp_descend`): it only goes downhill, and Newton finishes from its end.
+    """
+    from .solver import DESCENT_LBFGS_IT
+
+    qn = None if H is None else H.ksp
+    if not long:
+        return fg.solve(qn=qn)
+    fg._descent_it = DESCENT_LBFGS_IT
+    try:
+        return fg.solve(qn=qn)
+    finally:
+        fg._descent_it = None
+
+
 def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
     """Leave a saddle: perturb along an unstable direction, re-minimise, until a minimum.
 
     The direction v is scaled so that its largest component is `amplitude` (R or rad). Both
     signs ±v are followed downhill from the saddle (`_descend`, energy evaluations only); the
-    one that got lower is re-minimised by Newton first, and the other only if that fails.
+    one that got lower is re-minimised by Newton first, and the other only if that fails;
+    if both fail, the lower one again by a long descent (`_reminimise`).
     If the result is again a saddle — a cascade of snap-throughs, where each escape releases
     the next event (the paper sample at 133 % strain: 3 in a row) — it is escaped in
     turn, up to `max_tries` escapes. An escape that ends where it started (Newton back on
@@ -422,16 +445,25 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
             downhill.append((fg.energy(), sign, t))
         downhill.sort()
         found, why = None, []
-        for _, sign, t in downhill:
+        # the lower side first, then the other; then, if both failed, the lower side again
+        # by a long descent (`_reminimise`)
+        tries = [(sign, t, False) for _, sign, t in downhill]
+        if H is not None:
+            tries.append((downhill[0][1], downhill[0][2], True))
+        for sign, t, long in tries:
             fg.restore(saddle)
             fg.z.axpy(sign * t, v)
             fg.set_state(fg.z)
             try:
-                rec = fg.solve(qn=None if H is None else H.ksp)
+                rec = _reminimise(fg, H, long)
             except SolveError as err:
-                log.info("escape along %+g v failed: %s", sign, err)
-                why.append(f"{sign:+g}v: {err}")
+                log.info("escape along %+g v failed%s: %s", sign,
+                         " by descent too" if long else "", err)
+                why.append(f"{sign:+g}v{' by descent' if long else ''}: {err}")
                 continue
+            if long:
+                log.info("escape along %+g v: re-minimised by descent (%d L-BFGS "
+                         "iterations)", sign, rec.chord_iterations)
             record["newton_its"] += rec.iterations
             found = fg.energy()
             break

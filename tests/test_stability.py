@@ -307,3 +307,44 @@ def test_mumps_singular_matrix_is_named_and_not_retried():
     assert not stability.retry_with_workspace(ksp, A)
     ksp.destroy()
     A.destroy()
+
+
+def test_escape_falls_back_to_a_long_descent_when_newton_fails_on_both_sides(monkeypatch):
+    """Both signs' re-minimisation fails (as on the paper sample at 137 %): a long descent.
+
+    The pair's moments against the field (as above). The solver's usual re-minimisation is
+    made to fail, L-BFGS with its iteration limit then Newton, so that only the long descent
+    (L-BFGS for `solver.DESCENT_LBFGS_IT` iterations) is left: it must be tried, on the
+    lower side, with that limit (and reset after), and reach the minimum with the moments
+    along the field.
+    """
+    from ferrofem import solver
+
+    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    try:
+        fg.equilibrate()
+        fg.set_field((-2.0, 0.0, 0.0))
+        fg.set_line_search("basic")
+        fg.solve()
+        fg.set_line_search("bt")
+        E_saddle = fg.energy()
+        seen = []
+        real = Ferrogel.solve
+
+        def solve(self, *args, **kw):
+            seen.append((self._descent_it, self._lbfgs_max_it()))
+            if self._descent_it is None:
+                raise solver.SolveError("made to fail")
+            return real(self, *args, **kw)
+
+        monkeypatch.setattr(Ferrogel, "solve", solve)
+        rec = stability.escape(fg)
+        monkeypatch.undo()
+        assert rec["stable"] and rec["tries"] == 1
+        assert seen == [(None, solver.LBFGS_MAX_IT)] * 2 + [(solver.DESCENT_LBFGS_IT,) * 2]
+        assert fg._descent_it is None
+        assert stability.inertia(fg).negative == 0
+        assert fg.energy() < E_saddle - 3.0
+        assert np.all(fg.terms[0].moments(fg.q_aug())[:, 0] < -0.99)
+    finally:
+        fg.destroy()
