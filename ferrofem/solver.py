@@ -269,6 +269,8 @@ class Ferrogel:
         # work vectors, created once and destroyed collectively in `destroy` (see there)
         self._du, self._Kdu = self.b.duplicate(), self.b.duplicate()
         self.q = np.zeros(6 * self.N)
+        self._JB = None  # `_jacobian_basis` of the current state
+        self._P_stale = True  # P (`_update_P`) not yet at the current state
         self._petsc_options = petsc_options
         self.snes = self.A = self.Kz = self._KP = self.P = self.z = self.r = None
         self._shift = self._shift_max = 0.0
@@ -593,7 +595,7 @@ class Ferrogel:
         """
         indptr, indices, data = self._P_csr
         T = self.par.T
-        JB = rotations.jacobian_basis_many(self.q.reshape(self.N, 6)[:, 3:])  # [p, d, c, k]
+        JB = self._jacobian_basis()
         for s, cols, pos in zip(self.surfaces, self._pcols, self._ppos, strict=True):
             p = s.particle
             Tp = T[6 * p:6 * p + 6][:, cols]
@@ -603,6 +605,49 @@ class Ferrogel:
             data[pos] = Tp[None, :3] + (a @ W.reshape(3, -1)).reshape(len(a), 3, len(cols))
         self.P.setValuesCSR(indptr, indices, data)
         self.P.assemble()
+        self._P_stale = False
+
+    def _current_P(self) -> PETSc.Mat:
+        """Return P at the current state, updated if `set_state` moved it.
+
+        Only the Jacobian's PᵀKP needs the matrix; residuals restrict by `_restrict`.
+        """
+        if self._P_stale:
+            self._update_P()
+        return self.P
+
+    def _jacobian_basis(self) -> np.ndarray:
+        """∂(exp([θ_p]×) e_d)/∂θ_p at the current rotations, [p, d, c, k] (cached per state)."""
+        if self._JB is None:
+            self._JB = rotations.jacobian_basis_many(self.q.reshape(self.N, 6)[:, 3:])
+        return self._JB
+
+    def _restrict(self, b: PETSc.Vec, r: PETSc.Vec) -> None:
+        """Set r = Pᵀ b at the current state, without assembling P (collective).
+
+        Free rows pass through. A surface node i of particle p has P-rows B_i T_p with
+        B_i = [I | J_i], J_i = Σ_d a_i,d W_d (`_update_P`), so its particle's share is
+        T_pᵀ (Σ_i b_i, Σ_{d,c} W_d[c, :] M[d, c]) with M = Σ_i a_i ⊗ b_i: one 3 × 3 moment per
+        particle instead of a sparse product over P's rows. The 6N sums are reduced onto
+        the rank that owns the particle unknowns. r's entries of the terms' own unknowns
+        (moments) are zero, as P has no columns for them.
+        """
+        barr = b.getArray(readonly=True)
+        JB = self._jacobian_basis()
+        g = np.zeros(6 * self.N)
+        for srf in self.surfaces:
+            p = srf.particle
+            f = barr[(3 * srf.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
+            g[6 * p:6 * p + 3] += f.sum(axis=0)
+            M = (srf.arms @ self.R_ref[p].T).T @ f
+            g[6 * p + 3:6 * p + 6] += np.einsum("dck,dc->k", JB[p], M)
+        g = self.comm.reduce(g, op=MPI.SUM, root=self.owner)
+        rarr = r.getArray()
+        rarr[:self.n_free] = barr[self.free]
+        if self.rank == self.owner and self.n_w:
+            rarr[self.n_free:] = 0.0
+            rarr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ g
+        r.assemble()
 
     # ------------------------------------------------------------------ state
     def w_of(self, z: PETSc.Vec) -> np.ndarray:
@@ -628,7 +673,8 @@ class Ferrogel:
             for c in range(3):
                 ua[3 * s.nodes + c] = disp[:, c]
         self.u.x.scatter_forward()
-        self._update_P()
+        self._JB = None
+        self._P_stale = True
 
     def q_aug(self) -> np.ndarray:
         """Return (q, s): the particle unknowns and the terms' own unknowns."""
@@ -688,7 +734,7 @@ class Ferrogel:
         self.counts["residual"] += 1
         self._assemble_b()
         self._scale = max(self.b.norm(PETSc.NormType.NORM_1), float(np.abs(self.f_ext).sum()))
-        self.P.multTranspose(self.b, r)
+        self._restrict(self.b, r)
         gw = self.T_aug.T @ self._particle_q_gradient()  # on every rank (terms may be collective)
         if self.rank == self.owner and self.n_w:
             arr = r.getArray()
@@ -739,10 +785,10 @@ class Ferrogel:
         # Pᵀ(KP) as two products: PETSc 3.18's sequential PtAP takes 2.1 s per numeric
         # product on the paper's sample, the two products 0.14 s (2 ranks: about equal)
         if self.Kz is None:
-            self._KP = self.K.matMult(self.P)
+            self._KP = self.K.matMult(self._current_P())
             self.Kz = self.P.transposeMatMult(self._KP)
         else:
-            self.K.matMult(self.P, result=self._KP)
+            self.K.matMult(self._current_P(), result=self._KP)
             self.P.transposeMatMult(self._KP, result=self.Kz)
         if self.A is None:
             # pattern of K_z plus the dense particle block: K_z + D with D that block of
@@ -1501,7 +1547,7 @@ class Ferrogel:
         Kdu = self._Kdu
         self.K.mult(du, Kdu)
         rhs = self._rhs
-        self.P.multTranspose(Kdu, rhs)
+        self._restrict(Kdu, rhs)
         # K and K_z are the last Jacobian's, at this state (kept, or assembled above): so is
         # its particle block
         Hq = self._Hq
