@@ -99,3 +99,39 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
         y = np.array([float(r[k]) for r in b])
         # relative to the column's scale (forces are 0 at the equilibration, ~1e-14 there)
         assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)
+
+
+def test_restriction_without_P_equals_P_transpose():
+    """`Ferrogel._restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
+
+    Two clamped chains of three free particles, turned by rotations of up to 0.8 rad (the
+    closed-form range of the exponential map's coefficients) and shifted: for a random
+    full-space b, both restrictions agree to 1e-13 relative, serially and on 2 ranks.
+    """
+    from petsc4py import PETSc
+
+    world = MPI.COMM_WORLD
+    fg = Ferrogel(scene(1, "unmag"), world)
+    try:
+        rng = np.random.default_rng(7)
+        z = fg.z.duplicate()
+        w = world.bcast(rng.normal(scale=0.3, size=fg.n_w) if world.rank == 0 else None)
+        arr = z.getArray()
+        arr[:] = rng.normal(scale=0.01, size=arr.size)
+        if world.rank == fg.owner and fg.n_w:
+            arr[fg.n_free:] = w[:arr.size - fg.n_free]
+        z.assemble()
+        fg.set_state(z)
+        assert np.abs(fg.q.reshape(-1, 6)[:, 3:]).max() > 0.2  # turned: J_i is not [a_i]×
+        b = fg.b.duplicate()
+        b.setArray(rng.normal(size=b.getLocalSize()))
+        r1, r2 = z.duplicate(), z.duplicate()
+        fg._restrict(b, r1)
+        fg._current_P().multTranspose(b, r2)
+        scale = r2.norm(PETSc.NormType.NORM_INFINITY)
+        r1.axpy(-1.0, r2)
+        assert r1.norm(PETSc.NormType.NORM_INFINITY) <= 1e-13 * scale
+        for v in (z, b, r1, r2):
+            v.destroy()
+    finally:
+        fg.destroy()
