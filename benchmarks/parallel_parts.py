@@ -8,8 +8,8 @@ Usage (from the repository root; run serially first, then on 2 ranks against its
 
 Builds the paper's sample (`scenes/paper_stretch.toml`, seed 1, clamps fixed; cov⇉ by
 default) at its reference state and times, as medians of --repeats calls between barriers,
-the parts a load step is made of: `set_state` (z → u, q and the prolongation P), the
-residual's FE assembly, PᵀR, the particle terms' gradient, the whole residual, the energy,
+the parts a load step is made of: `set_state` (z → u, q), the prolongation P's update
+(for the Jacobian only), the residual's FE assembly, PᵀR, the particle terms' gradient, the whole residual, the energy,
 the Jacobian (assembly, PᵀKP, particle block) and its dense particle block alone, the LDLᵀ
 refactorisation (MUMPS, as the stability check makes it) and one solve with it. With
 --against, a column gives the speed-up over that earlier run's figures. A load step of the
@@ -53,9 +53,10 @@ def main():
         ksp.setUp()
 
     parts = {
-        "set_state (u, q, P from z)": lambda: fg.set_state(fg.z),
+        "set_state (u, q from z; P only for the Jacobian)": lambda: fg.set_state(fg.z),
         "residual: FE assembly": fg._assemble_b,
-        "residual: PᵀR": lambda: fg.P.multTranspose(fg.b, fg.r),
+        "residual: PᵀR (without P, `_restrict`)": lambda: fg._restrict(fg.b, fg.r),
+        "P at a new state (`_update_P`, once per Jacobian)": fg._update_P,
         "residual: particle terms' gradient": lambda: fg.T_aug.T @ fg._particle_q_gradient(),
         "residual (whole)": lambda: fg.residual(fg.r),
         "energy": fg.energy,

@@ -222,6 +222,15 @@ class Ferrogel:
             self.surfaces.append(rigid.SurfaceNodes(p, nodes, coords[nodes] - self.centers[p]))
             for c in range(3):
                 slave[3 * nodes + c] = True
+        # the local surface nodes of all particles in one array, for `_restrict`
+        sizes = np.array([s.nodes.size for s in self.surfaces], dtype=np.int64)
+        self._s_rows = (np.concatenate([3 * s.nodes[:, None] + np.arange(3) for s in self.surfaces])
+                        .ravel() if self.N else np.zeros(0, dtype=np.int64))
+        self._s_arms = (np.concatenate([s.arms for s in self.surfaces]) if self.N
+                        else np.zeros((0, 3)))
+        self._s_pid = np.repeat(np.arange(self.N), sizes)
+        self._s_segp = np.flatnonzero(sizes)  # particles with local nodes, and their starts
+        self._s_seg = (np.cumsum(sizes) - sizes)[self._s_segp]
         counts = comm.allreduce(np.array([s.nodes.size for s in self.surfaces], dtype=np.int64)
                                 if self.N else np.zeros(0, dtype=np.int64), op=MPI.SUM)
         if self.N and np.any(counts == 0):
@@ -633,15 +642,16 @@ class Ferrogel:
         (moments) are zero, as P has no columns for them.
         """
         barr = b.getArray(readonly=True)
-        JB = self._jacobian_basis()
-        g = np.zeros(6 * self.N)
-        for srf in self.surfaces:
-            p = srf.particle
-            f = barr[(3 * srf.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
-            g[6 * p:6 * p + 3] += f.sum(axis=0)
-            M = (srf.arms @ self.R_ref[p].T).T @ f
-            g[6 * p + 3:6 * p + 6] += np.einsum("dck,dc->k", JB[p], M)
-        g = self.comm.reduce(g, op=MPI.SUM, root=self.owner)
+        g = np.zeros((self.N, 6))
+        f = barr[self._s_rows].reshape(-1, 3)
+        if len(f):
+            seg, ps = self._s_seg, self._s_segp
+            a = np.einsum("nk,njk->nj", self._s_arms, self.R_ref[self._s_pid])
+            g[ps, :3] = np.add.reduceat(f, seg, axis=0)
+            M = np.add.reduceat((a[:, :, None] * f[:, None, :]).reshape(-1, 9), seg, axis=0)
+            g[ps, 3:] = np.einsum("pdck,pdc->pk", self._jacobian_basis()[ps],
+                                  M.reshape(-1, 3, 3))
+        g = self.comm.reduce(g.ravel(), op=MPI.SUM, root=self.owner)
         rarr = r.getArray()
         rarr[:self.n_free] = barr[self.free]
         if self.rank == self.owner and self.n_w:
