@@ -116,22 +116,19 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
 
 
-FLIPPED = """
-[matrix]
-size = [8.0, 8.0, 8.0]
-poisson_ratio = 0.3
-outer = "fixed"
-[[particle]]
-center = [4.0, 4.0, 4.0]
-[mesh]
-size = 0.5
-far_size = 1.5
-[magnetics]
+SPHERE = PUSHED.split("[[load.particle]]")[0]  # the box, the sphere and the mesh
+FLIPPED = SPHERE + """[magnetics]
 coupling = "cov-aligned"
 moment = 1.0
 field = [{B}, 0.0, 0.0]
 [load]
 kind = "relax"
+"""
+TURNED = SPHERE + """[load]
+kind = "relax"
+[[load.particle]]
+index = 0
+rotation = [0.0, 0.0, 0.01]
 """
 
 
@@ -147,9 +144,7 @@ def test_relax_verifies_the_minimum_and_escapes_a_saddle(tmp_path, capsys):
     the matrix exerts balances the field's, m × B (the reported reaction).
     """
     rot = tmp_path / "rot.toml"
-    rot.write_text(FLIPPED.format(B=0.0).replace("[magnetics]", "[unused]").split("[unused]")[0]
-                   + '[load]\nkind = "relax"\n[[load.particle]]\nindex = 0\n'
-                   "rotation = [0.0, 0.0, 0.01]\n")
+    rot.write_text(TURNED)
     assert main(["run", str(rot), "--out", str(tmp_path / "rot"), "--quiet"]) == 0
     k = io.read_particles_csv(tmp_path / "rot" / "particles.csv")["tz"][0] / 0.01
     mu = 1 / (2 * 1.3)
