@@ -8,13 +8,14 @@ Usage (from the repository root; run serially first, then on 2 ranks against its
 
 Builds the paper's sample (`scenes/paper_stretch.toml`, seed 1, clamps fixed; cov⇉ by
 default) at its reference state and times, as medians of --repeats calls between barriers,
-the parts a load step is made of: `set_state` (z → u, q), the prolongation P's update
-(for the Jacobian only), the residual's FE assembly, PᵀR, the particle terms' gradient, the whole residual, the energy,
-the Jacobian (assembly, PᵀKP, particle block) and its dense particle block alone, the LDLᵀ
-refactorisation (MUMPS, as the stability check makes it) and one solve with it. With
---against, a column gives the speed-up over that earlier run's figures. A load step of the
-present solver is one Jacobian, one refactorisation and, per chord or L-BFGS iteration, one
-solve, one `set_state` and one residual (plus energies in L-BFGS's line search).
+the parts a load step is made of: `set_state` (z → u, q), the prolongation P's update (for
+the Jacobian only), the residual's FE assembly, PᵀR, the particle terms' gradient, the
+whole residual, the energy, the Jacobian (assembly, PᵀKP, particle block) and its dense
+particle block alone, the LDLᵀ refactorisation (MUMPS, as the stability check makes it)
+and one solve with it. With --against, a column gives the speed-up over that earlier run's
+figures. A load step of the present solver is one Jacobian, one refactorisation and, per
+chord or L-BFGS iteration, one solve, one `set_state` and one residual (plus energies in
+L-BFGS's line search).
 """
 
 import argparse
