@@ -231,8 +231,7 @@ class Ferrogel:
         self._s_pid = np.repeat(np.arange(self.N), sizes)
         self._s_segp = np.flatnonzero(sizes)  # particles with local nodes, and their starts
         self._s_seg = (np.cumsum(sizes) - sizes)[self._s_segp]
-        counts = comm.allreduce(np.array([s.nodes.size for s in self.surfaces], dtype=np.int64)
-                                if self.N else np.zeros(0, dtype=np.int64), op=MPI.SUM)
+        counts = comm.allreduce(sizes, op=MPI.SUM)
         if self.N and np.any(counts == 0):
             raise RuntimeError(f"particles without surface nodes: {np.flatnonzero(counts == 0)}")
 
