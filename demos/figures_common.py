@@ -92,6 +92,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--tasks", type=int, default=1, help="Slurm array: number of tasks")
     ap.add_argument("--plot-only", action="store_true",
                     help="do not run members; plot what the ensemble has")
+    ap.add_argument("--status", action="store_true",
+                    help="print where each member of this figure stands and exit "
+                         "(runs nothing)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     return ap
 
@@ -138,7 +141,15 @@ class Demo:
         return ensemble.members(systems, fields, self.mode.seeds)
 
     def run(self, ms: list[ensemble.Member]) -> dict[str, str]:
-        """Run (or reuse) the members; report the ones that did not complete."""
+        """Run (or reuse) the members; report the ones that did not complete.
+
+        With ``--status``: print each member's progress (`ensemble.progress`) and exit 0.
+        """
+        if self.args.status:
+            rows = [ensemble.progress(m, self.mode.scene, [self.runs, self.archive])
+                    for m in ms]
+            self.say(ensemble.progress_table(rows))
+            raise SystemExit(0)
         if self.args.plot_only:
             return {}
         status = ensemble.run_members(self.mode.scene, ms, self.runs, self.comm,

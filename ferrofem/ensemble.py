@@ -191,6 +191,84 @@ def locate(name: str, dirs) -> Path:
     return cands[0]
 
 
+
+# ------------------------------------------------------------------ progress
+@dataclass(frozen=True)
+class MemberProgress:
+    """Where one member stands (`progress`): from its files, without running anything."""
+
+    name: str
+    where: Path | None  # its run directory (ensemble or archive); None: not started
+    state: str  # "completed", "completed (archived)", "in progress or interrupted", …
+    step: int = 0  # the last accepted step in steps.csv
+    cycle: int = 0
+    phase: str = ""
+    strain: float = 0.0
+    done: float = 0.0  # fraction of the whole protocol's strain path
+    wall_s: float = 0.0  # the last step's wall time (of its run or resumed run)
+    resumable: bool = False  # a checkpoint to continue from
+
+    @property
+    def finished(self) -> bool:
+        """Completed (here or in an archive) for this member's scene."""
+        return self.state.startswith("completed")
+
+
+def progress(m: Member, base: Scene, dirs) -> MemberProgress:
+    """Where member `m` of the ensemble on `base` stands in the directories `dirs`.
+
+    The state is read from the files a run leaves, in order: a ``summary.json`` of this
+    scene's hash says completed, stopped, failed or interrupted (a resumable one says so);
+    one of another scene's hash means the member will run again; ``steps.csv`` without a
+    summary, or newer than it, is a run in progress or killed (a job on another node cannot
+    be told from a dead one); no directory is "not started". `dirs`: the ensemble directory
+    first, then archives, as for `locate`.
+    """
+    dirs = [Path(d) for d in dirs]
+    d = locate(m.name, dirs)
+    summary_p, steps_p = d / "summary.json", d / "steps.csv"
+    if not summary_p.exists() and not steps_p.exists():
+        return MemberProgress(m.name, None, "not started")
+    resumable = (d / "checkpoint" / "meta.json").exists()
+    rows = read_steps(d)
+    last = rows[-1] if rows else {}
+    ld = base.load
+    e = float(last.get("strain", 0.0))
+    c = int(last.get("cycle", 1) or 1)
+    ph = last.get("phase", "")
+    path = 2 * ld.max_strain
+    walked = (c - 1) * path + (path - e if ph == "unload" else e)
+    if summary_p.exists() and not (steps_p.exists()
+                                   and steps_p.stat().st_mtime > summary_p.stat().st_mtime):
+        s = json.loads(summary_p.read_text())
+        status = str(s.get("status", "no status"))
+        if s.get("scene_hash") != m.scene(base).scene_hash():
+            state = f"will run again: another scene ({s.get('scene_hash')})"
+        elif status == "completed":
+            state = "completed" if d.parent == dirs[0] else "completed (archived)"
+            walked = ld.cycles * path
+        else:
+            state = status + (" (resumable)" if resumable else "")
+    else:
+        state = "in progress or interrupted" + (" (resumable)" if resumable else "")
+    return MemberProgress(m.name, d, state, int(last.get("step", 0)), c, ph, e,
+                          min(1.0, walked / (ld.cycles * path)),
+                          float(last.get("wall_s", 0.0)), resumable)
+
+
+def progress_table(rows: list[MemberProgress]) -> str:
+    """A plain-text table of `progress` rows and a one-line tally."""
+    lines = [f"{'member':<30} {'done':>5} {'step':>5} {'cycle':>5} {'phase':<11} "
+             f"{'strain':>7} {'wall h':>6}  state"]
+    for r in rows:
+        lines.append(f"{r.name:<30} {100 * r.done:4.0f}% {r.step:5d} {r.cycle:5d} "
+                     f"{r.phase:<11} {r.strain:7.4f} {r.wall_s / 3600:6.2f}  {r.state}")
+    n_done = sum(r.finished for r in rows)
+    n_new = sum(r.where is None for r in rows)
+    lines.append(f"{n_done} of {len(rows)} members completed, {len(rows) - n_done - n_new} "
+                 f"started and not completed, {n_new} not started")
+    return "\n".join(lines)
+
 # ------------------------------------------------------------------ archive
 #: The strain interval of the particle states an archive keeps (Fig. 4 needs 35 %).
 ARCHIVE_EVERY = 0.05

@@ -95,3 +95,10 @@ def test_archived_members_are_plotted_without_running(work):
     a = (work / "fig03_stress_strain" / "fig03_stress_strain.csv").read_text()
     b = (work / "fig03_archived" / "fig03_stress_strain.csv").read_text()
     assert a == b
+    # --status reports them archived and runs nothing
+    proc = _demo("fig03_stress_strain", "--status", "--out", work / "fig03_status",
+                 "--ensemble", empty, "--archive", work / "archive")
+    rows = [ln.split()[0] for ln in proc.stdout.splitlines() if "completed (archived)" in ln]
+    assert sorted(rows) == sorted(completed), proc.stdout
+    assert f"{len(completed)} of {len(completed)} members completed" in proc.stdout
+    assert list(empty.iterdir()) == [] and not (work / "fig03_status" / "checks.json").exists()

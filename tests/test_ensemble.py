@@ -1,6 +1,7 @@
 """Ensembles: members, averaging on a common grid, resuming, MPI sub-communicators."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -180,6 +181,64 @@ def test_archive_keeps_the_compact_results_and_is_reused(tmp_path, monkeypatch):
     assert st == {ms[0].name: "completed (archived)", ms[1].name: "completed"}
     assert ran == [ms[1].name]
 
+
+def test_progress_reads_each_state_from_the_files(tmp_path):
+    """`progress` on constructed run directories: every state, the fraction of the path.
+
+    The tiny sample stretches to 4 % and back (one cycle): a path of 8 % strain. A run at
+    2 % on unloading has walked 6 % of it.
+    """
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("serial")
+    base = tiny()
+    free, cova, covl, unmag = ensemble.members(ensemble.SYSTEMS)
+    free2, unmag2 = ensemble.Member("free", seed=2), ensemble.Member("unmag", seed=2)
+    runs, arch = tmp_path / "runs", tmp_path / "archive"
+    eps, ph = [0.0, 0.02, 0.04, 0.02], ["equilibrate", "load", "load", "unload"]
+
+    def summary(d, status, m):
+        (d / "summary.json").write_text(json.dumps({"status": status,
+                                                    "scene_hash": m.scene(base).scene_hash()}))
+
+    def checkpoint(d):
+        (d / "checkpoint").mkdir()
+        (d / "checkpoint" / "meta.json").write_text("{}")
+
+    _completed_run(arch / unmag.name, unmag.scene(base).scene_hash(), eps + [0.0], ph + ["unload"])
+    _write_steps(runs / free.name, eps, [0.0] * 4, ph)              # running, no summary
+    checkpoint(runs / free.name)
+    _write_steps(runs / cova.name, eps[:3], [0.0] * 3, ph[:3])      # stopped on a failure
+    checkpoint(runs / cova.name)
+    summary(runs / cova.name, "stopped: line search failed", cova)
+    os.utime(runs / cova.name / "steps.csv", (1e9, 1e9))
+    _write_steps(runs / covl.name, eps, [0.0] * 4, ph)              # done, but another scene
+    (runs / covl.name / "summary.json").write_text(json.dumps(
+        {"status": "completed", "scene_hash": "0123"}))
+    os.utime(runs / covl.name / "steps.csv", (1e9, 1e9))
+    _write_steps(runs / unmag2.name, eps[:2], [0.0] * 2, ph[:2])    # stopped, then resumed:
+    summary(runs / unmag2.name, "stopped: diverged", unmag2)        # steps newer than summary
+    os.utime(runs / unmag2.name / "summary.json", (1e9, 1e9))
+
+    rows = {m.name: ensemble.progress(m, base, [runs, arch])
+            for m in (unmag, free, cova, covl, unmag2, free2)}
+    r = rows[unmag.name]
+    assert (r.state, r.where, r.done, r.finished) == ("completed (archived)",
+                                                     arch / unmag.name, 1.0, True)
+    r = rows[free.name]
+    assert r.state == "in progress or interrupted (resumable)" and not r.finished
+    assert (r.step, r.cycle, r.phase, r.strain) == (3, 1, "unload", 0.02)
+    assert r.done == pytest.approx(0.06 / 0.08)
+    r = rows[cova.name]
+    assert r.state == "stopped: line search failed (resumable)"
+    assert r.done == pytest.approx(0.04 / 0.08)
+    assert rows[covl.name].state == "will run again: another scene (0123)"
+    assert rows[unmag2.name].state == "in progress or interrupted"
+    r = rows[free2.name]
+    assert (r.state, r.where, r.done) == ("not started", None, 0.0)
+    table = ensemble.progress_table(list(rows.values()))
+    assert table.splitlines()[-1] == ("1 of 6 members completed, 4 started and not completed, "
+                                      "1 not started")
+    assert len(table.splitlines()) == 8
 
 @pytest.mark.mpi
 def test_members_on_sub_communicators_match_serial(tmp_path_factory):

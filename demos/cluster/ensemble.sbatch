@@ -6,6 +6,8 @@
 # run the same demo once with --plot-only to average, plot and check.
 #
 #   sbatch --array=0-19 demos/cluster/ensemble.sbatch demos/fig03_stress_strain.py
+#   # while it runs (any node; reads the run directories only):
+#   python demos/fig03_stress_strain.py --full --status
 #   # afterwards:
 #   python demos/fig03_stress_strain.py --full --plot-only
 #
