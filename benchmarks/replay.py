@@ -16,6 +16,8 @@ not scene keys (a scene key would change the scene hash that resuming checks):
 - `grow=N`: `ferrofem.protocol.GROW_AFTER`;
 - `refresh=N`: `ferrofem.solver.CHORD_REFRESHES` (0: L-BFGS straight after the chord
   iterations with the kept factorisation, positive definite at a verified minimum).
+- `extend=N`: `ferrofem.solver.LBFGS_EXTEND` (0: Newton as soon as L-BFGS reaches its limit,
+  however close to the goal).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
 columns show where.
@@ -36,7 +38,7 @@ from ferrofem import protocol, solver
 from ferrofem.scene import load_scene
 
 KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
-         "refresh": (solver, "CHORD_REFRESHES")}
+         "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND")}
 
 
 def read(path: Path) -> list[dict]:
@@ -104,7 +106,7 @@ def main():
     ap.add_argument("--original", type=Path, default=None,
                     help="the original run's steps.csv (default: RUN/steps.csv)")
     ap.add_argument("--variant", action="append", default=None,
-                    help="comma-separated knob=value (lbfgs, grow); repeatable")
+                    help="comma-separated knob=value (lbfgs, grow, refresh, extend); repeatable")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     logging.basicConfig(level=logging.INFO if comm.rank == 0 else logging.WARNING,

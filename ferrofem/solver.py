@@ -87,6 +87,14 @@ LBFGS_MAX_IT = 40
 #: it may have far to go downhill (the paper sample's cov⇆ member at B_x = 6 B0, 86 %
 #: strain, still had ‖r‖ = 1e-2 after LBFGS_MAX_IT), so it is not cut at LBFGS_MAX_IT.
 DESCENT_LBFGS_IT = 2000
+#: L-BFGS at its limit but converging steadily gets up to LBFGS_EXTEND more iterations, once,
+#: when the residual's rate over its last LBFGS_RATE_WINDOW iterations projects the goal
+#: within them. Newton would finish instead, at the cost of a Jacobian, a factorisation and,
+#: its state being new, the stability check's factorisation after it: on the paper's sample
+#: about 8 s against 0.17 s per L-BFGS iteration (the free member's steps ended "Newton 1"
+#: from ‖r‖ a few times the goal).
+LBFGS_EXTEND = 20
+LBFGS_RATE_WINDOW = 10
 LBFGS_MEMORY = 8
 LBFGS_ARMIJO = 1e-4
 LBFGS_BACKTRACKS = 12
@@ -1215,6 +1223,28 @@ class Ferrogel:
         v = LBFGS_MAX_IT if v is None else v
         return v if v == 0 or self._descent_it is None else self._descent_it
 
+    @staticmethod
+    def _lbfgs_extension(hist: list[float], goal: float) -> int:
+        """Iterations to add at L-BFGS's limit (0 or LBFGS_EXTEND; see LBFGS_EXTEND).
+
+        `hist`: ‖r‖ before the first iteration and after each. The mean rate over the last
+        w = LBFGS_RATE_WINDOW iterations (all of them, if fewer; at least 2),
+        ρ = (‖r_n‖ / ‖r_{n−w}‖)^{1/w}, projects ln(goal / ‖r_n‖) / ln ρ more iterations;
+        within LBFGS_EXTEND they are granted.
+        """
+        w = min(LBFGS_RATE_WINDOW, len(hist) - 1)
+        if LBFGS_EXTEND <= 0 or w < 2 or not hist[-1] > 0 or not hist[-1 - w] > 0:
+            return 0
+        rate = (hist[-1] / hist[-1 - w]) ** (1.0 / w)
+        if not rate < 1.0:
+            return 0
+        need = np.log(goal / hist[-1]) / np.log(rate)
+        if need > LBFGS_EXTEND:
+            return 0
+        log.info("L-BFGS at its limit with ‖r‖ = %.3e, %.2f per iteration: %d more "
+                 "(the goal %.1e in about %.0f)", hist[-1], rate, LBFGS_EXTEND, goal, need)
+        return LBFGS_EXTEND
+
     def _max_tangent(self) -> float:
         """The largest moment tangent coordinate |s_i| in z (0 without free moments)."""
         if not self.n_extra:
@@ -1253,8 +1283,16 @@ class Ferrogel:
         S, Y, rho = [], [], []
         d, q, z_old, r_old = z.duplicate(), z.duplicate(), z.duplicate(), z.duplicate()
         its, why = 0, "limit"
+        limit, hist, extended = self._lbfgs_max_it(), [float(fn)], False
         try:
-            while its < self._lbfgs_max_it():
+            while True:
+                if its >= limit:
+                    if extended or self._descent_it is not None:
+                        break
+                    extended = True
+                    limit += self._lbfgs_extension(hist, goal)
+                    if its >= limit:
+                        break
                 # two-loop recursion: d = −H r
                 r.copy(q)
                 alphas = []
@@ -1304,6 +1342,7 @@ class Ferrogel:
                 its += 1
                 fnew = r.norm()
                 self._res_norms.append(float(fnew))
+                hist.append(float(fnew))
                 log.debug("L-BFGS %d: ‖r‖ = %.3e, step %.3g", its, fnew, alpha)
                 if not np.isfinite(fnew):
                     why = "non-finite residual"

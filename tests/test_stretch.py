@@ -349,6 +349,61 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
 
 
 
+def test_lbfgs_extension_projects_the_goal_from_the_recent_rate():
+    """At its limit L-BFGS gets LBFGS_EXTEND more iterations iff its rate reaches the goal.
+
+    Geometric histories: at 0.7 per iteration and 3 × the goal, ln 3 / ln(1/0.7) = 3.1
+    iterations are needed (granted); at 0.98 and 1e3 × the goal, 342 (refused); a residual
+    that stalls or grows, or a single iteration, is refused.
+    """
+    from ferrofem import solver
+    from ferrofem.solver import Ferrogel
+
+    def geometric(rate, n, end):
+        return [end / rate ** (n - k) for k in range(n + 1)]
+
+    ext = Ferrogel._lbfgs_extension
+    assert ext(geometric(0.7, 40, 3e-9), 1e-9) == solver.LBFGS_EXTEND > 0
+    assert ext(geometric(0.98, 40, 1e-6), 1e-9) == 0
+    assert ext(geometric(1.0, 40, 1e-6), 1e-9) == 0
+    assert ext(geometric(1.1, 40, 1e-6), 1e-9) == 0
+    assert ext([1.0, 0.1], 1e-2) == 0
+    # fewer iterations than the window: the rate of all of them
+    assert ext(geometric(0.5, 3, 4e-9), 1e-9) == solver.LBFGS_EXTEND
+    # the window is the recent rate: fast at first, then at 0.98 per iteration
+    slow_tail = geometric(0.1, 30, 1e-3)[:-1] + geometric(0.98, 10, 1e-4)
+    assert ext(slow_tail, 1e-9) == 0
+
+
+def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch):
+    """L-BFGS cut at 4 iterations: extended, it finishes every step without Newton.
+
+    The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS limited to
+    4 iterations (it needs about 8). Without the extension each step ends with a Newton
+    iteration (its Jacobian, 2 a step with the stability check's); with it none does (the
+    stability check's only), and the states are the same to the solver's tolerance.
+    """
+    from ferrofem import solver
+
+    base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
+    sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
+                              "lbfgs_max_it": 4})
+    rows = {}
+    for name, extend in (("cut", 0), ("extended", solver.LBFGS_EXTEND)):
+        monkeypatch.setattr(solver, "LBFGS_EXTEND", extend)
+        summary, out = run(tmp_path, name, sc, check_stability=True)
+        assert summary["status"] == "completed", summary["status"]
+        rows[name] = read_steps(out / "steps.csv")
+    cut, ext = rows["cut"][1:], rows["extended"][1:]
+    assert len(cut) == len(ext) >= 3
+    assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2 for r in cut)
+    assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
+               and int(r["chord_its"]) > 2 + 4 for r in ext)
+    for key in ("force", "energy_total", "S_m"):
+        a, b = column(rows["cut"], key), column(rows["extended"], key)
+        assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (key, a, b)
+
+
 def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
     """A load step whose solve fails down to the smallest step is re-minimised by descent.
 
