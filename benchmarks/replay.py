@@ -38,7 +38,8 @@ from ferrofem import protocol, solver
 from ferrofem.scene import load_scene
 
 KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
-         "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND")}
+         "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND"),
+         "restart": (solver, "LBFGS_RESTARTS")}
 
 
 def read(path: Path) -> list[dict]:

@@ -95,6 +95,12 @@ DESCENT_LBFGS_IT = 2000
 #: from ‖r‖ a few times the goal).
 LBFGS_EXTEND = 20
 LBFGS_RATE_WINDOW = 10
+#: L-BFGS that stops short of the goal (a snap-through: the kept H₀ is the previous
+#: minimum's) starts again, up to this many times, from a fresh H₀ at the state it reached:
+#: K_z there, or K_z + σI if that is indefinite (σ as in the saddle escape), before Newton.
+#: A restart costs a Jacobian and one or two factorisations; Newton through a cascade of
+#: flips took 4–11 iterations of about that cost each.
+LBFGS_RESTARTS = 2
 LBFGS_MEMORY = 8
 LBFGS_ARMIJO = 1e-4
 LBFGS_BACKTRACKS = 12
@@ -272,6 +278,7 @@ class Ferrogel:
         self.field = np.zeros(3)  # field currently applied (switched on by `equilibrate`)
         self.fix_moments_pending = False
         self._descent_it = None  # L-BFGS iterations of a running descent (`_ramp_descend`)
+        self._lbfgs_why = ""  # why the last L-BFGS stopped short (`_lbfgs_restartable`)
         self._add_magnetics(scene.magnetics)
 
         # --- PETSc objects for the full system
@@ -1083,6 +1090,11 @@ class Ferrogel:
                 if reason is None and qn_on and r_first is not None:  # (None: r not finite)
                     reason, qn_its = self._lbfgs(chord, r_first)
                     chord_its += qn_its
+                    for _ in range(LBFGS_RESTARTS):
+                        if reason is not None or not self._lbfgs_restartable():
+                            break
+                        reason, qn_its = self._lbfgs_restart(r_first)
+                        chord_its += qn_its
             elif qn is not None and self._lbfgs_max_it() > 0:
                 self.set_state(self.z)
                 self.residual(self.r)
@@ -1223,6 +1235,37 @@ class Ferrogel:
         v = LBFGS_MAX_IT if v is None else v
         return v if v == 0 or self._descent_it is None else self._descent_it
 
+    def _lbfgs_restartable(self) -> bool:
+        """Whether the last L-BFGS stopped where a fresh H₀ can help (LBFGS_RESTARTS)."""
+        return (self._descent_it is None and self.scene.solver.linear == "direct"
+                and self._lbfgs_why in ("limit", "no acceptable step", "no descent direction"))
+
+    def _lbfgs_restart(self, r_first: float) -> tuple[int | None, int]:
+        """L-BFGS again from z with H₀ factorised here (see LBFGS_RESTARTS); (reason, its).
+
+        H₀ = K_z⁻¹ if K_z is positive definite there, else (K_z + σI)⁻¹ with σ from the
+        Rayleigh quotient of an unstable direction, as the saddle escape's
+        (`stability._shifted_hessian`).
+        """
+        ksp = self.factorise()
+        if stability.inertia_of(ksp).negative == 0:
+            log.info("L-BFGS restarts with H0 = K_z at ‖r‖ = %.3e", self._res_norms[-1])
+            return self._lbfgs(ksp, r_first)
+        try:
+            v, rho = stability.unstable_direction(self)
+            v.destroy()
+        except RuntimeError:
+            rho = None
+        H = None if rho is None else stability._shifted_hessian(self, rho)
+        if H is None:
+            self._lbfgs_why = "no positive definite H0"
+            return None, 0
+        try:
+            log.info("L-BFGS restarts with H0 = (K_z + σI) at ‖r‖ = %.3e", self._res_norms[-1])
+            return self._lbfgs(H.ksp, r_first)
+        finally:
+            H.destroy()
+
     @staticmethod
     def _lbfgs_extension(hist: list[float], goal: float) -> int:
         """Iterations to add at L-BFGS's limit (0 or LBFGS_EXTEND; see LBFGS_EXTEND).
@@ -1270,6 +1313,7 @@ class Ferrogel:
         R = PETSc.SNES.ConvergedReason
         if inertia_of(ksp).negative > 0:
             log.info("L-BFGS skipped: the last factorisation is indefinite")
+            self._lbfgs_why = "indefinite H0"
             return None, 0
         rtol, atol, _, _ = self.snes.getTolerances()
         goal = max(atol, rtol * r_first)
@@ -1378,6 +1422,7 @@ class Ferrogel:
         finally:
             for v in (d, q, z_old, r_old, *S, *Y):
                 v.destroy()
+        self._lbfgs_why = why
         log.info("L-BFGS stops after %d (%s): Newton from ‖r‖ = %.3e", its, why, fn)
         self.set_state(z)
         return None, its

@@ -99,6 +99,7 @@ def test_archived_members_are_plotted_without_running(work):
     proc = _demo("fig03_stress_strain", "--status", "--out", work / "fig03_status",
                  "--ensemble", empty, "--archive", work / "archive")
     rows = [ln.split()[0] for ln in proc.stdout.splitlines() if "completed (archived)" in ln]
-    assert sorted(rows) == sorted(completed), proc.stdout
-    assert f"{len(completed)} of {len(completed)} members completed" in proc.stdout
+    fig03 = {f"{s}_B0,0,0_s1" for s in ("free", "cov-aligned", "cov-alternating", "unmag")}
+    assert sorted(rows) == sorted(fig03) and fig03 <= completed, proc.stdout
+    assert "4 of 4 members completed" in proc.stdout
     assert list(empty.iterdir()) == [] and not (work / "fig03_status" / "checks.json").exists()

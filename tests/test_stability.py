@@ -1,6 +1,7 @@
 """Saddle detection and escape (inertia of the reduced Hessian, MUMPS LDLᵀ)."""
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
@@ -245,6 +246,40 @@ def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
     assert np.allclose(m1, m0, atol=1e-6)
     assert j1 <= j0, (j0, j1)
 
+
+def test_lbfgs_restart_from_an_indefinite_state_goes_down_with_a_shifted_h0(caplog):
+    """A restart where K_z is indefinite: H₀ = (K_z + σI)⁻¹ and L-BFGS goes downhill.
+
+    The pair's moments against the field (the saddle above), pushed 0.05 rad along an
+    unstable direction: K_z there has negative eigenvalues, so L-BFGS cannot start from
+    K_z⁻¹. The restart shifts it (σ from the Rayleigh quotient) and descends into the
+    minimum with both moments along the field: each gains ≈ 2 m |B| = 4 in energy.
+    """
+    import logging
+
+    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    fg.equilibrate()
+    fg.set_field((-2.0, 0.0, 0.0))
+    fg.set_line_search("basic")
+    fg.solve()
+    E_saddle = fg.energy()
+    v, _ = stability.unstable_direction(fg)
+    fg.z.axpy(0.05 / v.norm(PETSc.NormType.NORM_INFINITY), v)
+    v.destroy()
+    fg.set_state(fg.z)
+    fg.residual(fg.r)
+    r0 = fg.r.norm()
+    fg._res_norms = [r0]
+    jac = fg.counts["jacobian"]
+    with caplog.at_level(logging.INFO, logger="ferrofem.solver"):
+        reason, its = fg._lbfgs_restart(r0)
+    assert "H0 = (K_z + σI)" in caplog.text
+    assert (reason is None or reason > 0) and its > 0
+    assert fg.counts["jacobian"] - jac == 1
+    assert fg.energy() < E_saddle - 7.0
+    assert np.all(fg.terms[0].moments(fg.q_aug())[:, 0] < -0.99)
+    assert stability.inertia(fg).negative == 0
+    fg.destroy()
 
 def _indefinite_matrix(n=2000, seed=1):
     """Sparse symmetric, nearly zero diagonal: MUMPS's LDLᵀ must delay pivots."""
