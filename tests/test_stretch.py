@@ -375,65 +375,68 @@ def test_lbfgs_extension_projects_the_goal_from_the_recent_rate():
     assert ext(slow_tail, 1e-9) == 0
 
 
+def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants):
+    """Runs with L-BFGS cut at `lbfgs_max_it`, one per (name, value) of solver.<knob>.
+
+    The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS. Returns
+    {name: rows after the equilibration}; all variants reach the same states to the
+    solver's tolerance (asserted).
+    """
+    from ferrofem import solver
+
+    base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
+    sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
+                              "lbfgs_max_it": lbfgs_max_it})
+    rows = {}
+    for name, value in variants:
+        monkeypatch.setattr(solver, knob, value)
+        summary, out = run(tmp_path, name, sc, check_stability=True)
+        assert summary["status"] == "completed", summary["status"]
+        rows[name] = read_steps(out / "steps.csv")
+    first, *others = rows.values()
+    for other in others:
+        assert len(other) == len(first) >= 4
+        for key in ("force", "energy_total", "S_m"):
+            a, b = column(first, key), column(other, key)
+            assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (key, a, b)
+    return {name: r[1:] for name, r in rows.items()}
+
+
 def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch):
     """L-BFGS cut at 4 iterations: extended, it finishes every step without Newton.
 
-    The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS limited to
-    4 iterations (it needs about 8), no restarts. Without the extension each step ends with
-    a Newton iteration (its Jacobian, 2 a step with the stability check's); with it none does
-    (the stability check's only), and the states are the same to the solver's tolerance.
+    2 chord iterations, then L-BFGS limited to 4 iterations (it needs about 8), no restarts.
+    Without the extension each step ends with a Newton iteration (its Jacobian, 2 a step
+    with the stability check's); with it none does (the stability check's only), and the
+    states are the same to the solver's tolerance.
     """
     from ferrofem import solver
 
     monkeypatch.setattr(solver, "LBFGS_RESTARTS", 0)
-    base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
-    sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
-                              "lbfgs_max_it": 4})
-    rows = {}
-    for name, extend in (("cut", 0), ("extended", solver.LBFGS_EXTEND)):
-        monkeypatch.setattr(solver, "LBFGS_EXTEND", extend)
-        summary, out = run(tmp_path, name, sc, check_stability=True)
-        assert summary["status"] == "completed", summary["status"]
-        rows[name] = read_steps(out / "steps.csv")
-    cut, ext = rows["cut"][1:], rows["extended"][1:]
-    assert len(cut) == len(ext) >= 3
-    assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2 for r in cut)
+    rows = _cut_lbfgs_runs(tmp_path, monkeypatch, 4, "LBFGS_EXTEND",
+                           (("cut", 0), ("extended", solver.LBFGS_EXTEND)))
+    assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2 for r in rows["cut"])
     assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
-               and int(r["chord_its"]) > 2 + 4 for r in ext)
-    for key in ("force", "energy_total", "S_m"):
-        a, b = column(rows["cut"], key), column(rows["extended"], key)
-        assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (key, a, b)
+               and int(r["chord_its"]) > 2 + 4 for r in rows["extended"])
 
 
 def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path, monkeypatch):
     """L-BFGS cut at 2 iterations (no extension): restarted from K_z, it finishes the steps.
 
-    The magnetised tiny sample as above. With LBFGS_RESTARTS = 0 each step ends with Newton;
-    with 2 restarts L-BFGS from H₀ = K_z⁻¹ at the state it reached finishes without Newton.
-    Each restart assembles one Jacobian (a step then makes 1 + its restarts, the stability
-    check's included), and the states are the same to the solver's tolerance.
+    With LBFGS_RESTARTS = 0 each step ends with Newton; with 2 restarts L-BFGS from
+    H₀ = K_z⁻¹ at the state it reached finishes without Newton. Each restart assembles one
+    Jacobian (a step then makes 1 + its restarts, the stability check's included), and the
+    states are the same to the solver's tolerance.
     """
     from ferrofem import solver
 
-    base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
-    sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
-                              "lbfgs_max_it": 2})
     monkeypatch.setattr(solver, "LBFGS_EXTEND", 0)
-    rows = {}
-    for name, restarts in (("newton", 0), ("restarted", 2)):
-        monkeypatch.setattr(solver, "LBFGS_RESTARTS", restarts)
-        summary, out = run(tmp_path, name, sc, check_stability=True)
-        assert summary["status"] == "completed", summary["status"]
-        rows[name] = read_steps(out / "steps.csv")
-    newton, restarted = rows["newton"][1:], rows["restarted"][1:]
-    assert len(newton) == len(restarted) >= 3
-    assert all(int(r["newton_its"]) >= 1 for r in newton)
-    info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in restarted]
+    rows = _cut_lbfgs_runs(tmp_path, monkeypatch, 2, "LBFGS_RESTARTS",
+                           (("newton", 0), ("restarted", 2)))
+    assert all(int(r["newton_its"]) >= 1 for r in rows["newton"])
+    info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in rows["restarted"]]
     assert all(int(r["newton_its"]) == 0 and 2 <= int(r["jacobians"]) <= 3
-               and int(r["chord_its"]) > 2 + 2 for r in restarted), info
-    for key in ("force", "energy_total", "S_m"):
-        a, b = column(rows["newton"], key), column(rows["restarted"], key)
-        assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (key, a, b)
+               and int(r["chord_its"]) > 2 + 2 for r in rows["restarted"]), info
 
 
 def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
