@@ -191,7 +191,6 @@ def locate(name: str, dirs) -> Path:
     return cands[0]
 
 
-
 # ------------------------------------------------------------------ progress
 @dataclass(frozen=True)
 class MemberProgress:
@@ -268,6 +267,7 @@ def progress_table(rows: list[MemberProgress]) -> str:
     lines.append(f"{n_done} of {len(rows)} members completed, {len(rows) - n_done - n_new} "
                  f"started and not completed, {n_new} not started")
     return "\n".join(lines)
+
 
 # ------------------------------------------------------------------ archive
 #: The strain interval of the particle states an archive keeps (Fig. 4 needs 35 %).

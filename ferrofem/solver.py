@@ -1423,7 +1423,7 @@ class Ferrogel:
             for v in (d, q, z_old, r_old, *S, *Y):
                 v.destroy()
         self._lbfgs_why = why
-        log.info("L-BFGS stops after %d (%s): Newton from ‖r‖ = %.3e", its, why, fn)
+        log.info("L-BFGS stops after %d (%s) at ‖r‖ = %.3e", its, why, fn)
         self.set_state(z)
         return None, its
 
