@@ -4,7 +4,8 @@
 # Paper Eq. 4: the largest eigenvalue of Q = (1/N) Σ (3/2 n̂⊗n̂ − ½ I) for the moment
 # directions (S_m; for unmag the particle axes) and the nearest-neighbour vectors (S_r).
 # The paper's statements checked here: (a) unmag, cov⇉ and cov⇆ keep high magnetic order at
-# low strain (S_m close to 1 up to ≈ 35 %); (b) the free system's S_m falls lowest (flip
+# low strain (S_m close to 1 up to ≈ 35 %; cov⇆ close to its less ordered start, and always
+# below cov⇉); (b) the free system's S_m falls lowest (flip
 # events); (c) S_r starts high everywhere and its minimum comes later in the magnetised
 # systems than in unmag (the chains hold together).
 #
@@ -46,12 +47,31 @@ def main(argv=None) -> int:
 
     top = demo.mode.scene.load.max_strain
     upto = min(0.3, top)
+    # (a) "a regime of high magnetic order at low strains": S_m close to 1 for unmag and cov⇉.
+    # cov⇆ starts less ordered (the paper: "already the initial unstretched state is less
+    # ordered", its chain ends keep the free state's tilt), so for it "high order kept" means
+    # S_m within the same margin (0.1) of its own start; and its curve "is always below the
+    # one for cov⇉" while loading.
+    low = {}
     for s in ("unmag", "cov-aligned", "cov-alternating"):
         lo = table[(s, "S_m")][0]
         sel = lo.strain <= upto + 1e-12
-        low = float(np.nanmin(lo.mean[sel]))
-        demo.check(f"{LABELS[s]}: high magnetic order up to {upto:g} strain (S_m > 0.9)",
-                   bool(low > 0.9), f"lowest S_m {low:.3f}")
+        low[s] = float(np.nanmin(lo.mean[sel]))
+        if s != "cov-alternating":
+            demo.check(f"{LABELS[s]}: high magnetic order up to {upto:g} strain (S_m > 0.9)",
+                       bool(low[s] > 0.9), f"lowest S_m {low[s]:.3f}")
+    alt = table[("cov-alternating", "S_m")][0]
+    start = float(alt.mean[0])
+    demo.check(f"{LABELS['cov-alternating']}: its magnetic order kept up to {upto:g} strain "
+               "(S_m within 0.1 of its start)", bool(low["cov-alternating"] > start - 0.1),
+               f"lowest S_m {low['cov-alternating']:.3f}, start {start:.3f}")
+    ali = table[("cov-aligned", "S_m")][0]
+    both = np.isfinite(alt.mean) & np.isfinite(ali.mean)
+    gap = ali.mean[both] - alt.mean[both]
+    demo.check(f"{LABELS['cov-alternating']} S_m below {LABELS['cov-aligned']}'s while loading",
+               bool(gap.min() > 0) if both.any() else None,
+               f"smallest gap {gap.min():.3f} at {alt.strain[both][int(np.argmin(gap))]:.2f}"
+               if both.any() else "no common strains")
     mins = {s: float(np.nanmin(table[(s, "S_m")][0].mean)) for s in SYSTEMS}
     demo.check("free has the lowest S_m (flip events)",
                bool(mins["free"] < min(mins[s] for s in SYSTEMS if s != "free"))
