@@ -87,6 +87,11 @@ LBFGS_MAX_IT = 40
 #: it may have far to go downhill (the paper sample's cov⇆ member at B_x = 6 B0, 86 %
 #: strain, still had ‖r‖ = 1e-2 after LBFGS_MAX_IT), so it is not cut at LBFGS_MAX_IT.
 DESCENT_LBFGS_IT = 2000
+#: ... and refactorises its H₀ at the state it reached every DESCENT_REFRESH_IT iterations
+#: (K_z there if positive definite, else K_z + σI, as `Ferrogel._lbfgs_restart`): the H₀ of
+#: the stage's start ages as the descent travels (the paper sample's free member, seed 2:
+#: its equilibration's descent took 402 iterations, 6 min, with one H₀). 0: one H₀ throughout.
+DESCENT_REFRESH_IT = 100
 #: L-BFGS at its limit but converging steadily gets up to LBFGS_EXTEND more iterations, once,
 #: when the residual's rate over its last LBFGS_RATE_WINDOW iterations projects the goal
 #: within them. Newton would finish instead, at the cost of a Jacobian, a factorisation and,
@@ -101,6 +106,8 @@ LBFGS_RATE_WINDOW = 10
 #: A restart costs a Jacobian and one or two factorisations; Newton through a cascade of
 #: flips took 4–11 iterations of about that cost each.
 LBFGS_RESTARTS = 2
+#: the stops of L-BFGS after which a fresh H₀ can help (restarts, descent refreshes)
+_LBFGS_RESTARTABLE = ("limit", "no acceptable step", "no descent direction")
 LBFGS_MEMORY = 8
 LBFGS_ARMIJO = 1e-4
 LBFGS_BACKTRACKS = 12
@@ -1100,7 +1107,8 @@ class Ferrogel:
                 self.residual(self.r)
                 r_first = float(self.r.norm())
                 self._res_norms = [r_first]
-                reason, chord_its = self._lbfgs(qn, r_first)
+                reason, chord_its = (self._lbfgs(qn, r_first) if self._descent_it is None
+                                     else self._descent_lbfgs(qn, r_first))
             if reason is None:
                 reason, its = self._newton(r_first, max_it)
             else:
@@ -1238,19 +1246,40 @@ class Ferrogel:
     def _lbfgs_restartable(self) -> bool:
         """Whether the last L-BFGS stopped where a fresh H₀ can help (LBFGS_RESTARTS)."""
         return (self._descent_it is None and self.scene.solver.linear == "direct"
-                and self._lbfgs_why in ("limit", "no acceptable step", "no descent direction"))
+                and self._lbfgs_why in _LBFGS_RESTARTABLE)
 
-    def _lbfgs_restart(self, r_first: float) -> tuple[int | None, int]:
+    def _descent_lbfgs(self, qn: PETSc.KSP, r_first: float) -> tuple[int | None, int]:
+        """A descent's L-BFGS (`_descent_it` iterations in all), H₀ refreshed as it travels.
+
+        The first DESCENT_REFRESH_IT iterations use `qn`; each further stretch starts from
+        H₀ factorised at the state reached (`_lbfgs_restart`), also after a stop where a
+        fresh H₀ can help (no acceptable step, no descent direction). Every H₀ is positive
+        definite, so every iteration goes downhill. (reason, its) as `_lbfgs`.
+        """
+        total = self._descent_it
+        refresh = DESCENT_REFRESH_IT > 0 and self.scene.solver.linear == "direct"
+        chunk = min(DESCENT_REFRESH_IT, total) if refresh else total
+        reason, its = self._lbfgs(qn, r_first, limit=chunk)
+        while (refresh and reason is None and its < total
+               and self._lbfgs_why in _LBFGS_RESTARTABLE):
+            reason, n = self._lbfgs_restart(r_first, limit=min(chunk, total - its))
+            its += n
+            if reason is None and n == 0:
+                break
+        return reason, its
+
+    def _lbfgs_restart(self, r_first: float, limit: int | None = None
+                       ) -> tuple[int | None, int]:
         """L-BFGS again from z with H₀ factorised here (see LBFGS_RESTARTS); (reason, its).
 
         H₀ = K_z⁻¹ if K_z is positive definite there, else (K_z + σI)⁻¹ with σ from the
         Rayleigh quotient of an unstable direction, as the saddle escape's
-        (`stability._shifted_hessian`).
+        (`stability._shifted_hessian`). `limit`: as `_lbfgs`'s.
         """
         ksp = self.factorise()
         if stability.inertia_of(ksp).negative == 0:
             log.info("L-BFGS restarts with H0 = K_z at ‖r‖ = %.3e", self._res_norms[-1])
-            return self._lbfgs(ksp, r_first)
+            return self._lbfgs(ksp, r_first, limit)
         try:
             v, rho = stability.unstable_direction(self)
             v.destroy()
@@ -1262,7 +1291,7 @@ class Ferrogel:
             return None, 0
         try:
             log.info("L-BFGS restarts with H0 = (K_z + σI) at ‖r‖ = %.3e", self._res_norms[-1])
-            return self._lbfgs(H.ksp, r_first)
+            return self._lbfgs(H.ksp, r_first, limit)
         finally:
             H.destroy()
 
@@ -1298,8 +1327,11 @@ class Ferrogel:
             local = float(np.max(np.abs(ext))) if ext.size else 0.0
         return self.comm.allreduce(local, op=MPI.MAX)
 
-    def _lbfgs(self, ksp: PETSc.KSP, r_first: float) -> tuple[int | None, int]:
+    def _lbfgs(self, ksp: PETSc.KSP, r_first: float, limit: int | None = None
+               ) -> tuple[int | None, int]:
         """L-BFGS from z with H₀ = `ksp`'s factorisation (see LBFGS_MAX_IT); (reason, its).
+
+        `limit`: the iteration limit, default `_lbfgs_max_it()`.
 
         Only with H₀ positive definite (its LDLᵀ inertia): then −H r is a descent direction.
         The step is accepted by Armijo's test on Π, or, where the predicted decrease is below
@@ -1327,7 +1359,8 @@ class Ferrogel:
         S, Y, rho = [], [], []
         d, q, z_old, r_old = z.duplicate(), z.duplicate(), z.duplicate(), z.duplicate()
         its, why = 0, "limit"
-        limit, hist, extended = self._lbfgs_max_it(), [float(fn)], False
+        limit = self._lbfgs_max_it() if limit is None else limit
+        hist, extended = [float(fn)], False
         try:
             while True:
                 if its >= limit:

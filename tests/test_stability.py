@@ -344,6 +344,50 @@ def test_mumps_singular_matrix_is_named_and_not_retried():
     A.destroy()
 
 
+def _escape_by_long_descent(monkeypatch, refresh: int):
+    """The pair's moments against the field, its saddle left by the long descent alone.
+
+    The solver's usual re-minimisation (L-BFGS with its iteration limit, then Newton) is
+    made to fail, so that only the long descent (`solver.DESCENT_LBFGS_IT`) is left, with
+    `solver.DESCENT_REFRESH_IT = refresh`. Returns (escape record, saddle energy, energy,
+    moments, (descent_it, lbfgs_max_it) per solve, L-BFGS restarts), the Ferrogel destroyed.
+    """
+    from ferrofem import solver
+
+    monkeypatch.setattr(solver, "DESCENT_REFRESH_IT", refresh)
+    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    try:
+        fg.equilibrate()
+        fg.set_field((-2.0, 0.0, 0.0))
+        fg.set_line_search("basic")
+        fg.solve()
+        fg.set_line_search("bt")
+        E_saddle = fg.energy()
+        seen, restarts = [], []
+        real, real_restart = Ferrogel.solve, Ferrogel._lbfgs_restart
+
+        def solve(self, *args, **kw):
+            seen.append((self._descent_it, self._lbfgs_max_it()))
+            if self._descent_it is None:
+                raise solver.SolveError("made to fail")
+            return real(self, *args, **kw)
+
+        def restart(self, *args, **kw):
+            restarts.append(args)
+            return real_restart(self, *args, **kw)
+
+        monkeypatch.setattr(Ferrogel, "solve", solve)
+        monkeypatch.setattr(Ferrogel, "_lbfgs_restart", restart)
+        rec = stability.escape(fg)
+        monkeypatch.undo()
+        assert fg._descent_it is None
+        assert stability.inertia(fg).negative == 0
+        return (rec, E_saddle, fg.energy(), fg.terms[0].moments(fg.q_aug()).copy(), seen,
+                len(restarts))
+    finally:
+        fg.destroy()
+
+
 def test_escape_falls_back_to_a_long_descent_when_newton_fails_on_both_sides(monkeypatch):
     """Both signs' re-minimisation fails (as on the paper sample at 137 %): a long descent.
 
@@ -355,31 +399,22 @@ def test_escape_falls_back_to_a_long_descent_when_newton_fails_on_both_sides(mon
     """
     from ferrofem import solver
 
-    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
-    try:
-        fg.equilibrate()
-        fg.set_field((-2.0, 0.0, 0.0))
-        fg.set_line_search("basic")
-        fg.solve()
-        fg.set_line_search("bt")
-        E_saddle = fg.energy()
-        seen = []
-        real = Ferrogel.solve
+    rec, E_saddle, E, m, seen, _ = _escape_by_long_descent(monkeypatch, 0)
+    assert rec["stable"] and rec["tries"] == 1
+    assert seen == [(None, solver.LBFGS_MAX_IT)] * 2 + [(solver.DESCENT_LBFGS_IT,) * 2]
+    assert E < E_saddle - 3.0
+    assert np.all(m[:, 0] < -0.99)
 
-        def solve(self, *args, **kw):
-            seen.append((self._descent_it, self._lbfgs_max_it()))
-            if self._descent_it is None:
-                raise solver.SolveError("made to fail")
-            return real(self, *args, **kw)
 
-        monkeypatch.setattr(Ferrogel, "solve", solve)
-        rec = stability.escape(fg)
-        monkeypatch.undo()
-        assert rec["stable"] and rec["tries"] == 1
-        assert seen == [(None, solver.LBFGS_MAX_IT)] * 2 + [(solver.DESCENT_LBFGS_IT,) * 2]
-        assert fg._descent_it is None
-        assert stability.inertia(fg).negative == 0
-        assert fg.energy() < E_saddle - 3.0
-        assert np.all(fg.terms[0].moments(fg.q_aug())[:, 0] < -0.99)
-    finally:
-        fg.destroy()
+def test_long_descent_refreshes_its_h0_on_the_way_and_reaches_the_same_minimum(monkeypatch):
+    """`solver.DESCENT_REFRESH_IT`: every so many iterations the descent's H₀ is factorised
+    anew where it stands. With a refresh every 2 iterations the descent of the test above
+    restarts (it takes more than 2) and ends in the same minimum: the energy equal to
+    1e-9 relative (both converged to the solver's tolerance), the moments to 1e-6.
+    """
+    _, _, E_one, m_one, _, n_one = _escape_by_long_descent(monkeypatch, 0)
+    rec, E_saddle, E, m, _, n = _escape_by_long_descent(monkeypatch, 2)
+    assert n_one == 0 and n >= 1
+    assert rec["stable"] and E < E_saddle - 3.0
+    assert abs(E - E_one) <= 1e-9 * abs(E_one)
+    assert np.allclose(m, m_one, atol=1e-6)

@@ -1,0 +1,102 @@
+"""The descent re-minimisation with its H₀ refreshed on the way, against one H₀ throughout.
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/descent_refresh.py --scene scenes/paper_stretch.toml \
+        --coupling free --seed 2 --refresh 0 --refresh 100
+
+For each `--refresh N` (`ferrofem.solver.DESCENT_REFRESH_IT`; 0: the H₀ of the stage's
+start throughout) the scene's set-up is run from scratch (`Ferrogel.equilibrate`: the
+moments switched on by continuation, relaxed, anchored, the field ramped), as the first
+step of every stretch member. Where a continuation stage's Newton stalls, the stage is
+re-minimised by descent (`Ferrogel._ramp_descend`), and that is what the refresh changes.
+A Markdown table gives per variant the wall time of the set-up, the L-BFGS iterations, the
+Jacobians and residuals assembled, the descents and L-BFGS restarts, and the energy reached
+with its difference from the first variant's (the same minimum: round-off; another one: a
+different branch of the set-up, which a multistable scene can take).
+"""
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+from ferrofem import solver
+from ferrofem.scene import load_scene
+from ferrofem.solver import Ferrogel
+
+TOP = Path(__file__).resolve().parents[1]
+
+
+def scene(args):
+    sc = load_scene(args.scene)
+    d = sc.to_dict()
+    d["magnetics"].update(coupling=args.coupling,
+                          field=[float(v) for v in args.field.split(",")])
+    d["chains"].update(seed=args.seed)
+    return sc.replace(magnetics=d["magnetics"], chains=d["chains"])
+
+
+def run(sc, refresh: int, comm) -> dict:
+    """Set the scene up with DESCENT_REFRESH_IT = refresh; its costs and end state."""
+    solver.DESCENT_REFRESH_IT = refresh
+    counted = {"descents": 0, "restarts": 0}
+    real_descend, real_restart = Ferrogel._ramp_descend, Ferrogel._lbfgs_restart
+
+    def descend(self, *a, **kw):
+        counted["descents"] += 1
+        return real_descend(self, *a, **kw)
+
+    def restart(self, *a, **kw):
+        counted["restarts"] += 1
+        return real_restart(self, *a, **kw)
+
+    Ferrogel._ramp_descend, Ferrogel._lbfgs_restart = descend, restart
+    fg = Ferrogel(sc, comm)
+    try:
+        t0 = time.perf_counter()
+        recs = fg.equilibrate()
+        wall = time.perf_counter() - t0
+        return {"refresh": refresh, "wall_s": wall,
+                "lbfgs_its": sum(r.chord_iterations for r in recs),
+                "jacobians": fg.counts["jacobian"], "residuals": fg.counts["residual"],
+                **counted, "energy": fg.energy()}
+    finally:
+        Ferrogel._ramp_descend, Ferrogel._lbfgs_restart = real_descend, real_restart
+        fg.destroy()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
+    ap.add_argument("--coupling", default="free")
+    ap.add_argument("--field", default="0,0,0", help="B in B0, as x,y,z")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--refresh", type=int, action="append",
+                    help="DESCENT_REFRESH_IT values (repeat; default: 0 and the module's)")
+    args = ap.parse_args()
+    comm = MPI.COMM_WORLD
+    logging.basicConfig(level=logging.INFO if comm.rank == 0 else logging.WARNING,
+                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S",
+                        force=True)
+    for noisy in ("UFL", "FFCX"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    sc = scene(args)
+    rows = [run(sc, n, comm) for n in (args.refresh or [0, solver.DESCENT_REFRESH_IT])]
+    if comm.rank:
+        return
+    print(f"\n{Path(args.scene).name}, {args.coupling}, B = ({args.field}) B0, seed "
+          f"{args.seed}, {comm.size} rank(s)\n")
+    print("| DESCENT_REFRESH_IT | set-up s | L-BFGS its | Jacobians | residuals | descents "
+          "| restarts | energy | − first |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['refresh']} | {r['wall_s']:.1f} | {r['lbfgs_its']} | {r['jacobians']} "
+              f"| {r['residuals']} | {r['descents']} | {r['restarts']} | {r['energy']:.10g} "
+              f"| {r['energy'] - rows[0]['energy']:.2e} |")
+
+
+if __name__ == "__main__":
+    main()
