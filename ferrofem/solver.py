@@ -72,6 +72,12 @@ CHORD_RATE = 0.7
 #: iterations before it is halved: a stage that far from its basin costs more than the halved
 #: stages together (the paper's sample: 60 failed iterations at full moment, 4 + 10 in halves).
 RAMP_STAGE_IT = 15
+#: A load step's Newton (after its chord and L-BFGS iterations) gets at most this many
+#: iterations, its shifted retries included, before the step fails and the protocol halves
+#: it, as it does after more than 8 anyway. The paper sample's unmag member, seed 1, unloading
+#: from 67 %: Newton took 82 iterations (97 Jacobians, 13 min) and failed; halved, the step
+#: took 2 L-BFGS iterations. 41 and 51 were the most in an accepted step (of about 1500).
+STEP_NEWTON_IT = 30
 #: Fresh factorisations a solve's chord iterations may make where the kept one converges too
 #: slowly (each costs a Jacobian assembly and a factorisation, as a Newton iteration does).
 CHORD_REFRESHES = 2
@@ -1705,7 +1711,7 @@ class Ferrogel:
             return None
         self._safeguard_predictor(z_old, dz)
         try:
-            return self.solve(chord=kept)
+            return self.solve(chord=kept, max_it=STEP_NEWTON_IT)
         except SolveError:
             self._set_load(*old)
             z_old.copy(self.z)

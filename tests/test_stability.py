@@ -407,10 +407,12 @@ def test_escape_falls_back_to_a_long_descent_when_newton_fails_on_both_sides(mon
 
 
 def test_long_descent_refreshes_its_h0_on_the_way_and_reaches_the_same_minimum(monkeypatch):
-    """`solver.DESCENT_REFRESH_IT`: every so many iterations the descent's H₀ is factorised
-    anew where it stands. With a refresh every 2 iterations the descent of the test above
-    restarts (it takes more than 2) and ends in the same minimum: the energy equal to
-    1e-9 relative (both converged to the solver's tolerance), the moments to 1e-6.
+    """`solver.DESCENT_REFRESH_IT`: the descent's H₀ is refactorised on the way.
+
+    Every so many iterations the descent's H₀ is factorised anew where it stands. With a
+    refresh every 2 iterations the descent of the test above restarts (it takes more than
+    2) and ends in the same minimum: the energy equal to 1e-9 relative (both converged to
+    the solver's tolerance), the moments to 1e-6.
     """
     _, _, E_one, m_one, _, n_one = _escape_by_long_descent(monkeypatch, 0)
     rec, E_saddle, E, m, _, n = _escape_by_long_descent(monkeypatch, 2)

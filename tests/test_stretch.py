@@ -498,3 +498,31 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
     assert all(float(a["wall_s_lost"]) >= 0 for a in attempts)
     assert summary["failed_attempts"] == 7
     assert int(past[0]["residuals"]) > 0
+
+
+def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path, monkeypatch):
+    """`solver.STEP_NEWTON_IT` caps a load step's Newton; beyond it the step fails, halves.
+
+    With chord and L-BFGS iterations off, each 2.5 % step of the small stretch is Newton's
+    alone, 3 iterations. With a budget of 2 the first full step must fail (a row of
+    attempts.csv) and be halved, the halves taking 2 each; the loading forces at the strains
+    both runs reach must be the unlimited run's (the same minima: 1e-6 relative, the solver
+    tolerance's order).
+    """
+    from ferrofem import solver
+
+    sc = small_stretch(max_strain=0.05)
+    d = sc.to_dict()
+    sc = sc.replace(solver={**d["solver"], "chord_max_it": 0, "lbfgs_max_it": 0})
+    ref, out_ref = run(tmp_path, "ref", sc)
+    monkeypatch.setattr(solver, "STEP_NEWTON_IT", 2)  # the protocol reads it at each step
+    cut, out_cut = run(tmp_path, "cut", sc)
+    assert ref["status"] == cut["status"] == "completed"
+    assert ref["failed_attempts"] == 0 and cut["failed_attempts"] >= 1
+    loading = {}
+    for name, out in (("ref", out_ref), ("cut", out_cut)):
+        rows = [r for r in read_steps(out / "steps.csv") if r["phase"] == "load"]
+        loading[name] = {round(float(r["strain"]), 6): float(r["force"]) for r in rows}
+    assert len(loading["cut"]) > len(loading["ref"])  # halved steps
+    for e, F in loading["ref"].items():
+        assert abs(loading["cut"][e] - F) <= 1e-6 * abs(F), (e, F, loading["cut"][e])
