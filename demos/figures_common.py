@@ -345,10 +345,14 @@ def hysteresis_area(loading, unloading) -> float:
     """∫F dε on loading minus ∫F dε on unloading (averaged curves, common grid).
 
     NaN (the check is then a SKIP) unless the unloading branch covers every strain the
-    loading branch has: an unloading still under way would give the area of a part only.
+    loading branch has, with the same members: an unloading still under way would give the
+    area of a part only, or (another member complete) loading and unloading means over
+    different members.
     """
     ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
-    if ok.sum() < 2 or (np.isfinite(loading.mean) & ~np.isfinite(unloading.mean)).any():
+    loaded = np.isfinite(loading.mean)
+    if (ok.sum() < 2 or (loaded & ~np.isfinite(unloading.mean)).any()
+            or (loading.count[loaded] != unloading.count[loaded]).any()):
         return float("nan")
     e = loading.strain[ok]
     return float(np.trapz(loading.mean[ok] - unloading.mean[ok], e))
