@@ -17,26 +17,15 @@ different branch of the set-up, which a multistable scene can take).
 """
 
 import argparse
-import logging
 import time
 from pathlib import Path
 
 from mpi4py import MPI
 
+from bench_common import add_scene_args, log_to_console, varied_scene
+
 from ferrofem import solver
-from ferrofem.scene import load_scene
 from ferrofem.solver import Ferrogel
-
-TOP = Path(__file__).resolve().parents[1]
-
-
-def scene(args):
-    sc = load_scene(args.scene)
-    d = sc.to_dict()
-    d["magnetics"].update(coupling=args.coupling,
-                          field=[float(v) for v in args.field.split(",")])
-    d["chains"].update(seed=args.seed)
-    return sc.replace(magnetics=d["magnetics"], chains=d["chains"])
 
 
 def run(sc, refresh: int, comm) -> dict:
@@ -70,20 +59,13 @@ def run(sc, refresh: int, comm) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
-    ap.add_argument("--coupling", default="free")
-    ap.add_argument("--field", default="0,0,0", help="B in B0, as x,y,z")
-    ap.add_argument("--seed", type=int, default=1)
+    add_scene_args(ap, coupling="free")
     ap.add_argument("--refresh", type=int, action="append",
                     help="DESCENT_REFRESH_IT values (repeat; default: 0 and the module's)")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
-    logging.basicConfig(level=logging.INFO if comm.rank == 0 else logging.WARNING,
-                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S",
-                        force=True)
-    for noisy in ("UFL", "FFCX"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
-    sc = scene(args)
+    log_to_console(comm)
+    sc, _ = varied_scene(args)
     rows = [run(sc, n, comm) for n in (args.refresh or [0, solver.DESCENT_REFRESH_IT])]
     if comm.rank:
         return

@@ -19,17 +19,15 @@ assemblies per step, and the whole cycle's wall time (or its extrapolation with
 
 import argparse
 import csv
-import logging
 import statistics
 import time
 from pathlib import Path
 
 from mpi4py import MPI
 
-from ferrofem.protocol import StretchRun
-from ferrofem.scene import load_scene
+from bench_common import add_scene_args, log_to_console, varied_scene
 
-TOP = Path(__file__).resolve().parents[1]
+from ferrofem.protocol import StretchRun
 
 
 def table(rows: list[dict], total_steps: int) -> str:
@@ -65,26 +63,15 @@ def table(rows: list[dict], total_steps: int) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=str(TOP / "scenes" / "paper_stretch.toml"))
-    ap.add_argument("--coupling", default="cov-aligned")
-    ap.add_argument("--field", default="0,0,0", help="B in B0, as x,y,z")
-    ap.add_argument("--seed", type=int, default=1)
+    add_scene_args(ap)
     ap.add_argument("--chord-max-it", type=int, default=None,
                     help="solver.chord_max_it (default: the scene's)")
     ap.add_argument("--stop-after", type=int, default=None, help="stop after N load steps")
     ap.add_argument("--max-strain", type=float, default=None)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    logging.basicConfig(level=logging.INFO if MPI.COMM_WORLD.rank == 0 else logging.WARNING,
-                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S",
-                        force=True)
-    for noisy in ("UFL", "FFCX"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
-    sc = load_scene(args.scene)
-    d = sc.to_dict()
-    d["magnetics"].update(coupling=args.coupling,
-                          field=[float(v) for v in args.field.split(",")])
-    d["chains"].update(seed=args.seed)
+    log_to_console(MPI.COMM_WORLD)
+    sc, d = varied_scene(args)
     if args.chord_max_it is not None:
         d["solver"].update(chord_max_it=args.chord_max_it)
     if args.max_strain is not None:

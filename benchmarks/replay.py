@@ -34,6 +34,8 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from bench_common import log_to_console
+
 from ferrofem import protocol, solver
 from ferrofem.scene import load_scene
 
@@ -110,11 +112,7 @@ def main():
                     help="comma-separated knob=value (lbfgs, grow, refresh, extend); repeatable")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
-    logging.basicConfig(level=logging.INFO if comm.rank == 0 else logging.WARNING,
-                        format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S",
-                        force=True)
-    for noisy in ("UFL", "FFCX"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
+    log_to_console(comm)
     variants = args.variant or ["lbfgs=0", f"lbfgs={solver.LBFGS_MAX_IT}"]
     original = {r["step"]: r for r in read(args.original or args.run / "steps.csv")}
     results = {v: replay(args.run, v, args.steps, comm) for v in variants}
