@@ -524,6 +524,9 @@ class Ferrogel:
             self._ldlt.setOperators(A)
             self._ldlt.setUp()
         ksp = self._ldlt
+        # dynamic pivoting can outgrow MUMPS's workspace estimate (INFOG(1) = -9: seen on a
+        # 2-rank mesh build of the MPI tier's unmag scene): a larger margin, else its status
+        stability.retry_with_workspace(ksp, A)
         # until the next call the factors stay as they are, whatever happens to A
         ksp.getPC().setReusePreconditioner(True)
         self._kept = (self.z.copy(), self._state_key(), self._jac_serial)

@@ -420,3 +420,28 @@ def test_long_descent_refreshes_its_h0_on_the_way_and_reaches_the_same_minimum(m
     assert rec["stable"] and E < E_saddle - 3.0
     assert abs(E - E_one) <= 1e-9 * abs(E_one)
     assert np.allclose(m, m_one, atol=1e-6)
+
+
+def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
+    """`Ferrogel.factorise` cures INFOG(1) = −9 by `retry_with_workspace`, as Newton does.
+
+    The first factorisation gets a workspace half MUMPS's estimate (ICNTL(14) = −50 %), as
+    a mesh build can outgrow it with delayed pivots. The kept factorisation must then be
+    valid (INFOG(1) = 0) and its inertia the positive definite one of the equilibrated pair.
+    """
+    real = stability.factor
+
+    def small(A, comm, cholesky, **kw):
+        return real(A, comm, cholesky, icntl={14: -50})
+
+    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    try:
+        fg.equilibrate()
+        fg._ldlt = None  # the next factorise creates its KSP (with the small workspace)
+        monkeypatch.setattr(stability, "factor", small)
+        ksp = fg.factorise()
+        assert stability.mumps_infog(ksp)[0] == 0
+        assert ksp.getPC().getFactorMatrix().getMumpsIcntl(14) == 40
+        assert stability.inertia_of(ksp).negative == 0
+    finally:
+        fg.destroy()
