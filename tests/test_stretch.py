@@ -505,9 +505,9 @@ def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path,
 
     With chord and L-BFGS iterations off, each 2.5 % step of the small stretch is Newton's
     alone, 3 iterations. With a budget of 2 the first full step must fail (a row of
-    attempts.csv) and be halved, the halves taking 2 each; the loading forces at the strains
-    both runs reach must be the unlimited run's (the same minima: 1e-6 relative, the solver
-    tolerance's order).
+    attempts.csv) and be halved (its halves took 2 each when written); the loading forces
+    at the strains both runs reach must be the unlimited run's (the same minima: 1e-6
+    relative, the solver tolerance's order).
     """
     from ferrofem import solver
 
