@@ -173,7 +173,7 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
     neighbour to the other: the force falls while the strain grows. Measured on P1 size 0.25:
     drops of 0.27 % at 12 % strain (first gap detaches) and 1.3 % at 20 % (the snap, one gap
     closing by 0.16R in that step). Required: a drop above 1e-3 relative (the forces converge
-    to 1e-8, so it is not noise), the largest drop coinciding with a gap that closes by more
+    to 1e-8, so it is not noise), one such drop coinciding with a gap that closes by more
     than 0.05R while the clamps move apart (a snap, not a rounding wiggle), and every accepted
     state a verified minimum with det F > 0.
     """
@@ -189,14 +189,19 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
     assert np.all(np.diff(eps) > 0)
     assert F[1] > 0 and F[2] > F[1]
     drops = -np.diff(F) / F[1:]
-    k = int(np.argmax(drops))
-    assert drops[k] > 1e-3, drops
-    gaps = []
-    for i in (load[k], load[k + 1]):
+    assert drops.max() > 1e-3, drops
+
+    def gaps(i):
         st = np.load(out / "states" / f"step_{i:05d}.npz")
         x = (st["centers"] + st["U"])[:, 0]
-        gaps.append(np.diff(np.sort(x)) - 2.0)
-    assert np.min(gaps[1] - gaps[0]) < -0.05, gaps
+        return np.diff(np.sort(x)) - 2.0
+
+    # the snap is one of the drops; which one is the largest depends on the (HXT, not
+    # reproducible) mesh build: on one build the first gap's detachment (0.36 → 0.45R)
+    # fell more than the snap did
+    closing = {int(k): float(np.min(gaps(load[k + 1]) - gaps(load[k])))
+               for k in np.flatnonzero(drops > 1e-3)}
+    assert min(closing.values()) < -0.05, (closing, drops)
 
 
 @pytest.mark.slow
