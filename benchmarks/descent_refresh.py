@@ -1,12 +1,16 @@
-"""The descent re-minimisation with its H₀ refreshed on the way, against one H₀ throughout.
+"""The set-up's continuation: the descent's H₀ refreshed or not, ramp stages by descent first.
 
 Usage (from the repository root):
 
     .venv/bin/python benchmarks/descent_refresh.py --scene scenes/paper_stretch.toml \
         --coupling free --seed 2 --refresh 0 --refresh 100
+    .venv/bin/python benchmarks/descent_refresh.py --coupling free --seed 2 \
+        --ramp-descent 0 --ramp-descent 1
 
 For each `--refresh N` (`ferrofem.solver.DESCENT_REFRESH_IT`; 0: the H₀ of the stage's
-start throughout) the scene's set-up is run from scratch (`Ferrogel.equilibrate`: the
+start throughout), or each `--ramp-descent K` (`ferrofem.solver.RAMP_DESCENT`: 0 Newton
+first in every ramp stage, then the descent where it stalls; 1 the descent first; the other
+constant at the module's value), the scene's set-up is run from scratch (`Ferrogel.equilibrate`: the
 moments switched on by continuation, relaxed, anchored, the field ramped), as the first
 step of every stretch member. Where a continuation stage's Newton stalls, the stage is
 re-minimised by descent (`Ferrogel._ramp_descend`), and that is what the refresh changes.
@@ -28,9 +32,9 @@ from ferrofem import solver
 from ferrofem.solver import Ferrogel
 
 
-def run(sc, refresh: int, comm) -> dict:
-    """Set the scene up with DESCENT_REFRESH_IT = refresh; its costs and end state."""
-    solver.DESCENT_REFRESH_IT = refresh
+def run(sc, refresh: int, ramp_descent: bool, comm) -> dict:
+    """Set the scene up with these DESCENT_REFRESH_IT and RAMP_DESCENT; costs and end state."""
+    solver.DESCENT_REFRESH_IT, solver.RAMP_DESCENT = refresh, ramp_descent
     counted = {"descents": 0, "restarts": 0}
     real_descend, real_restart = Ferrogel._ramp_descend, Ferrogel._lbfgs_restart
 
@@ -48,7 +52,8 @@ def run(sc, refresh: int, comm) -> dict:
         t0 = time.perf_counter()
         recs = fg.equilibrate()
         wall = time.perf_counter() - t0
-        return {"refresh": refresh, "wall_s": wall,
+        return {"refresh": refresh, "ramp_descent": int(ramp_descent), "wall_s": wall,
+                "newton_its": sum(r.iterations for r in recs),
                 "lbfgs_its": sum(r.chord_iterations for r in recs),
                 "jacobians": fg.counts["jacobian"], "residuals": fg.counts["residual"],
                 **counted, "energy": fg.energy()}
@@ -61,21 +66,29 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_scene_args(ap, coupling="free")
     ap.add_argument("--refresh", type=int, action="append",
-                    help="DESCENT_REFRESH_IT values (repeat; default: 0 and the module's)")
+                    help="DESCENT_REFRESH_IT values (repeat; default: 0 and the module's, "
+                    "unless --ramp-descent is given)")
+    ap.add_argument("--ramp-descent", type=int, action="append", choices=(0, 1),
+                    help="RAMP_DESCENT values (repeat)")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     log_to_console(comm)
     sc, _ = varied_scene(args)
-    rows = [run(sc, n, comm) for n in (args.refresh or [0, solver.DESCENT_REFRESH_IT])]
+    refresh0, ramp0 = solver.DESCENT_REFRESH_IT, solver.RAMP_DESCENT
+    variants = [(n, ramp0) for n in (args.refresh or ([] if args.ramp_descent
+                                                      else [0, refresh0]))]
+    variants += [(refresh0, bool(k)) for k in (args.ramp_descent or [])]
+    rows = [run(sc, n, k, comm) for n, k in variants]
     if comm.rank:
         return
     print(f"\n{Path(args.scene).name}, {args.coupling}, B = ({args.field}) B0, seed "
           f"{args.seed}, {comm.size} rank(s)\n")
-    print("| DESCENT_REFRESH_IT | set-up s | L-BFGS its | Jacobians | residuals | descents "
-          "| restarts | energy | − first |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| DESCENT_REFRESH_IT | RAMP_DESCENT | set-up s | Newton its | L-BFGS its | Jacobians "
+          "| residuals | descents | restarts | energy | − first |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['refresh']} | {r['wall_s']:.1f} | {r['lbfgs_its']} | {r['jacobians']} "
+        print(f"| {r['refresh']} | {r['ramp_descent']} | {r['wall_s']:.1f} | {r['newton_its']} "
+              f"| {r['lbfgs_its']} | {r['jacobians']} "
               f"| {r['residuals']} | {r['descents']} | {r['restarts']} | {r['energy']:.10g} "
               f"| {r['energy'] - rows[0]['energy']:.2e} |")
 

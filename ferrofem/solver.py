@@ -72,6 +72,13 @@ CHORD_RATE = 0.7
 #: iterations before it is halved: a stage that far from its basin costs more than the halved
 #: stages together (the paper's sample: 60 failed iterations at full moment, 4 + 10 in halves).
 RAMP_STAGE_IT = 15
+#: Every ramp stage starts with the descent (`Ferrogel._ramp`, `solve(descend=True)`): L-BFGS
+#: with H₀ factorised at the stage's start (K_z, or K_z + σI where indefinite), refreshed
+#: every DESCENT_REFRESH_IT, up to DESCENT_LBFGS_IT iterations; Newton (RAMP_STAGE_IT) only
+#: finishes where it stops short, and the stage halves if that fails too. The quick free
+#: sample's set-up at B_x = 3 B0: 54 Jacobians and 51 s against 181 and 141 s with Newton
+#: first. False: Newton first, then `_ramp_descend` for stages after the first.
+RAMP_DESCENT = True
 #: A load step's Newton (after its chord and L-BFGS iterations) gets at most this many
 #: iterations, its shifted retries included, before the step fails and the protocol halves
 #: it, as it does after more than 8 anyway. The paper sample's unmag member, seed 1, unloading
@@ -1060,7 +1067,8 @@ class Ferrogel:
         db.delValue(name)
 
     def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
-              qn: PETSc.KSP | None = None, method: str | None = None) -> SolveRecord:
+              qn: PETSc.KSP | None = None, method: str | None = None,
+              descend: bool = False) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless SNES converged.
 
         With `chord` (a factorisation of K_z at a nearby state, from `step_load`) up to
@@ -1074,8 +1082,11 @@ class Ferrogel:
         `max_it` caps the Newton iterations of the energy line search phase below
         ``solver.max_it`` (ramp stages: `RAMP_STAGE_IT`). With `qn` (a positive definite
         factorisation; the saddle escape's shifted Hessian) and no `chord`, L-BFGS with it as
-        H₀ comes first (`_lbfgs`), Newton only if that does not converge. `method` ("newton"
-        or "fire") overrides ``solver.method`` for this solve.
+        H₀ comes first (`_lbfgs`), Newton only if that does not converge. With `descend`
+        (ramp stages: `RAMP_DESCENT`; direct solver) and neither, the descent comes first:
+        L-BFGS with H₀ factorised at the start (K_z, or K_z + σI if indefinite), refreshed
+        on the way (`_descent_lbfgs`). `method` ("newton" or "fire") overrides
+        ``solver.method`` for this solve.
 
         Phase 1: Newton with a backtracking line search on the energy Π. Near the minimum the
         energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls below the round-off of E
@@ -1104,20 +1115,20 @@ class Ferrogel:
                 reason, chord_its, r_first = self._chord(
                     chord, refreshes_max=0 if qn_on else CHORD_REFRESHES)
                 if reason is None and qn_on and r_first is not None:  # (None: r not finite)
-                    reason, qn_its = self._lbfgs(chord, r_first)
-                    chord_its += qn_its
-                    for _ in range(LBFGS_RESTARTS):
-                        if reason is not None or not self._lbfgs_restartable():
-                            break
-                        reason, qn_its = self._lbfgs_restart(r_first)
-                        chord_its += qn_its
+                    reason, chord_its = self._lbfgs_restarted(chord, r_first, chord_its)
             elif qn is not None and self._lbfgs_max_it() > 0:
-                self.set_state(self.z)
-                self.residual(self.r)
-                r_first = float(self.r.norm())
-                self._res_norms = [r_first]
+                r_first = self._first_residual()
                 reason, chord_its = (self._lbfgs(qn, r_first) if self._descent_it is None
                                      else self._descent_lbfgs(qn, r_first))
+            elif (descend and self._lbfgs_max_it() > 0 and self._descent_it is None
+                  and self.scene.solver.linear == "direct"):
+                r_first = self._first_residual()
+                if np.isfinite(r_first):
+                    self._descent_it = DESCENT_LBFGS_IT
+                    try:
+                        reason, chord_its = self._descent_lbfgs(None, r_first)
+                    finally:
+                        self._descent_it = None
             if reason is None:
                 reason, its = self._newton(r_first, max_it)
             else:
@@ -1247,6 +1258,29 @@ class Ferrogel:
         self.set_state(self.z)
         return None, its, r_first
 
+    def _first_residual(self) -> float:
+        """‖r‖ at z, which starts the solve's residual history."""
+        self.set_state(self.z)
+        self.residual(self.r)
+        r_first = float(self.r.norm())
+        self._res_norms = [r_first]
+        return r_first
+
+    def _lbfgs_restarted(self, ksp: PETSc.KSP, r_first: float, its: int = 0
+                         ) -> tuple[int | None, int]:
+        """L-BFGS with H₀ = `ksp`, then up to LBFGS_RESTARTS restarts from a fresh H₀.
+
+        (reason, its + the L-BFGS iterations); reason None: Newton has to finish.
+        """
+        reason, n = self._lbfgs(ksp, r_first)
+        its += n
+        for _ in range(LBFGS_RESTARTS):
+            if reason is not None or not self._lbfgs_restartable():
+                break
+            reason, n = self._lbfgs_restart(r_first)
+            its += n
+        return reason, its
+
     def _lbfgs_max_it(self) -> int:
         v = self.scene.solver.lbfgs_max_it
         v = LBFGS_MAX_IT if v is None else v
@@ -1260,7 +1294,8 @@ class Ferrogel:
     def _descent_lbfgs(self, qn: PETSc.KSP, r_first: float) -> tuple[int | None, int]:
         """A descent's L-BFGS (`_descent_it` iterations in all), H₀ refreshed as it travels.
 
-        The first DESCENT_REFRESH_IT iterations use `qn`; each further stretch starts from
+        The first DESCENT_REFRESH_IT iterations use `qn` (None: H₀ factorised at z, as
+        `_lbfgs_restart` does); each further stretch starts from
         H₀ factorised at the state reached (`_lbfgs_restart`), also after a stop where a
         fresh H₀ can help (no acceptable step, no descent direction). Every H₀ is positive
         definite, so every iteration goes downhill. (reason, its) as `_lbfgs`.
@@ -1268,7 +1303,8 @@ class Ferrogel:
         total = self._descent_it
         refresh = DESCENT_REFRESH_IT > 0 and self.scene.solver.linear == "direct"
         chunk = min(DESCENT_REFRESH_IT, total) if refresh else total
-        reason, its = self._lbfgs(qn, r_first, limit=chunk)
+        reason, its = (self._lbfgs(qn, r_first, limit=chunk) if qn is not None
+                       else self._lbfgs_restart(r_first, limit=chunk, what="starts"))
         while (refresh and reason is None and its < total
                and self._lbfgs_why in _LBFGS_RESTARTABLE):
             reason, n = self._lbfgs_restart(r_first, limit=min(chunk, total - its))
@@ -1277,17 +1313,17 @@ class Ferrogel:
                 break
         return reason, its
 
-    def _lbfgs_restart(self, r_first: float, limit: int | None = None
+    def _lbfgs_restart(self, r_first: float, limit: int | None = None, what: str = "restarts"
                        ) -> tuple[int | None, int]:
         """L-BFGS again from z with H₀ factorised here (see LBFGS_RESTARTS); (reason, its).
 
         H₀ = K_z⁻¹ if K_z is positive definite there, else (K_z + σI)⁻¹ with σ from the
         Rayleigh quotient of an unstable direction, as the saddle escape's
-        (`stability._shifted_hessian`). `limit`: as `_lbfgs`'s.
+        (`stability._shifted_hessian`). `limit`: as `_lbfgs`'s; `what`: for the log.
         """
         ksp = self.factorise()
         if stability.inertia_of(ksp).negative == 0:
-            log.info("L-BFGS restarts with H0 = K_z at ‖r‖ = %.3e", self._res_norms[-1])
+            log.info("L-BFGS %s with H0 = K_z at ‖r‖ = %.3e", what, self._res_norms[-1])
             return self._lbfgs(ksp, r_first, limit)
         try:
             v, rho = stability.unstable_direction(self)
@@ -1295,14 +1331,27 @@ class Ferrogel:
         except RuntimeError:
             rho = None
         H = None if rho is None else stability._shifted_hessian(self, rho)
+        if H is None:  # the Rayleigh quotient underestimates the most negative eigenvalue
+            H = stability._shifted_hessian(self, self._diagonal_shift())
         if H is None:
             self._lbfgs_why = "no positive definite H0"
             return None, 0
         try:
-            log.info("L-BFGS restarts with H0 = (K_z + σI) at ‖r‖ = %.3e", self._res_norms[-1])
+            log.info("L-BFGS %s with H0 = (K_z + σI) at ‖r‖ = %.3e", what, self._res_norms[-1])
             return self._lbfgs(H.ksp, r_first, limit)
         finally:
             H.destroy()
+
+    def _diagonal_shift(self, assemble: bool = False) -> float:
+        """1e-3 × the mean |diagonal| of K_z at z: a shift that H₀ = (K_z + σI)⁻¹ starts from.
+
+        K_z is assembled if `assemble` or if the last Jacobian is not at z.
+        """
+        A = self.jacobian() if assemble or not self._jacobian_current() else self.A
+        diag = A.getDiagonal()
+        scale = diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
+        diag.destroy()
+        return 1e-3 * scale
 
     @staticmethod
     def _lbfgs_extension(hist: list[float], goal: float) -> int:
@@ -1793,11 +1842,12 @@ class Ferrogel:
     def _ramp(self, apply, what: str, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
         """Adaptive continuation in a parameter: apply(t) sets it at t ∈ [0, 1], t = 0 current.
 
-        Tries t = 1 first; steps halve on failure (also after `RAMP_STAGE_IT` Newton iterations
-        without convergence), except that a failed stage after the first is first
-        re-minimised by descent (`_ramp_descend`), and double after easy solves (≤ 4 Newton
-        iterations). On a stall the last converged t stays applied and `SolveError` says
-        where.
+        Tries t = 1 first. A stage starts with the descent (`RAMP_DESCENT`), Newton finishes
+        where it stops short; steps halve on failure (also after `RAMP_STAGE_IT` Newton
+        iterations without convergence) and double after easy solves (≤ 4 Newton
+        iterations). Without RAMP_DESCENT a stage starts with Newton and, if it is not the
+        first, whole jump, is re-minimised by descent (`_ramp_descend`) before it halves.
+        On a stall the last converged t stays applied and `SolveError` says where.
         """
         t, dt, recs = 0.0, 1.0, []
         while t < 1.0 - 1e-14:
@@ -1806,13 +1856,14 @@ class Ferrogel:
             apply(tn)
             failure = None
             try:
-                rec = self.solve(max_it=RAMP_STAGE_IT)
+                rec = self.solve(max_it=RAMP_STAGE_IT, descend=RAMP_DESCENT)
             except SolveError as err:
                 failure = err
                 # not for the first, whole jump: from that far, halving is cheaper (the
                 # paper's sample switching its moments on: 4 + 10 iterations in halves,
                 # 15 + 26 with a descent at full moment)
-                rec = self._ramp_descend(what, tn, err) if dt < 1.0 else None
+                rec = (self._ramp_descend(what, tn, err)
+                       if dt < 1.0 and not RAMP_DESCENT else None)
             if rec is None:
                 err = failure
                 apply(t)
@@ -1823,8 +1874,8 @@ class Ferrogel:
                 dt /= 2
                 continue
             recs.append(rec)
-            log.info("%s fraction %.4g: %s in %d Newton iterations", what, tn, rec.reason,
-                     rec.iterations)
+            log.info("%s fraction %.4g: %s in %d Newton iterations (%d L-BFGS)", what, tn,
+                     rec.reason, rec.iterations, rec.chord_iterations)
             t = tn
             if rec.iterations <= 4:
                 dt *= 2
@@ -1846,10 +1897,7 @@ class Ferrogel:
             return None
         from . import stability
 
-        diag = self.jacobian().getDiagonal()
-        scale = diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
-        diag.destroy()
-        H = stability._shifted_hessian(self, 1e-3 * scale)
+        H = stability._shifted_hessian(self, self._diagonal_shift(assemble=True))
         if H is None:
             return None
         self._descent_it = DESCENT_LBFGS_IT

@@ -95,7 +95,11 @@ def test_gauge_reaction_vanishes_without_field_and_holds_m_cross_b_in_one():
     """The gauge particle needs no force or torque without field, and holds −M × B in one.
 
     The attracting pair pulls with ~0.1 F0 on each particle; the gauge particle (0) needs no
-    external force or torque (≤ 1e-9 of that). With B ⊥ m the gauge holds −M × B.
+    external force or torque (≤ 1e-9 of that). With B ⊥ m the gauge holds −M × B: to 1e-6
+    relative, and absolutely to 1e-8 of the pull where a component vanishes. The field's
+    stage converges to ‖r‖ ≤ rtol = 1e-10 times its first residual (the torque, ≈ 2 F0R),
+    so a component can be off by ~1e-10 (measured 1.0e-10 with the stages solved by
+    descent, whose L-BFGS stops just below the goal where Newton overshoots it).
     """
     f, t, scale, _ = anchor_reaction(floating_pair())
     assert scale > 0.05
@@ -103,7 +107,7 @@ def test_gauge_reaction_vanishes_without_field_and_holds_m_cross_b_in_one():
     B = np.array([0.0, 0.5, 0.0])
     f, t, scale, M = anchor_reaction(floating_pair(field=B))
     assert np.abs(f).max() <= 1e-9 * scale, f
-    assert np.allclose(t, -np.cross(M, B), rtol=1e-6, atol=1e-9 * scale), (t, np.cross(M, B))
+    assert np.allclose(t, -np.cross(M, B), rtol=1e-6, atol=1e-8 * scale), (t, np.cross(M, B))
 
 
 def test_gauge_removes_the_zero_modes():

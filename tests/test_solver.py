@@ -409,6 +409,7 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     sc = tiny_sample(coupling="cov-aligned")
     results, default = {}, solver.RAMP_STAGE_IT
     descend = Ferrogel._ramp_descend
+    monkeypatch.setattr(solver, "RAMP_DESCENT", False)  # Newton's stages are capped
     for cap, rescue in ((default, True), (4, False), (4, True)):
         monkeypatch.setattr(solver, "RAMP_STAGE_IT", cap)
         # without the descent re-minimisation (`_ramp_descend`) a capped stage is halved
@@ -429,6 +430,40 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     _, e_desc, q_desc = results[4, True]
     assert e_desc == pytest.approx(e_free, rel=1e-9)
     assert np.max(np.abs(q_desc - q_free)) < 1e-7
+
+
+def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum(monkeypatch):
+    """`RAMP_DESCENT`: ramp stages by descent first end where Newton's stages do, cheaper.
+
+    The tiny magnetised sample (cov-aligned, m = 10) switching its moments on. With
+    RAMP_DESCENT off every stage is solved by Newton; on, by L-BFGS from H₀ factorised at the
+    stage's start. Required: the descent's ramp takes no Newton iteration and fewer Jacobians
+    (measured: about 6 against 10 or more), and ends in the same minimum (positions to 1e-7 R,
+    energy to 1e-9 relative, the solver's level).
+    """
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from samples import tiny_sample
+
+    from ferrofem import solver
+
+    sc = tiny_sample(coupling="cov-aligned")
+    results = {}
+    for descent in (False, True):
+        monkeypatch.setattr(solver, "RAMP_DESCENT", descent)
+        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        recs = fg.ramp_moments()
+        results[descent] = (recs, fg.counts["jacobian"], fg.energy(), fg.q.copy())
+        fg.destroy()
+    (newton, jac_n, e_n, q_n), (desc, jac_d, e_d, q_d) = results[False], results[True]
+    assert all(r.chord_iterations == 0 for r in newton) and sum(r.iterations for r in newton)
+    assert sum(r.chord_iterations for r in desc) > 0
+    assert sum(r.iterations for r in desc) == 0
+    assert jac_d < jac_n
+    assert e_d == pytest.approx(e_n, rel=1e-9)
+    assert np.max(np.abs(q_d - q_n)) < 1e-7
 
 
 def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
@@ -562,7 +597,8 @@ def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     fg.destroy()
 
 
-def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
+@pytest.mark.parametrize("descent_first", [False, True])
+def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch, descent_first):
     """A field ramp past the folds of its branch converges at full field by descent.
 
     cov⇆, 2 chains of 3, B_x = 10 B0: the particles whose moments point against the field
@@ -578,6 +614,10 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
     descent, halving the stages stalled at 95 % of the field here, but not on a freshly
     built mesh of a clean clone: whether halving alone gets past the fold depends on
     round-off, so that is not asserted.)
+
+    Both ways of the ramp (`solver.RAMP_DESCENT`): Newton first and the descent where it
+    stalls (`_ramp_descend`, which must be used), or every stage by descent first (no
+    `_ramp_descend`; some stage must take L-BFGS iterations).
     """
     import sys
     from pathlib import Path
@@ -585,7 +625,9 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
     sys.path.insert(0, str(Path(__file__).parent))
     from samples import tiny_sample
 
-    from ferrofem import stability
+    from ferrofem import solver, stability
+
+    monkeypatch.setattr(solver, "RAMP_DESCENT", descent_first)
 
     sc = tiny_sample(coupling="cov-alternating", field=[10.0, 0.0, 0.0])
     sc = sc.replace(load={"kind": "relax", "clamped": True})
@@ -600,8 +642,11 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch):
     monkeypatch.setattr(Ferrogel, "_ramp_descend", counted)
     fg = Ferrogel(sc, MPI.COMM_WORLD)
     try:
-        fg.equilibrate()
-        assert any(calls)
+        recs = fg.equilibrate()
+        if descent_first:
+            assert not calls and any(r.chord_iterations for r in recs)
+        else:
+            assert any(calls)
         assert np.array_equal(fg.field, [10.0, 0.0, 0.0])
         rec = fg.records[-1]
         assert rec.reason in ("CONVERGED_FNORM_ABS", "CONVERGED_FNORM_RELATIVE"), rec.reason

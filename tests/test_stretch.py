@@ -211,11 +211,13 @@ def test_strong_perpendicular_field_free_saddle_escaped(tmp_path, monkeypatch):
     Measured: two negative eigenvalues, escaped with the energy going from −1210 to −1612;
     every accepted state is then stable. The saddle lies on the path of uncapped ramp
     stages (the field in one stage); with the default cap (`RAMP_STAGE_IT`) the ramp is
-    halved and ends in a minimum directly, so the cap is lifted here to test the escape.
+    halved and ends in a minimum directly, so the cap is lifted, and Newton solves the
+    stages (not the descent, `RAMP_DESCENT`, which only goes downhill), to test the escape.
     """
     from ferrofem import solver
 
     monkeypatch.setattr(solver, "RAMP_STAGE_IT", 1000)
+    monkeypatch.setattr(solver, "RAMP_DESCENT", False)  # the saddle lies on Newton's path
     sc = small_stretch(max_strain=0.2, step=0.1).replace(
         magnetics={"coupling": "free", "moment": 10.0, "field": [0.0, 20.0, 0.0]})
     s, out = run(tmp_path, "f", sc)
