@@ -18,6 +18,8 @@ not scene keys (a scene key would change the scene hash that resuming checks):
   iterations with the kept factorisation, positive definite at a verified minimum).
 - `extend=N`: `ferrofem.solver.LBFGS_EXTEND` (0: Newton as soon as L-BFGS reaches its limit,
   however close to the goal).
+- `restart=N`: `ferrofem.solver.LBFGS_RESTARTS`;
+- `newton=N`: `ferrofem.solver.STEP_NEWTON_IT` (a load step's Newton budget).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
 columns show where.
@@ -41,7 +43,7 @@ from ferrofem.scene import load_scene
 
 KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
          "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND"),
-         "restart": (solver, "LBFGS_RESTARTS")}
+         "restart": (solver, "LBFGS_RESTARTS"), "newton": (solver, "STEP_NEWTON_IT")}
 
 
 def read(path: Path) -> list[dict]:
@@ -109,7 +111,8 @@ def main():
     ap.add_argument("--original", type=Path, default=None,
                     help="the original run's steps.csv (default: RUN/steps.csv)")
     ap.add_argument("--variant", action="append", default=None,
-                    help="comma-separated knob=value (lbfgs, grow, refresh, extend); repeatable")
+                    help="comma-separated knob=value (lbfgs, grow, refresh, extend, "
+                    "restart, newton); repeatable")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     log_to_console(comm)
