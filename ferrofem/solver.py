@@ -119,6 +119,11 @@ LBFGS_RATE_WINDOW = 10
 #: A restart costs a Jacobian and one or two factorisations; Newton through a cascade of
 #: flips took 4–11 iterations of about that cost each.
 LBFGS_RESTARTS = 2
+#: Where the shifts from the unstable direction's Rayleigh quotient ρ leave K_z + σI
+#: indefinite (ρ underestimates the most negative eigenvalue: the quick free sample's field
+#: ramp, ρ = −1.1e-3), a restart goes on from the larger of 2e-3 × mean |diag K_z| and 4×
+#: the last shift, ×4 for up to FALLBACK_SHIFT_TRIES more factorisations.
+FALLBACK_SHIFT_TRIES = 8
 #: the stops of L-BFGS after which a fresh H₀ can help (restarts, descent refreshes)
 _LBFGS_RESTARTABLE = ("limit", "no acceptable step", "no descent direction")
 LBFGS_MEMORY = 8
@@ -1332,7 +1337,13 @@ class Ferrogel:
             rho = None
         H = None if rho is None else stability._shifted_hessian(self, rho)
         if H is None:  # the Rayleigh quotient underestimates the most negative eigenvalue
-            H = stability._shifted_hessian(self, self._diagonal_shift())
+            top = stability.ESCAPE_SHIFT_FACTOR * 4 ** (stability.ESCAPE_SHIFT_TRIES - 1)
+            base = max(self._diagonal_shift(), 4 * top * abs(rho or 0.0)
+                       / stability.ESCAPE_SHIFT_FACTOR)
+            log.info("L-BFGS %s: K_z + σI indefinite for σ up to %.0f|ρ|; σ scaled from "
+                     "%.3e (2e-3 × mean |diag K_z| or 4× the last), %d more tries", what, top,
+                     stability.ESCAPE_SHIFT_FACTOR * base, FALLBACK_SHIFT_TRIES)
+            H = stability._shifted_hessian(self, base, tries=FALLBACK_SHIFT_TRIES)
         if H is None:
             self._lbfgs_why = "no positive definite H0"
             return None, 0

@@ -352,11 +352,11 @@ ESCAPE_SHIFT_FACTOR = 2.0
 ESCAPE_SHIFT_TRIES = 3
 
 
-def _shifted_hessian(fg, rho: float):
+def _shifted_hessian(fg, rho: float, tries: int | None = None):
     """A positive definite factorisation of K + σI at the saddle (see ESCAPE_SHIFT_FACTOR).
 
     None if L-BFGS is off (`solver.lbfgs_max_it = 0`), the solver is not direct Newton, or no
-    tried shift made K + σI positive definite.
+    tried shift (`tries`, default ESCAPE_SHIFT_TRIES) made K + σI positive definite.
     """
     if fg._lbfgs_max_it() == 0 or fg.scene.solver.linear != "direct":
         return None
@@ -364,7 +364,7 @@ def _shifted_hessian(fg, rho: float):
         fg.factorise()
     shifted = _Shifted(fg.A)
     sigma = ESCAPE_SHIFT_FACTOR * abs(rho)
-    for _ in range(ESCAPE_SHIFT_TRIES):
+    for _ in range(ESCAPE_SHIFT_TRIES if tries is None else tries):
         if shifted.factorise(-sigma).negative == 0:
             log.debug("escape: H0 = (K + %.3e I)^-1", sigma)
             return shifted

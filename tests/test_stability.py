@@ -247,13 +247,18 @@ def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
     assert j1 <= j0, (j0, j1)
 
 
-def test_lbfgs_restart_from_an_indefinite_state_goes_down_with_a_shifted_h0(caplog):
+@pytest.mark.parametrize("underestimated", [False, True])
+def test_lbfgs_restart_from_an_indefinite_state_goes_down_with_a_shifted_h0(
+        caplog, monkeypatch, underestimated):
     """A restart where K_z is indefinite: H₀ = (K_z + σI)⁻¹ and L-BFGS goes downhill.
 
     The pair's moments against the field (the saddle above), pushed 0.05 rad along an
     unstable direction: K_z there has negative eigenvalues, so L-BFGS cannot start from
     K_z⁻¹. The restart shifts it (σ from the Rayleigh quotient) and descends into the
     minimum with both moments along the field: each gains ≈ 2 m |B| = 4 in energy.
+    `underestimated`: the Rayleigh quotient the restart sees is 1e-6 of the true one, so its
+    shifts leave K_z + σI indefinite (as on the quick free sample's field ramp, ρ = −1.1e-3);
+    the restart must fall back to the diagonal shift and go down all the same.
     """
     import logging
 
@@ -271,9 +276,18 @@ def test_lbfgs_restart_from_an_indefinite_state_goes_down_with_a_shifted_h0(capl
     r0 = fg.r.norm()
     fg._res_norms = [r0]
     jac = fg.counts["jacobian"]
+    if underestimated:
+        true_direction = stability.unstable_direction
+
+        def weak(fg_, seed=0):
+            v_, rho = true_direction(fg_, seed)
+            return v_, 1e-6 * rho
+
+        monkeypatch.setattr(stability, "unstable_direction", weak)
     with caplog.at_level(logging.INFO, logger="ferrofem.solver"):
         reason, its = fg._lbfgs_restart(r0)
     assert "H0 = (K_z + σI)" in caplog.text
+    assert ("σ scaled from" in caplog.text) == underestimated
     assert (reason is None or reason > 0) and its > 0
     assert fg.counts["jacobian"] - jac == 1
     assert fg.energy() < E_saddle - 7.0
