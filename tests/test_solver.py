@@ -319,8 +319,16 @@ def assert_quadratic(norms, floor=1e-12):
 
 
 @pytest.mark.parametrize("coupling", ["cov-aligned", "free"])
-def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling):
-    """Two moments along +x attract along x; Newton converges quadratically (m = 3, B ∥ y)."""
+def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling, monkeypatch):
+    """Two moments along +x attract along x; Newton converges quadratically (m = 3, B ∥ y).
+
+    The set-up's ramp stages are solved by Newton here (`solver.RAMP_DESCENT` off: by
+    default they are solved by descent, which stops just below the tolerance where
+    Newton overshoots it, as on CI's mesh of 2026-12-17: 1.2e-12).
+    """
+    from ferrofem import solver
+
+    monkeypatch.setattr(solver, "RAMP_DESCENT", False)
     sc = cov_pair_scene((0.0, 0.3, 0.0), coupling)
     sc = sc.replace(magnetics={"coupling": coupling, "moment": 3.0, "field": [0, 0.3, 0],
                                "initial": "x"})
@@ -328,11 +336,14 @@ def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling):
     fg.equilibrate()
     U = fg.q.reshape(-1, 6)[:, :3]
     assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
+    judged = 0
     for rec in fg.records:  # Newton's part (after any chord iterations: linear)
         newton = rec.residual_norms[rec.chord_iterations + 1:] if rec.chord_iterations else \
             rec.residual_norms
         if rec.iterations and len(newton) > 2:
             assert_quadratic(newton)
+            judged += 1
+    assert judged
     assert fg.records[-1].residual_norms[-1] < 1e-12
     F, _ = fg.particle_reactions()
     # equilibrium: the matrix holds each particle against the magnetic force
