@@ -75,9 +75,10 @@ RAMP_STAGE_IT = 15
 #: Every ramp stage starts with the descent (`Ferrogel._ramp`, `solve(descend=True)`): L-BFGS
 #: with H₀ factorised at the stage's start (K_z, or K_z + σI where indefinite), refreshed
 #: every DESCENT_REFRESH_IT, up to DESCENT_LBFGS_IT iterations; Newton (RAMP_STAGE_IT) only
-#: finishes where it stops short, and the stage halves if that fails too. The quick free
-#: sample's set-up at B_x = 3 B0: 54 Jacobians and 51 s against 181 and 141 s with Newton
-#: first. False: Newton first, then `_ramp_descend` for stages after the first.
+#: finishes where it stops short, and the stage halves if that fails too. Set-ups with
+#: Newton first against the descent first (benchmarks/RESULTS.md): the quick free sample at
+#: B_x = 3 B0 181 Jacobians, 73 s against 54, 34 s; the paper's sample, cov⇉, 38, 278 s
+#: against 3, 60 s. False: Newton first, then `_ramp_descend` for stages after the first.
 RAMP_DESCENT = True
 #: A load step's Newton (after its chord and L-BFGS iterations) gets at most this many
 #: iterations, its shifted retries included, before the step fails and the protocol halves
@@ -1296,7 +1297,7 @@ class Ferrogel:
         return (self._descent_it is None and self.scene.solver.linear == "direct"
                 and self._lbfgs_why in _LBFGS_RESTARTABLE)
 
-    def _descent_lbfgs(self, qn: PETSc.KSP, r_first: float) -> tuple[int | None, int]:
+    def _descent_lbfgs(self, qn: PETSc.KSP | None, r_first: float) -> tuple[int | None, int]:
         """A descent's L-BFGS (`_descent_it` iterations in all), H₀ refreshed as it travels.
 
         The first DESCENT_REFRESH_IT iterations use `qn` (None: H₀ factorised at z, as
