@@ -10,12 +10,14 @@ Usage (from the repository root):
 For each `--refresh N` (`ferrofem.solver.DESCENT_REFRESH_IT`; 0: the H₀ of the stage's
 start throughout), or each `--ramp-descent K` (`ferrofem.solver.RAMP_DESCENT`: 0 Newton
 first in every ramp stage, then the descent where it stalls; 1 the descent first; the other
-constant at the module's value), the scene's set-up is run from scratch (`Ferrogel.equilibrate`: the
-moments switched on by continuation, relaxed, anchored, the field ramped), as the first
-step of every stretch member. Where a continuation stage's Newton stalls, the stage is
-re-minimised by descent (`Ferrogel._ramp_descend`), and that is what the refresh changes.
-A Markdown table gives per variant the wall time of the set-up, the L-BFGS iterations, the
-Jacobians and residuals assembled, the descents and L-BFGS restarts, and the energy reached
+constant at the module's value), the scene's set-up is run from scratch
+(`Ferrogel.equilibrate`: the moments switched on by continuation, relaxed, anchored, the
+field ramped), as the first step of every stretch member. Where a stage's Newton stalls
+(Newton first) or in every stage (descent first), L-BFGS re-minimises it, and that is what
+the refresh changes. A Markdown table gives per variant the wall time of the set-up, the
+Newton iterations of the accepted stages, the L-BFGS iterations, the Jacobians and
+residuals assembled, the descents after a stalled Newton (`_ramp_descend`), the fresh H₀
+factorisations (`_lbfgs_restart`, a descent's first included), and the energy reached
 with its difference from the first variant's (the same minimum: round-off; another one: a
 different branch of the set-up, which a multistable scene can take).
 """

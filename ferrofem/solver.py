@@ -1355,7 +1355,7 @@ class Ferrogel:
             H.destroy()
 
     def _diagonal_shift(self, assemble: bool = False) -> float:
-        """1e-3 × the mean |diagonal| of K_z at z: a shift that H₀ = (K_z + σI)⁻¹ starts from.
+        """1e-3 × the mean |diagonal| of K_z at z: the ρ `stability._shifted_hessian` scales σ by.
 
         K_z is assembled if `assemble` or if the last Jacobian is not at z.
         """

@@ -449,7 +449,7 @@ def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum(monkeypatc
     The tiny magnetised sample (cov-aligned, m = 10) switching its moments on. With
     RAMP_DESCENT off every stage is solved by Newton; on, by L-BFGS from H₀ factorised at the
     stage's start. Required: the descent's ramp takes no Newton iteration and fewer Jacobians
-    (measured: about 6 against 10 or more), and ends in the same minimum (positions to 1e-7 R,
+    (measured on one mesh: 1 against 6), and ends in the same minimum (positions to 1e-7 R,
     energy to 1e-9 relative, the solver's level).
     """
     import sys
