@@ -5,7 +5,9 @@ Usage (from the repository root):
     .venv/bin/python benchmarks/replay.py RUN_COPY --steps 5 --variant lbfgs=0 --variant lbfgs=40
 
 RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml` and `steps.csv` (a copy:
-the run itself is never touched; e.g. one snapshot of `out/ckpt_history/`). For each
+the run itself is never touched), e.g. a run's `hard_steps/step_NNNNN/`, which the stretch
+protocol keeps before each step that needed more than 10 Newton iterations or failed
+(its why.json gives the `--steps` that reach the hard step). For each
 variant the directory is copied to a scratch folder and resumed for `--steps` load steps
 (`StretchRun(resume=True)`, the rank count of the checkpoint), and a Markdown table compares,
 per step, the strain and clamp force with the original run's, and the Newton and chord/L-BFGS

@@ -59,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
                        help="stretch: accepted steps between checkpoints (default 5)")
     p_run.add_argument("--matrix-every", type=int, default=10, metavar="N",
                        help="stretch: accepted steps between matrix snapshots (default 10)")
+    p_run.add_argument("--no-keep-hard", action="store_true",
+                       help="stretch: do not keep the checkpoint before each hard step in "
+                       "OUT/hard_steps/ (kept by default, for benchmarks/replay.py)")
     p_mesh = sub.add_parser("mesh", help="build (or find cached) the mesh of a scene")
     p_mesh.add_argument("scene", type=Path)
     p_mesh.add_argument("--force", action="store_true", help="rebuild even if cached")
@@ -124,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 s = run_stretch(scene, args.out, comm, resume=args.resume,
                                 checkpoint_every=args.checkpoint_every,
-                                matrix_every=args.matrix_every)
+                                matrix_every=args.matrix_every,
+                                keep_hard=not args.no_keep_hard)
             except ResumeError as err:
                 if comm.rank == 0:
                     print(f"ferrofem: {err}", file=sys.stderr)

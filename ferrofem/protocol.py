@@ -23,6 +23,11 @@
    (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json.
    `resume=True` continues from the last checkpoint and reproduces the steps an
    uninterrupted run makes.
+6. Hard steps are kept for replays: after an accepted step that needed more than
+   `KEEP_HARD_NEWTON` Newton iterations or had failed attempts, the last checkpoint before
+   it (at most `checkpoint_every` steps back) is copied to hard_steps/step_NNNNN/ with
+   scene.toml, steps.csv and why.json (at most `KEEP_HARD_MAX` of them). Such a folder is a
+   run copy that `benchmarks/replay.py` resumes with solver variants.
 """
 
 from __future__ import annotations
@@ -62,6 +67,13 @@ HARD_ITS = 8
 GROW_AFTER = 2
 MIN_STEP_DIVISOR = 64
 CHECKPOINT_FORMAT = 1
+#: A step with more Newton iterations than this (or with failed attempts) keeps a copy of the
+#: checkpoint before it in hard_steps/: the steps that decide a Newton budget
+#: (`solver.STEP_NEWTON_IT`) can then be replayed. 10: of 2447 archived steps of the paper's
+#: sample, 12 needed more (benchmarks/RESULTS.md, "A fold's failed load steps").
+KEEP_HARD_NEWTON = 10
+#: At most this many hard steps are kept per run (each is z, about 1 MB on the paper sample).
+KEEP_HARD_MAX = 50
 
 
 class ResumeError(RuntimeError):
@@ -131,11 +143,13 @@ class StretchRun:
         matrix_every: accepted steps between matrix snapshots in matrix_series.xdmf.
         stop_after: stop (as if interrupted) after this many accepted steps (tests).
         check_stability: verify every accepted state (inertia); off only for benchmarks.
+        keep_hard: keep the checkpoint before each hard step in hard_steps/ (item 6 above).
     """
 
     def __init__(self, scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
                  checkpoint_every: int = 5, matrix_every: int = 10,
-                 stop_after: int | None = None, check_stability: bool = True):
+                 stop_after: int | None = None, check_stability: bool = True,
+                 keep_hard: bool = True):
         if scene.load.kind != "stretch":
             raise ValueError('StretchRun needs load.kind = "stretch"')
         self.scene, self.comm, self.out = scene, comm, Path(out)
@@ -144,6 +158,7 @@ class StretchRun:
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after
         self.check_stability = check_stability
+        self.keep_hard = keep_hard
         self.rank = comm.rank
         self.t0 = time.perf_counter()
 
@@ -257,6 +272,38 @@ class StretchRun:
                 os.replace(final, old)
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)
+        self.comm.barrier()
+
+    def _keep_hard_step(self, prog: Progress, newton_its: int, failed: int) -> None:
+        """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/."""
+        if self.rank == 0:
+            root = self._path("hard_steps")
+            kept = sorted(root.glob("step_*")) if root.exists() else []
+            src = self._path("checkpoint")
+            meta = src / "meta.json"
+            if len(kept) >= KEEP_HARD_MAX:
+                log.info("hard step %d not kept: %d kept already (KEEP_HARD_MAX)",
+                         prog.step, len(kept))
+            elif meta.exists():
+                dst = root / f"step_{prog.step:05d}"
+                tmp = root / f".step_{prog.step:05d}.tmp"
+                shutil.rmtree(tmp, ignore_errors=True)
+                tmp.mkdir(parents=True)
+                shutil.copytree(src, tmp / "checkpoint")
+                for name in ("scene.toml", "steps.csv", "attempts.csv"):
+                    if self._path(name).exists():
+                        shutil.copy(self._path(name), tmp / name)
+                from_step = json.loads(meta.read_text())["progress"]["step"]
+                io.write_json(tmp / "why.json", {
+                    "step": prog.step, "strain": prog.strain, "phase": prog.phase,
+                    "newton_its": newton_its, "failed_attempts": failed,
+                    "checkpoint_step": from_step,
+                    "replay": f"benchmarks/replay.py {dst} --steps {prog.step - from_step}"})
+                shutil.rmtree(dst, ignore_errors=True)
+                os.replace(tmp, dst)
+                log.info("hard step %d (%d Newton iterations, %d failed attempts): the "
+                         "checkpoint of step %d kept in %s", prog.step, newton_its, failed,
+                         from_step, dst)
         self.comm.barrier()
 
     def _load_checkpoint(self, fg: Ferrogel) -> Progress:
@@ -526,6 +573,7 @@ class StretchRun:
         # FIRE's step counts say nothing about the load step: it is cut on failure only
         control = StepControl(prog, h_nom, grow=self.scene.solver.method != "fire")
         since_ckpt = 0
+        failed = 0  # failed attempts since the last accepted step
         while prog.phase != "done":
             if self.stop_after is not None and prog.step >= self.stop_after:
                 return f"interrupted after step {prog.step} (stop_after)"
@@ -549,17 +597,19 @@ class StretchRun:
             except SolveError as err:
                 rec = stab = None
                 if prog.h / 2 < h_min:  # the last try before giving up: a fold?
-                    failed = self._attempt_row(fg, prog, target, h, t_try, counts,
-                                               f"{err} (then passed by descent)")
+                    fold_failed = self._attempt_row(fg, prog, target, h, t_try, counts,
+                                                    f"{err} (then passed by descent)")
                     counts_fold = dict(fg.counts)
                     rec, stab = self._descend_past_fold(fg, prog, target, before, err)
                     if rec is not None:
                         # the solve that failed is a failed attempt like any other; the
                         # accepted step's row counts the descent only
-                        self._write_attempt(failed)
+                        self._write_attempt(fold_failed)
+                        failed += 1
                         counts = counts_fold
                 if rec is None:
                     fg.drop(before)
+                    failed += 1
                     self._fail_attempt(fg, prog, target, h, t_try, counts, err, control,
                                        h_min)
                     continue
@@ -568,6 +618,9 @@ class StretchRun:
             prog.strain = target
             its = rec.iterations
             self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
+            if self.keep_hard and (its > KEEP_HARD_NEWTON or failed):
+                self._keep_hard_step(prog, its, failed)  # before the next checkpoint
+            failed = 0
             control.accepted(its)
             if target == goal:
                 if prog.phase == "load":

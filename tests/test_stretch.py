@@ -1,6 +1,8 @@
 """The stretch protocol: reversibility without magnetism, energy–force consistency, restart."""
 
 import csv
+import json
+import shutil
 from pathlib import Path
 
 from mpi4py import MPI
@@ -10,6 +12,7 @@ import numpy as np
 import pytest
 from samples import tiny_sample
 
+from ferrofem import protocol
 from ferrofem.protocol import STEP_COLUMNS, run_stretch
 from ferrofem.scene import load_scene
 
@@ -71,14 +74,40 @@ def test_unmag_cycle_is_reversible_and_force_is_the_energy_slope(tmp_path):
     assert (out / "particles.pvd").exists() and (out / "matrix_series.xdmf").exists()
 
 
-def test_resume_reproduces_an_uninterrupted_run(tmp_path):
+def _same_rows(ra, rb):
+    for k in STEP_COLUMNS:
+        if k == "wall_s":
+            continue
+        if k == "phase":
+            assert ra[k] == rb[k]
+        else:
+            assert float(rb[k]) == pytest.approx(float(ra[k]), rel=1e-12, abs=1e-14), k
+
+
+def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     """Stopped after 3 steps (checkpoints every 2) and resumed: the same steps.csv.
 
     Everything but the wall time agrees to 1e-12 relative (same operations in the same order:
-    bit-identical in practice).
+    bit-identical in practice). With every step counted hard (`KEEP_HARD_NEWTON` = -1), each
+    step keeps the checkpoint before it in hard_steps/; resumed from such a copy, as
+    benchmarks/replay.py does, the step is the uninterrupted run's again.
     """
+    monkeypatch.setattr(protocol, "KEEP_HARD_NEWTON", -1)
     sc = small_stretch()
     full, out_full = run(tmp_path, "full", sc, checkpoint_every=2)
+    kept = sorted(p.name for p in (out_full / "hard_steps").iterdir())
+    assert kept == [f"step_{k:05d}" for k in range(1, 9)]
+    why = json.loads((out_full / "hard_steps" / "step_00003" / "why.json").read_text())
+    assert why["checkpoint_step"] == 2 and why["step"] == 3  # checkpoints at 0, 2, 4, ...
+    copy = tmp_path / "copy"
+    shutil.copytree(out_full / "hard_steps" / "step_00003", copy)
+    replayed = run_stretch(sc, copy, MPI.COMM_WORLD, resume=True, stop_after=3,
+                           keep_hard=False)
+    assert replayed["status"].startswith("interrupted")
+    a = read_steps(out_full / "steps.csv")
+    b = read_steps(copy / "steps.csv")
+    assert len(b) == 4 and not (copy / "hard_steps").exists()
+    _same_rows(a[3], b[3])
     part, out = run(tmp_path, "part", sc, checkpoint_every=2, stop_after=3)
     assert part["status"].startswith("interrupted")
     assert len(read_steps(out / "steps.csv")) == 4  # steps 0..3 written before the stop
@@ -87,13 +116,7 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path):
     a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
-        for k in STEP_COLUMNS:
-            if k == "wall_s":
-                continue
-            if k == "phase":
-                assert ra[k] == rb[k]
-            else:
-                assert float(rb[k]) == pytest.approx(float(ra[k]), rel=1e-12, abs=1e-14), k
+        _same_rows(ra, rb)
 
 
 def test_resume_refuses_another_scene(tmp_path):
