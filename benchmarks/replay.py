@@ -111,7 +111,8 @@ def main():
     ap.add_argument("run", type=Path)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--original", type=Path, default=None,
-                    help="the original run's steps.csv (default: RUN/steps.csv)")
+                    help="the original run's steps.csv or run directory (default: "
+                    "RUN/steps.csv)")
     ap.add_argument("--variant", action="append", default=None,
                     help="comma-separated knob=value (lbfgs, grow, refresh, extend, "
                     "restart, newton); repeatable")
@@ -119,7 +120,10 @@ def main():
     comm = MPI.COMM_WORLD
     log_to_console(comm)
     variants = args.variant or ["lbfgs=0", f"lbfgs={solver.LBFGS_MAX_IT}"]
-    original = {r["step"]: r for r in read(args.original or args.run / "steps.csv")}
+    original = args.original or args.run / "steps.csv"
+    if original.is_dir():
+        original = original / "steps.csv"
+    original = {r["step"]: r for r in read(original)}
     results = {v: replay(args.run, v, args.steps, comm) for v in variants}
     if comm.rank:
         return
