@@ -2,8 +2,8 @@
 
 Usage (from the repository root):
 
-    .venv/bin/python benchmarks/mumps_blr.py [--repeats 3]
-    mpirun -n 2 .venv/bin/python benchmarks/mumps_blr.py
+    .venv/bin/python benchmarks/mumps_blr.py [--repeats 3] [--only "full rank"]
+    mpirun -n 2 .venv/bin/python -m mpi4py benchmarks/mumps_blr.py --only "full rank"
 
 Every Jacobian of a load step costs one MUMPS LDLᵀ factorisation of K_z (93 680 unknowns on
 the paper's sample); it is the largest single cost of a step. MUMPS can compress the
@@ -30,6 +30,9 @@ SETTINGS = (
     ("full rank, METIS", {7: 5}, {}),
     ("full rank, SCOTCH", {7: 3}, {}),
     ("full rank, PORD", {7: 4}, {}),
+    ("full rank, AMD", {7: 0}, {}),
+    ("full rank, QAMD", {7: 6}, {}),
+    ("full rank, no threshold pivoting (CNTL(1) = 0)", {}, {1: 0.0}),
     ("BLR 1e-10", {35: 2}, {7: 1e-10}),
     ("BLR 1e-8", {35: 2}, {7: 1e-8}),
     ("BLR 1e-6", {35: 2}, {7: 1e-6}),
@@ -38,14 +41,17 @@ SETTINGS = (
 
 
 def main():
-    args, comm, fg, A = setup(__doc__.splitlines()[0])
+    args, comm, fg, A = setup(__doc__.splitlines()[0], lambda ap: ap.add_argument(
+        "--only", default="",
+        help="run only the settings whose name contains this text (texts separated by |)"))
     diag = A.getDiagonal()
     sigma = 1e-3 * diag.norm(PETSc.NormType.NORM_1) / diag.getSize()
     diag.destroy()
     b, x, r = fg.z.duplicate(), fg.z.duplicate(), fg.z.duplicate()
     b.setRandom()
     rows = []
-    for name, icntl, cntl in SETTINGS:
+    wanted = args.only.split("|")
+    for name, icntl, cntl in (s for s in SETTINGS if any(w in s[0] for w in wanted)):
         first, refactor, solve, ksp = factor_timings(
             comm, A, lambda icntl=icntl, cntl=cntl: stability.factor(
                 A, comm, cholesky=True, icntl=icntl, cntl=cntl), b, x, args.repeats,

@@ -41,11 +41,16 @@ def reference_jacobian(scene_path, comm, coupling: str = "unmag"):
     return fg, fg.jacobian()
 
 
-def setup(description: str):
-    """Parse --scene and --repeats; (args, comm, Ferrogel, K_z) on COMM_WORLD."""
+def setup(description: str, extra=None):
+    """Parse --scene and --repeats; (args, comm, Ferrogel, K_z) on COMM_WORLD.
+
+    extra: a function adding a benchmark's own options to the parser, or None.
+    """
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--scene", default=str(SCENE))
     ap.add_argument("--repeats", type=int, default=3)
+    if extra is not None:
+        extra(ap)
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     fg, A = reference_jacobian(args.scene, comm)
