@@ -4,8 +4,10 @@ Usage (from the repository root):
 
     .venv/bin/python benchmarks/replay.py RUN_COPY --steps 5 --variant lbfgs=0 --variant lbfgs=40
 
-RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml` and `steps.csv` (a copy:
-the run itself is never touched), e.g. a run's `hard_steps/step_NNNNN/`, which the stretch
+RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml`, `steps.csv` and, from
+2026-12-17 on, `mesh/` (the mesh the checkpoint was written on; a copy without it resumes on
+the cache's mesh, which must then be the same build; the run itself is never touched), e.g. a
+run's `hard_steps/step_NNNNN/`, which the stretch
 protocol keeps before each step that needed more than 10 Newton iterations or failed
 (its why.json gives the `--steps` that reach the hard step). For each
 variant the directory is copied to a scratch folder and resumed for `--steps` load steps
@@ -65,7 +67,9 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
     scratch = Path(tempfile.mkdtemp(prefix="replay_")) if comm.rank == 0 else None
     scratch = Path(comm.bcast(str(scratch) if scratch else None, root=0))
     if comm.rank == 0:
-        for name in ("checkpoint", "scene.toml", "steps.csv"):
+        for name in ("checkpoint", "scene.toml", "steps.csv", "mesh"):
+            if name == "mesh" and not (src / name).is_dir():
+                continue  # run copies made before 2026-12-17 23:00 have none (the cache's)
             (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name,
                                                                         scratch / name)
     comm.barrier()

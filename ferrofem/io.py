@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 from mpi4py import MPI
@@ -28,6 +29,22 @@ def atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def link_or_copy(src: Path, dst: Path) -> None:
+    """Make dst the file src: a hard link where the file system allows it, else a copy.
+
+    Atomic (a temporary name renamed over dst). A hard link costs no space and keeps the
+    content even if src is later replaced by a rename (a rebuilt mesh in the cache).
+    """
+    dst = Path(dst)
+    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copy2(src, tmp)
+    os.replace(tmp, dst)
 
 
 def particle_table(centers, U, rot, moments, forces, torques) -> np.ndarray:

@@ -820,7 +820,8 @@ def _bisection_partitioning(gmshio) -> Iterator[None]:
         gmshio.create_mesh = create
 
 
-def load_mesh(scene: Any, comm: MPI.Comm) -> tuple[Any, Any, Any, MeshInfo]:
+def load_mesh(scene: Any, comm: MPI.Comm, path: str | os.PathLike | None = None
+              ) -> tuple[Any, Any, Any, MeshInfo]:
     """Build (if needed) the mesh of ``scene`` on rank 0 and distribute it with dolfinx.
 
     Collective on ``comm``. Errors on rank 0 are broadcast, so every rank raises
@@ -829,6 +830,8 @@ def load_mesh(scene: Any, comm: MPI.Comm) -> tuple[Any, Any, Any, MeshInfo]:
     Args:
         scene: A :class:`ferrofem.scene.Scene`.
         comm: Communicator of the mesh.
+        path: The ``.msh`` file to read (built there if missing); default the cache's
+            :func:`mesh_file` ``(scene)``. A resumed run passes its own copy (protocol).
 
     Returns:
         ``(mesh, cell_tags, facet_tags, info)``: the dolfinx mesh, its cell tags (all
@@ -848,7 +851,7 @@ def load_mesh(scene: Any, comm: MPI.Comm) -> tuple[Any, Any, Any, MeshInfo]:
         info: MeshInfo | None = None
         if comm.rank == root:
             try:
-                info = build_mesh(scene)
+                info = build_mesh(scene, path)
                 stack.enter_context(_gmsh_session(f"load-{scene_hash}"))
                 try:
                     gmsh.open(str(info.path))

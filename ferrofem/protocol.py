@@ -20,14 +20,18 @@
 5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`),
    attempts.csv (one row per failed attempt), states/
    (particle state per step, npz), particles_series/ + particles.pvd and matrix_series.xdmf
-   (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json.
-   `resume=True` continues from the last checkpoint and reproduces the steps an
-   uninterrupted run makes.
+   (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json,
+   and mesh/: the `.msh` file (and its sidecar) the checkpoints were written on, a hard link
+   to the cache's file where the file system allows it, else a copy.
+   `resume=True` continues from the last checkpoint on the run's own mesh/ copy (a rebuilt
+   mesh differs: gmsh's HXT is not reproducible), and reproduces the steps an uninterrupted
+   run makes.
 6. Hard steps are kept for replays: after an accepted step that needed more than
    `KEEP_HARD_NEWTON` Newton iterations or had failed attempts, the last checkpoint before
    it (at most `checkpoint_every` steps back) is copied to hard_steps/step_NNNNN/ with
-   scene.toml, steps.csv and why.json (at most `KEEP_HARD_MAX` of them). Such a folder is a
-   run copy that `benchmarks/replay.py` resumes with solver variants.
+   scene.toml, steps.csv, why.json and mesh/ (at most `KEEP_HARD_MAX` of them). Such a
+   folder is a run copy that `benchmarks/replay.py` resumes with solver variants, on any
+   machine.
 """
 
 from __future__ import annotations
@@ -260,6 +264,7 @@ class StretchRun:
         saved["wall_s"] = prog.wall_s + time.perf_counter() - self.t0
         meta = {"format": CHECKPOINT_FORMAT, "scene_hash": self.scene.scene_hash(),
                 "ranks": self.comm.size, "partition": self._partition_key(fg),
+                "mesh": self._mesh_stats(fg),
                 "progress": saved, "terms": terms, "field": fg.field.tolist(),
                 "fix_moments_pending": fg.fix_moments_pending,
                 "constraints_rhs": list(fg.constraints.rhs)}
@@ -272,7 +277,25 @@ class StretchRun:
                 os.replace(final, old)
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)
+            if not self._mesh_kept:
+                self._keep_mesh(fg)
+        self._mesh_kept = True
         self.comm.barrier()
+
+    @staticmethod
+    def _mesh_stats(fg: Ferrogel) -> dict:
+        info = fg.mesh_info
+        return {"cells": int(info.cells), "vertices": int(info.vertices),
+                "quality_min": round(float(info.quality_min), 9)}
+
+    def _keep_mesh(self, fg: Ferrogel) -> None:
+        """Rank 0: link (or copy) the mesh file and its sidecar into mesh/."""
+        src = Path(fg.mesh_info.path)
+        dst = self._path("mesh")
+        dst.mkdir(exist_ok=True)
+        for f in (src, src.with_suffix(".json")):
+            if f.exists():
+                io.link_or_copy(f, dst / f.name)
 
     def _keep_hard_step(self, prog: Progress, newton_its: int, failed: int) -> None:
         """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/."""
@@ -290,6 +313,10 @@ class StretchRun:
                 shutil.rmtree(tmp, ignore_errors=True)
                 tmp.mkdir(parents=True)
                 shutil.copytree(src, tmp / "checkpoint")
+                if self._path("mesh").is_dir():
+                    (tmp / "mesh").mkdir()
+                    for f in self._path("mesh").iterdir():
+                        io.link_or_copy(f, tmp / "mesh" / f.name)
                 for name in ("scene.toml", "steps.csv", "attempts.csv"):
                     if self._path(name).exists():
                         shutil.copy(self._path(name), tmp / name)
@@ -322,6 +349,13 @@ class StretchRun:
         if meta["ranks"] != self.comm.size:
             raise ResumeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
                                f"resume with mpirun -n {meta['ranks']}")
+        if "mesh" in meta and meta["mesh"] != self._mesh_stats(fg):
+            raise ResumeError(
+                f"--resume: the checkpoint was written on another mesh ({meta['mesh']}) than "
+                f"{fg.mesh_info.path} ({self._mesh_stats(fg)}). A rebuilt mesh differs (gmsh's "
+                "HXT is not reproducible); the run keeps the checkpoint's mesh in mesh/, which "
+                "a resume reads: restore it there, or copy the original .msh and .json into "
+                "the mesh cache")
         # the terms as they were (cov-alternating: moments already fixed), then the clamps
         if fg.fix_moments_pending and not meta["fix_moments_pending"]:
             t = meta["terms"][0]
@@ -431,11 +465,18 @@ class StretchRun:
             if not self.resume:
                 for name in ("steps.csv", "attempts.csv", "particles.pvd"):
                     self._path(name).unlink(missing_ok=True)
-                for name in ("states", "particles_series", "checkpoint"):
+                for name in ("states", "particles_series", "checkpoint", "mesh"):
                     shutil.rmtree(self._path(name), ignore_errors=True)
             io.atomic_write_text(self._path("scene.toml"), sc.to_toml())
-        comm.barrier()
-        fg = Ferrogel(sc, comm)
+        own = self._path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
+        own_exists = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
+        if self.resume and own_exists:  # the mesh the checkpoints were written on
+            log.info("resuming on the run's own mesh %s", own)
+            fg = Ferrogel(sc, comm, mesh_path=own)
+        else:
+            comm.barrier()
+            fg = Ferrogel(sc, comm)
+        self._mesh_kept = own_exists
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
                    "mesh": {"cells": fg.mesh_info.cells, "vertices": fg.mesh_info.vertices,

@@ -224,17 +224,19 @@ class Ferrogel:
         constraints: particle constraints C q = d; default: those of the scene's load
             (prescribed particles; clamps when the scene asks for them).
         mesh: optionally a prebuilt (mesh, cell_tags, facet_tags, info) tuple.
+        mesh_path: the ``.msh`` file to read instead of the cache's (`meshing.load_mesh`).
     """
 
     def __init__(self, scene, comm: MPI.Comm, constraints: rigid.ParticleConstraints | None = None,
-                 mesh=None, petsc_options: dict[str, str] | None = None):
+                 mesh=None, petsc_options: dict[str, str] | None = None,
+                 mesh_path=None):
         t0 = time.perf_counter()
         self.scene = scene
         self.comm = comm
         self.rank = comm.rank
         self.owner = comm.size - 1  # rank holding the particle unknowns w
         self.mesh, self.cell_tags, self.facet_tags, self.mesh_info = (
-            mesh if mesh is not None else load_mesh(scene, comm))
+            mesh if mesh is not None else load_mesh(scene, comm, mesh_path))
         self.timings: dict[str, float] = {"mesh": time.perf_counter() - t0}
         msh = self.mesh
         tdim = msh.topology.dim

@@ -101,6 +101,49 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
         assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)
 
 
+def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch):
+    """Stopped after 2 steps on 2 ranks, resumed with an empty mesh cache: the same rows.
+
+    The resume reads the run's mesh/ copy (no cache, no mesh build: a rebuilt mesh would
+    differ) and its steps agree with an uninterrupted 2-rank run to 1e-8 relative.
+    """
+    import csv
+    from pathlib import Path
+
+    from ferrofem.protocol import STEP_COLUMNS, run_stretch
+    from ferrofem.scene import load_scene
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp("resume")) if world.rank == 0
+                            else None))
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
+    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
+                    magnetics={"coupling": "cov-aligned", "moment": 2.0},
+                    load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
+    run_stretch(sc, base / "full", world, checkpoint_every=1)
+    part = run_stretch(sc, base / "part", world, checkpoint_every=1, stop_after=2)
+    assert part["status"].startswith("interrupted")
+    monkeypatch.setenv("FERROFEM_MESH_DIR", str(base / "empty_cache"))
+    again = run_stretch(sc, base / "part", world, checkpoint_every=1, resume=True)
+    assert again["status"] == "completed"
+    assert not (base / "empty_cache").exists()
+
+    def rows(name):
+        with open(base / name / "steps.csv") as f:
+            return list(csv.DictReader(f))
+
+    a, b = rows("full"), rows("part")
+    assert len(a) == len(b) == 5
+    for k in STEP_COLUMNS:
+        if k in ("wall_s", "phase"):
+            continue
+        x = np.array([float(r[k]) for r in a])
+        y = np.array([float(r[k]) for r in b])
+        assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)
+
+
 def test_restriction_without_P_equals_P_transpose():
     """`Ferrogel._restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from samples import tiny_sample
 
-from ferrofem import protocol
+from ferrofem import meshing, protocol
 from ferrofem.protocol import STEP_COLUMNS, run_stretch
 from ferrofem.scene import load_scene
 
@@ -90,7 +90,9 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     Everything but the wall time agrees to 1e-12 relative (same operations in the same order:
     bit-identical in practice). With every step counted hard (`KEEP_HARD_NEWTON` = -1), each
     step keeps the checkpoint before it in hard_steps/; resumed from such a copy, as
-    benchmarks/replay.py does, the step is the uninterrupted run's again.
+    benchmarks/replay.py does, the step is the uninterrupted run's again. The run and each
+    copy hold the mesh file the checkpoints were written on (mesh/, the cache's bytes), and
+    the copy resumes on it with an empty mesh cache: it reads no cache and builds no mesh.
     """
     monkeypatch.setattr(protocol, "KEEP_HARD_NEWTON", -1)
     sc = small_stretch()
@@ -99,10 +101,18 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     assert kept == [f"step_{k:05d}" for k in range(1, 9)]
     why = json.loads((out_full / "hard_steps" / "step_00003" / "why.json").read_text())
     assert why["checkpoint_step"] == 2 and why["step"] == 3  # checkpoints at 0, 2, 4, ...
+    name = f"ferrogel-{sc.geometry_hash()}"
+    cached = meshing.mesh_file(sc).read_bytes()
+    for d in (out_full, out_full / "hard_steps" / "step_00003"):
+        assert sorted(p.name for p in (d / "mesh").iterdir()) == [f"{name}.json", f"{name}.msh"]
+        assert (d / "mesh" / f"{name}.msh").read_bytes() == cached
     copy = tmp_path / "copy"
     shutil.copytree(out_full / "hard_steps" / "step_00003", copy)
-    replayed = run_stretch(sc, copy, MPI.COMM_WORLD, resume=True, stop_after=3,
-                           keep_hard=False)
+    with monkeypatch.context() as m:
+        m.setenv("FERROFEM_MESH_DIR", str(tmp_path / "empty_cache"))
+        replayed = run_stretch(sc, copy, MPI.COMM_WORLD, resume=True, stop_after=3,
+                               keep_hard=False)
+    assert not (tmp_path / "empty_cache").exists()
     assert replayed["status"].startswith("interrupted")
     a = read_steps(out_full / "steps.csv")
     b = read_steps(copy / "steps.csv")
@@ -124,6 +134,23 @@ def test_resume_refuses_another_scene(tmp_path):
     run(tmp_path, "x", sc, stop_after=1)
     with pytest.raises(RuntimeError, match="different scene"):
         run_stretch(small_stretch(max_strain=0.2), tmp_path / "x", MPI.COMM_WORLD, resume=True)
+
+
+def test_resume_refuses_a_checkpoint_of_another_mesh(tmp_path):
+    """A checkpoint records its mesh (cells, vertices, worst quality); another one is named.
+
+    Here the record is altered (a rebuilt HXT mesh differs in such numbers); without it the
+    resume would go on with the checkpoint's unknowns on the wrong mesh, or fail later with
+    a mismatched vector size.
+    """
+    sc = small_stretch()
+    run(tmp_path, "x", sc, stop_after=1)
+    meta_path = tmp_path / "x" / "checkpoint" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["mesh"]["cells"] += 1
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(RuntimeError, match="another mesh"):
+        run_stretch(sc, tmp_path / "x", MPI.COMM_WORLD, resume=True)
 
 
 BASE = """[matrix]
