@@ -10,9 +10,10 @@ the same checkpoint on 2 ranks took 20, 22 and 27 Newton iterations through a fl
 (benchmarks/RESULTS.md, "Newton's budget 10 against 30"). This looks for the parts that
 differ between repeats: the assembly of K_z and of the residual, and MUMPS. For the unmag
 member of `scenes/paper_stretch.toml` (seed 1, fixed clamps, every unknown moved off the
-reference state by up to 1e-3) it assembles the residual and K_z `--repeats` times, and factorises and solves K_z x = b (b = 1) that many times
-with new factorisations (analysis included) and with numerical refactorisations of one, and
-prints, against the first repeat, the largest difference of each (0 means bit-identical).
+reference state by up to 1e-3) it assembles the residual and K_z `--repeats` times, and
+factorises and solves K_z x = b (b = 1) that many times with new factorisations (analysis
+included) and with numerical refactorisations of one, and prints, against the first
+repeat, the largest difference of each (0 means bit-identical).
 """
 
 from petsc4py import PETSc

@@ -62,10 +62,9 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
     chord = 2: too few chord iterations to converge, so L-BFGS finishes each step (its
     dot products and the moment rebasing are collective); its iteration counts must agree.
     """
-    import csv
     from pathlib import Path
 
-    from ferrofem.protocol import STEP_COLUMNS, run_stretch
+    from ferrofem.protocol import run_stretch
     from ferrofem.scene import load_scene
 
     world = MPI.COMM_WORLD
@@ -83,14 +82,24 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
         run_stretch(sc, Path(base) / "ser", MPI.COMM_SELF)
     world.barrier()
 
-    def rows(name):
-        with open(Path(base) / name / "steps.csv") as f:
-            return list(csv.DictReader(f))
-
-    a, b = rows("par"), rows("ser")
-    assert len(a) == len(b) == 5
+    a, b = _steps(Path(base) / "par"), _steps(Path(base) / "ser")
     if chord is not None:  # L-BFGS did run (chord_its counts its iterations too)
         assert any(int(r["chord_its"]) > chord for r in a[1:]), [r["chord_its"] for r in a]
+    _steps_agree(a, b, 5)
+
+
+def _steps(out):
+    import csv
+
+    with open(out / "steps.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def _steps_agree(a, b, n):
+    """N rows each, the same phases, every other column but the wall time to 1e-8 relative."""
+    from ferrofem.protocol import STEP_COLUMNS
+
+    assert len(a) == len(b) == n
     assert [r["phase"] for r in a] == [r["phase"] for r in b]
     for k in STEP_COLUMNS:
         if k in ("wall_s", "phase"):
@@ -107,10 +116,9 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
     The resume reads the run's mesh/ copy (no cache, no mesh build: a rebuilt mesh would
     differ) and its steps agree with an uninterrupted 2-rank run to 1e-8 relative.
     """
-    import csv
     from pathlib import Path
 
-    from ferrofem.protocol import STEP_COLUMNS, run_stretch
+    from ferrofem.protocol import run_stretch
     from ferrofem.scene import load_scene
 
     world = MPI.COMM_WORLD
@@ -129,19 +137,7 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
     again = run_stretch(sc, base / "part", world, checkpoint_every=1, resume=True)
     assert again["status"] == "completed"
     assert not (base / "empty_cache").exists()
-
-    def rows(name):
-        with open(base / name / "steps.csv") as f:
-            return list(csv.DictReader(f))
-
-    a, b = rows("full"), rows("part")
-    assert len(a) == len(b) == 5
-    for k in STEP_COLUMNS:
-        if k in ("wall_s", "phase"):
-            continue
-        x = np.array([float(r[k]) for r in a])
-        y = np.array([float(r[k]) for r in b])
-        assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)
+    _steps_agree(_steps(base / "full"), _steps(base / "part"), 5)
 
 
 def test_restriction_without_P_equals_P_transpose():
