@@ -469,18 +469,14 @@ class StretchRun:
                     shutil.rmtree(self._path(name), ignore_errors=True)
             io.atomic_write_text(self._path("scene.toml"), sc.to_toml())
         own = self._path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
-        own_exists = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
-        if self.resume and own_exists:  # the mesh the checkpoints were written on
+        # (the broadcast also waits for rank 0's clean-up above)
+        self._mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
+        if self.resume and self._mesh_kept:  # the mesh the checkpoints were written on
             log.info("resuming on the run's own mesh %s", own)
-            fg = Ferrogel(sc, comm, mesh_path=own)
-        else:
-            comm.barrier()
-            fg = Ferrogel(sc, comm)
-        self._mesh_kept = own_exists
+        fg = Ferrogel(sc, comm, mesh_path=own if self.resume and self._mesh_kept else None)
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
-                   "mesh": {"cells": fg.mesh_info.cells, "vertices": fg.mesh_info.vertices,
-                            "quality_min": fg.mesh_info.quality_min},
+                   "mesh": self._mesh_stats(fg),
                    "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM),
                             "reduced": fg.N_z, "particle": fg.n_w}}
         # a resumed run starts its own matrix series (XDMF files cannot be appended to)
