@@ -19,7 +19,7 @@ repeat, the largest difference of each (0 means bit-identical).
 from petsc4py import PETSc
 
 import numpy as np
-from paper_matrix import setup
+from paper_matrix import report, setup
 
 from ferrofem import stability
 
@@ -81,15 +81,9 @@ def main():
         sols.append(x.getArray(readonly=True).copy())
     differences("solve, one factorisation", sols)
     ksp.destroy()
-    if comm.rank == 0:
-        print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s), "
-              f"PETSc {'.'.join(map(str, PETSc.Sys.getVersion()))}\n")
-        print("| quantity | repeats | largest difference / max | bit-identical repeats |")
-        print("|---|---|---|---|")
-        print("\n".join(rows))
-    for v in (b, x):
-        v.destroy()
-    fg.destroy()
+    report(comm, fg, ("quantity", "repeats", "largest difference / max",
+                      "bit-identical repeats"), rows, (b, x),
+           f", PETSc {'.'.join(map(str, PETSc.Sys.getVersion()))}")
 
 
 if __name__ == "__main__":

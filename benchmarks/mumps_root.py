@@ -15,7 +15,7 @@ rank ScaLAPACK is not used either way; the serial rows are the baseline of the s
 """
 
 
-from paper_matrix import factor_timings, setup
+from paper_matrix import factor_timings, report, setup
 
 from ferrofem import stability
 
@@ -34,15 +34,9 @@ def main():
         rows.append(f"| {comm.size} | {root} | {first:.2f} | {refactor:.2f} | "
                     f"{solve:.3f} | {neg} |")
         ksp.destroy()
-    if comm.rank == 0:
-        print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s)\n")
-        print("| ranks | ICNTL(13) | analysis + factorisation s | refactorisation s (median) "
-              "| solve s (median) | negative pivots |")
-        print("|---|---|---|---|---|---|")
-        print("\n".join(rows))
-    for v in (b, x):
-        v.destroy()
-    fg.destroy()
+    report(comm, fg, ("ranks", "ICNTL(13)", "analysis + factorisation s",
+                      "refactorisation s (median)", "solve s (median)", "negative pivots"),
+           rows, (b, x))
 
 
 if __name__ == "__main__":

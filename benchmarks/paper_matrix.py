@@ -70,3 +70,15 @@ def factor_timings(comm, A, make, b, x, repeats: int, solves: int):
         numeric.append(timed(comm, ksp.setUp)[0])
     times = [timed(comm, lambda: ksp.solve(b, x))[0] for _ in range(solves)]
     return first, statistics.median(numeric), statistics.median(times), ksp
+
+
+def report(comm, fg, columns, rows, vectors, note: str = "") -> None:
+    """Print the table (rank 0: a title line, the header of `columns`, `rows`); free all."""
+    if comm.rank == 0:
+        print(f"\nunmag paper sample, {fg.N_z} reduced unknowns, {comm.size} rank(s){note}\n")
+        print("| " + " | ".join(columns) + " |")
+        print("|" + "---|" * len(columns))
+        print("\n".join(rows))
+    for v in vectors:
+        v.destroy()
+    fg.destroy()
