@@ -32,12 +32,16 @@ def main():
     ap.add_argument("--max-strain", type=float, default=0.04)
     ap.add_argument("--step", type=float, default=0.02)
     ap.add_argument("--atol", type=float, default=1e-8)
+    ap.add_argument("--size", type=float, default=None,
+                    help="mesh.size in R (default: the scene's)")
     ap.add_argument("--out", default=None, help="keep the runs here (default: a temp dir)")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     base = Path(args.out or tempfile.mkdtemp(prefix="fire_vs_newton_"))
     sc0 = load_scene(args.scene).replace(
         load={"kind": "stretch", "max_strain": args.max_strain, "step": args.step})
+    if args.size is not None:
+        sc0 = sc0.replace(mesh={**sc0.to_dict()["mesh"], "size": args.size})
     rows, total = {}, {}
     for method in ("newton", "fire"):
         sc = sc0.replace(solver={"method": method, "atol": args.atol, "rtol": 0.0})

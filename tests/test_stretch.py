@@ -216,16 +216,19 @@ def test_extreme_strain_completes_or_stops_cleanly(tmp_path):
 
 
 def test_magnetised_chain_shows_detachment_drops(tmp_path):
-    """cov-aligned chain, m = 10 (scenes/detachment.toml): the clamp force drops on loading.
+    """cov-aligned chain, m = 10 (scenes/detachment.toml): the clamp force falls on loading.
 
-    The moments pre-compress both gaps (0.5R → ≈0.1R). Stretching first works against the
-    attraction (steep rise), then a gap detaches and the middle particle later snaps from one
-    neighbour to the other: the force falls while the strain grows. Measured on P1 size 0.25:
-    drops of 0.27 % at 12 % strain (first gap detaches) and 1.3 % at 20 % (the snap, one gap
-    closing by 0.16R in that step). Required: a drop above 1e-3 relative (the forces converge
-    to 1e-8, so it is not noise), one such drop coinciding with a gap that closes by more
-    than 0.05R while the clamps move apart (a snap, not a rounding wiggle), and every accepted
-    state a verified minimum with det F > 0.
+    The moments pre-compress both gaps (0.5R → 0.06R) alike. Stretching first works against
+    the attraction (steep rise), then one gap detaches while the other closes and the force
+    falls while the strain grows. Measured on 10 fresh HXT builds of the scene's mesh (P1,
+    size 0.15): the peak, 18.9–20.5 F0, at 8 or 10 % strain; at 20 % the force is 0.65–0.78
+    of it, one gap 0.78–0.79R and the other 0.12–0.16R; unloading retraces loading to
+    4e-9 F0 (the detachment is continuous on this mesh). Required: the peak within 4–14 %,
+    the force at 20 % below 0.85 of it, the gaps equal to 0.01R at the first step (the
+    symmetric, compressed chain) and at 20 % one above 0.6R and the other below 0.25R (one
+    gap detached, not both opening), unloading within 1e-6 of the peak of loading (the
+    forces converge to 1e-8 relative), and every accepted state a verified minimum with
+    det F > 0. At m = 4 the curve rises monotonically (no detachment) and this test fails.
     """
     sc = load_scene(SCENES / "detachment.toml")
     sc = sc.replace(load={"kind": "stretch", "max_strain": 0.3, "step": 0.02, "cycles": 1})
@@ -235,23 +238,25 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
     assert all(r["stable"] == "1" and r["negative_eigs"] == "0" for r in rows)
     assert all(float(r["min_J"]) > 0 for r in rows)
     load = [i for i, r in enumerate(rows) if r["phase"] in ("equilibrate", "load")]
-    eps, F = column(rows, "strain")[load], column(rows, "force")[load]
-    assert np.all(np.diff(eps) > 0)
-    assert F[1] > 0 and F[2] > F[1]
-    drops = -np.diff(F) / F[1:]
-    assert drops.max() > 1e-3, drops
+    unload = [i for i, r in enumerate(rows) if r["phase"] == "unload"]
+    eps, F = column(rows, "strain"), column(rows, "force")
+    assert np.all(np.diff(eps[load]) > 0)
+    peak = load[int(np.argmax(F[load]))]
+    assert 0.04 <= eps[peak] <= 0.14, eps[peak]
+    at20 = load[int(np.argmin(abs(eps[load] - 0.2)))]
+    assert abs(eps[at20] - 0.2) < 1e-9
+    assert F[at20] < 0.85 * F[peak], (F[at20], F[peak])
 
     def gaps(i):
         st = np.load(out / "states" / f"step_{i:05d}.npz")
         x = (st["centers"] + st["U"])[:, 0]
         return np.diff(np.sort(x)) - 2.0
 
-    # the snap is one of the drops; which one is the largest depends on the (HXT, not
-    # reproducible) mesh build: on one build the first gap's detachment (0.36 → 0.45R)
-    # fell more than the snap did
-    closing = {int(k): float(np.min(gaps(load[k + 1]) - gaps(load[k])))
-               for k in np.flatnonzero(drops > 1e-3)}
-    assert min(closing.values()) < -0.05, (closing, drops)
+    g1, g20 = gaps(load[1]), gaps(at20)
+    assert abs(g1[0] - g1[1]) < 0.01, g1
+    assert g20.max() > 0.6 and g20.min() < 0.25, g20
+    on_load = {round(e, 9): f for e, f in zip(eps[load], F[load])}
+    assert max(abs(F[i] - on_load[round(eps[i], 9)]) for i in unload) < 1e-6 * F[peak]
 
 
 @pytest.mark.slow
