@@ -89,8 +89,9 @@ def test_fire_and_newton_reach_the_same_equilibrium():
 def test_fire_stretch_step_matches_newton(tmp_path):
     """One stretch step of scenes/detachment.toml (and back): clamp forces agree to 1e-4.
 
-    Measured: 2e-9 relative, positions 1e-8 R; FIRE took ~3e4 gradient evaluations per
-    step against Newton's 3 iterations (benchmarks/fire_vs_newton.py). About 4 minutes.
+    Measured on the scene's mesh (size 0.15, 9.4k unknowns): 2e-10 relative, positions
+    1e-8 R; FIRE took 3.4e4–4.8e4 steps per state against Newton's one Jacobian. About 11
+    minutes (at size 0.25, 4 minutes; benchmarks/fire_vs_newton.py).
     """
     forces = {}
     for method in ("newton", "fire"):
@@ -103,7 +104,7 @@ def test_fire_stretch_step_matches_newton(tmp_path):
             forces[method] = np.array([float(r["force"]) for r in csv.DictReader(f)])
     assert forces["newton"][1] > 1.0
     # the unloaded end state's force is zero up to the solvers' tolerance (measured: FIRE
-    # −3.6e-8, Newton −9e-11 F0), where a relative comparison means nothing: there the
+    # 3.1e-8, Newton 7e-10 F0), where a relative comparison means nothing: there the
     # forces must agree to 1e-6 of the loaded step's force
     assert np.allclose(forces["fire"][1:], forces["newton"][1:], rtol=1e-4,
                        atol=1e-6 * abs(forces["newton"][1]))
