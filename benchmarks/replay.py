@@ -24,6 +24,8 @@ not scene keys (a scene key would change the scene hash that resuming checks):
   however close to the goal).
 - `restart=N`: `ferrofem.solver.LBFGS_RESTARTS`;
 - `newton=N`: `ferrofem.solver.STEP_NEWTON_IT` (a load step's Newton budget).
+- `fold=N`: `ferrofem.protocol.FOLD_DESCENT_AFTER` (the failed attempt in a row at which a
+  step is re-minimised by descent; 0: at the smallest step only).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
 columns show where.
@@ -47,7 +49,8 @@ from ferrofem.scene import load_scene
 
 KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
          "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND"),
-         "restart": (solver, "LBFGS_RESTARTS"), "newton": (solver, "STEP_NEWTON_IT")}
+         "restart": (solver, "LBFGS_RESTARTS"), "newton": (solver, "STEP_NEWTON_IT"),
+         "fold": (protocol, "FOLD_DESCENT_AFTER")}
 
 
 def read(path: Path) -> list[dict]:
@@ -119,7 +122,7 @@ def main():
                     "RUN/steps.csv)")
     ap.add_argument("--variant", action="append", default=None,
                     help="comma-separated knob=value (lbfgs, grow, refresh, extend, "
-                    "restart, newton); repeatable")
+                    "restart, newton, fold); repeatable")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     log_to_console(comm)

@@ -12,9 +12,12 @@
    saddle that could not be escaped) or after more than `HARD_ITS` Newton iterations, double
    (up to `load.step`) after `GROW_AFTER` accepted steps in a row at the current size with at
    most `EASY_ITS` each, and are clipped so that the turning point and the return to zero
-   are hit exactly. Below `load.step / MIN_STEP_DIVISOR` the run stops cleanly, keeping
-   everything computed. Every failed attempt is a row of attempts.csv (`ATTEMPT_COLUMNS`:
-   the reason and the wall time it cost).
+   are hit exactly. A failed step is taken to be past a fold of the load path and
+   re-minimised by descent (`_descend_past_fold`) at the `FOLD_DESCENT_AFTER`-th failed
+   attempt since the last step accepted without one (once per such row of failures) and at
+   the smallest step, `load.step / MIN_STEP_DIVISOR`; below it the run stops cleanly,
+   keeping everything computed. Every failed attempt is a row of attempts.csv
+   (`ATTEMPT_COLUMNS`: the reason and the wall time it cost).
 4. Every accepted state is checked to be a local minimum (`ferrofem.stability`): a saddle is
    escaped along its unstable direction and re-minimised, and that is recorded.
 5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`),
@@ -70,6 +73,13 @@ HARD_ITS = 8
 #: step is rarely over after one step.
 GROW_AFTER = 2
 MIN_STEP_DIVISOR = 64
+#: At the third failed attempt since the last step accepted without one, the failed step is
+#: re-minimised by descent (once per such row of failures; again at the smallest step, as
+#: before). Every failure row of the paper's sample so far that reached a third failure was
+#: at a snap; halving on to `load.step`/64 first cost 7 failed attempts of 1.6-4.6 min at
+#: each of the cov⇆ B_x = 6 B0 member's three folds (benchmarks/RESULTS.md, "Folds passed at
+#: the third failure"). 0: at the smallest step only.
+FOLD_DESCENT_AFTER = 3
 CHECKPOINT_FORMAT = 1
 #: A step with more Newton iterations than this (or with failed attempts) keeps a copy of the
 #: checkpoint before it in hard_steps/: the steps that decide a Newton budget
@@ -99,6 +109,8 @@ class Progress:
     wall_s: float = 0.0  # wall time spent before this process (resumed runs)
     stopped: str = ""
     calm: int = 0  # easy steps in a row at the current size (`StepControl`)
+    troubled: int = 0  # failed attempts since the last step accepted without one
+    early_descent: bool = False  # a descent was tried in this row of failures (`_loop`)
 
 
 class StepControl:
@@ -633,7 +645,11 @@ class StretchRun:
                                      "escape failed)")
             except SolveError as err:
                 rec = stab = None
-                if prog.h / 2 < h_min:  # the last try before giving up: a fold?
+                prog.troubled += 1
+                early = (FOLD_DESCENT_AFTER > 0 and prog.troubled >= FOLD_DESCENT_AFTER
+                         and not prog.early_descent)
+                if prog.h / 2 < h_min or early:  # a fold? (at the smallest step: the last try)
+                    prog.early_descent = prog.early_descent or early
                     fold_failed = self._attempt_row(fg, prog, target, h, t_try, counts,
                                                     f"{err} (then passed by descent)")
                     counts_fold = dict(fg.counts)
@@ -644,6 +660,7 @@ class StretchRun:
                         self._write_attempt(fold_failed)
                         failed += 1
                         counts = counts_fold
+                        prog.troubled, prog.early_descent = 0, False  # past it
                 if rec is None:
                     fg.drop(before)
                     failed += 1
@@ -657,6 +674,8 @@ class StretchRun:
             self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
             if self.keep_hard and (its > KEEP_HARD_NEWTON or failed):
                 self._keep_hard_step(prog, its, failed)  # before the next checkpoint
+            if not failed:
+                prog.troubled, prog.early_descent = 0, False
             failed = 0
             control.accepted(its)
             if target == goal:

@@ -255,7 +255,7 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
     g1, g20 = gaps(load[1]), gaps(at20)
     assert abs(g1[0] - g1[1]) < 0.01, g1
     assert g20.max() > 0.6 and g20.min() < 0.25, g20
-    on_load = {round(e, 9): f for e, f in zip(eps[load], F[load])}
+    on_load = {round(e, 9): f for e, f in zip(eps[load], F[load], strict=True)}
     common = [i for i in unload if round(eps[i], 9) in on_load]
     assert len(common) >= len(unload) // 2, "the branches share too few strains"
     assert max(abs(F[i] - on_load[round(eps[i], 9)]) for i in common) < 1e-6 * F[peak]
@@ -503,26 +503,34 @@ def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path, monk
                and int(r["chord_its"]) > 2 + 2 for r in rows["restarted"]), info
 
 
-def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
-    """A load step whose solve fails down to the smallest step is re-minimised by descent.
+@pytest.mark.parametrize("rule", ["third failure", "smallest step", "early descent fails"])
+def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch, rule):
+    """A load step that keeps failing is re-minimised by descent, and the run carries on.
 
     A fold of the load path is imitated: every solving `step_load` beyond 2.5 % strain fails
-    (as Newton's line search does past a limit point) until the step has been cut to its
-    smallest, h/64. Then the loop must re-minimise the predicted state by L-BFGS from the
-    shifted Hessian, accept it as a verified minimum, and carry on. This scene has one
-    equilibrium per strain, so the state found by descent is Newton's: its force must lie on
-    the undisturbed run's curve (linear interpolation over the 2.5 % step; the offset is
-    0.04 %, so the curvature error is below 1e-3 of the force). Without the descent the run
+    (as Newton's line search does past a limit point) until a descent's predictor has been
+    set. By default (`FOLD_DESCENT_AFTER` = 3) the third failure in a row, at 2.5/4 %, is
+    re-minimised by L-BFGS from the shifted Hessian; with it set to 0 ("smallest step") only
+    the failure at the smallest step, 2.5/64 %, is; if the early descent fails, the step
+    halves on to the smallest and the descent is tried there again (once per row of
+    failures). The state found must be a verified minimum on the undisturbed run's curve:
+    this scene has one equilibrium per strain, so it is Newton's. The curve is interpolated
+    by the parabola through the reference's 0, 2.5 and 5 % points; its error is the cubic
+    term, below 1e-4 of the force over these 2.5 % (the force's curvature relative to its
+    slope is O(1) at these strains), against the 1e-3 allowed. Without the descent the run
     stops with "step size below".
     """
     from ferrofem import protocol
     from ferrofem.solver import Ferrogel, SolveError
 
+    if rule == "smallest step":
+        monkeypatch.setattr(protocol, "FOLD_DESCENT_AFTER", 0)
     sc = small_stretch(max_strain=0.05)
     ref, out_ref = run(tmp_path, "ref", sc)
     assert ref["status"] == "completed", ref["status"]
     real_step, real_values = Ferrogel.step_load, protocol.StretchRun._clamp_values
-    seen = {"target": 0.0, "failed": 0, "armed": True}
+    real_descend = Ferrogel._ramp_descend
+    seen = {"target": 0.0, "failed": 0, "armed": True, "descents": 0}
 
     def clamp_values(self, fg, prog, strain):
         seen["target"] = strain
@@ -533,34 +541,45 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch):
             seen["failed"] += 1
             raise SolveError("imitated fold", PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH,
                              1)
-        if not solve:
-            seen["armed"] = False  # the descent's predictor: past the fold
         return real_step(self, dir_values, d, solve)
+
+    def descend(self, what, target, err):
+        seen["descents"] += 1
+        if rule == "early descent fails" and seen["descents"] == 1:
+            return None
+        seen["armed"] = False  # past the fold
+        return real_descend(self, what, target, err)
 
     monkeypatch.setattr(protocol.StretchRun, "_clamp_values", clamp_values)
     monkeypatch.setattr(Ferrogel, "step_load", folding)
+    monkeypatch.setattr(Ferrogel, "_ramp_descend", descend)
     summary, out = run(tmp_path, "fold", sc)
     assert summary["status"] == "completed", summary["status"]
-    assert seen["failed"] == 7 and not seen["armed"]  # 2.5 % halved to 2.5/64 %, then descent
+    n_failed = 3 if rule == "third failure" else 7  # 2.5 % halved to 2.5/4 or 2.5/64 %
+    assert seen["failed"] == n_failed and not seen["armed"]
+    assert seen["descents"] == (2 if rule == "early descent fails" else 1)
     rows = [r for r in read_steps(out / "steps.csv") if r["phase"] == "load"]
     past = [r for r in rows if 0.025 < float(r["strain"]) < 0.05]
-    assert past and float(past[0]["strain"]) == pytest.approx(0.025 * (1 + 1 / 64))
+    assert past and float(past[0]["strain"]) == pytest.approx(
+        0.025 * (1 + 1 / 2**(n_failed - 1)))
     assert past[0]["stable"] == "1"
-    ref_rows = [r for r in read_steps(out_ref / "steps.csv") if r["phase"] == "load"]
+    ref_rows = [r for r in read_steps(out_ref / "steps.csv")
+                if r["phase"] == "load" or r["step"] == "0"]
     e, f = column(ref_rows, "strain"), column(ref_rows, "force")
-    want = np.interp(float(past[0]["strain"]), e, f)
+    assert e == pytest.approx([0, 0.025, 0.05])  # the equilibrated state and two steps
+    want = np.polyval(np.polyfit(e, f, 2), float(past[0]["strain"]))
     assert float(past[0]["force"]) == pytest.approx(want, rel=1e-3)
     assert float(rows[-1]["force"]) == pytest.approx(f[-1], rel=1e-6)  # back on the branch
     # every failed solve is in attempts.csv, the one the descent passed included; the
     # accepted step's row counts the descent's evaluations only
-    with open(out / "attempts.csv") as f:
-        attempts = list(csv.DictReader(f))
+    with open(out / "attempts.csv") as fh:
+        attempts = list(csv.DictReader(fh))
     assert [float(a["step_size"]) for a in attempts] == pytest.approx(
-        [0.025 / 2**k for k in range(7)])
+        [0.025 / 2**k for k in range(n_failed)])
     assert [a["reason"].endswith("(then passed by descent)") for a in attempts] == \
-        [False] * 6 + [True]
+        [False] * (n_failed - 1) + [True]
     assert all(float(a["wall_s_lost"]) >= 0 for a in attempts)
-    assert summary["failed_attempts"] == 7
+    assert summary["failed_attempts"] == n_failed
     assert int(past[0]["residuals"]) > 0
 
 
