@@ -12,8 +12,8 @@ protocol keeps before each step that needed more than 10 Newton iterations or fa
 (its why.json gives the `--steps` that reach the hard step). For each
 variant the directory is copied to a scratch folder and resumed for `--steps` load steps
 (`StretchRun(resume=True)`, the rank count of the checkpoint), and a Markdown table compares,
-per step, the strain and clamp force with the original run's, and the Newton and chord/L-BFGS
-iterations, Jacobians, escapes, failed attempts and wall time. Variants set module constants,
+per step, the strain, clamp force and energy with the original run's at that strain, and the
+Newton and chord/L-BFGS iterations, Jacobians, escapes, failed attempts and wall time. Variants set module constants,
 not scene keys (a scene key would change the scene hash that resuming checks):
 
 - `lbfgs=N`: `ferrofem.solver.LBFGS_MAX_IT` (0: chord iterations, then Newton);
@@ -107,6 +107,25 @@ class _Timed(protocol.StretchRun):
         return prog
 
 
+def at_strain(original: list[dict], row: dict, column: str) -> str:
+    """The original run's `column` at `row`'s strain on its branch (cycle and phase).
+
+    Exact where the original has that strain, "~" linearly interpolated between its
+    neighbouring steps, "—" outside its range.
+    """
+    branch = [r for r in original if r["cycle"] == row["cycle"] and r["phase"] == row["phase"]]
+    e = float(row["strain"])
+    for r in branch:
+        if abs(float(r["strain"]) - e) < 1e-9:
+            return f"{float(r[column]):.7g}"
+    for a, b in zip(branch[:-1], branch[1:], strict=True):
+        ea, eb = float(a["strain"]), float(b["strain"])
+        if min(ea, eb) < e < max(ea, eb):
+            t = (e - ea) / (eb - ea)
+            return f"~{(1 - t) * float(a[column]) + t * float(b[column]):.7g}"
+    return "—"
+
+
 def run_progress(d: Path) -> tuple[int, float]:
     """(step, wall_s) of the checkpoint in `d`."""
     prog = json.loads((d / "checkpoint" / "meta.json").read_text())["progress"]
@@ -130,24 +149,26 @@ def main():
     original = args.original or args.run / "steps.csv"
     if original.is_dir():
         original = original / "steps.csv"
-    original = {r["step"]: r for r in read(original)}
+    original = read(original)
     results = {v: replay(args.run, v, args.steps, comm) for v in variants}
     if comm.rank:
         return
     print(f"\nreplay of {args.run} from step {results[variants[0]]['from']}, "
           f"{args.steps} steps, {comm.size} rank(s)\n")
-    print("| variant | step | strain | force (original) | force | Newton its | chord + L-BFGS its "
-          "| Jacobians | escaped | wall s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("(original: the original run at the same strain, cycle and phase; ~ interpolated "
+          "linearly between its neighbouring steps)\n")
+    print("| variant | step | strain | force (original) | force | energy (original) | energy "
+          "| Newton its | chord + L-BFGS its | Jacobians | escaped | wall s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for v, res in results.items():
         prev = res["wall0"]
         for r in res["rows"]:
-            o = original.get(r["step"])
             w = float(r["wall_s"])
             dt = w - prev
             prev = w
-            print(f"| {v} | {r['step']} | {float(r['strain']):.4f} | "
-                  f"{float(o['force']) if o else float('nan'):.6g} | {float(r['force']):.6g} | "
+            f_o, e_o = at_strain(original, r, "force"), at_strain(original, r, "energy_total")
+            print(f"| {v} | {r['step']} | {float(r['strain']):.6g} | {f_o} | "
+                  f"{float(r['force']):.6g} | {e_o} | {float(r['energy_total']):.7g} | "
                   f"{r['newton_its']} | {r['chord_its']} | {r['jacobians']} | {r['escaped']} | "
                   f"{dt:.1f} |")
     print("\n| variant | failed attempt before step | target | wall s lost | reason |")
