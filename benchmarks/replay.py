@@ -13,8 +13,9 @@ protocol keeps before each step that needed more than 10 Newton iterations or fa
 variant the directory is copied to a scratch folder and resumed for `--steps` load steps
 (`StretchRun(resume=True)`, the rank count of the checkpoint), and a Markdown table compares,
 per step, the strain, clamp force and energy with the original run's at that strain, and the
-Newton and chord/L-BFGS iterations, Jacobians, escapes, failed attempts and wall time. Variants set module constants,
-not scene keys (a scene key would change the scene hash that resuming checks):
+Newton and chord/L-BFGS iterations, Jacobians, escapes, failed attempts and wall time.
+Variants set module constants, not scene keys (a scene key would change the scene hash that
+resuming checks):
 
 - `lbfgs=N`: `ferrofem.solver.LBFGS_MAX_IT` (0: chord iterations, then Newton);
 - `grow=N`: `ferrofem.protocol.GROW_AFTER`;
@@ -28,7 +29,7 @@ not scene keys (a scene key would change the scene hash that resuming checks):
   step is re-minimised by descent; 0: at the smallest step only).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
-columns show where.
+and energy columns show where.
 """
 
 import argparse
