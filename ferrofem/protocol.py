@@ -483,9 +483,10 @@ class StretchRun:
         own = self._path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
         # (the broadcast also waits for rank 0's clean-up above)
         self._mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
-        if self.resume and self._mesh_kept:  # the mesh the checkpoints were written on
+        on_own = self.resume and self._mesh_kept  # the mesh the checkpoints were written on
+        if on_own:
             log.info("resuming on the run's own mesh %s", own)
-        fg = Ferrogel(sc, comm, mesh_path=own if self.resume and self._mesh_kept else None)
+        fg = Ferrogel(sc, comm, mesh_path=own if on_own else None)
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
                    "mesh": self._mesh_stats(fg),

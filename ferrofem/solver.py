@@ -1555,9 +1555,8 @@ class Ferrogel:
         mu_scale = None
         try:
             for attempt in range(SHIFT_TRIES + 1):
-                self._snes_solve(None if budget is None else budget - its)
+                its += self._snes_solve(None if budget is None else budget - its)
                 reason = self._snes_reason()
-                its += self.snes.getIterationNumber()
                 if reason != PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH:
                     break
                 if attempt == SHIFT_TRIES or (budget is not None and its >= budget):
@@ -1584,12 +1583,11 @@ class Ferrogel:
             old_max = self.snes.getTolerances()[3]
             self.snes.setTolerances(max_it=POLISH_STEPS)
             try:
-                self.snes.solve(None, self.z)
+                its += self._snes_solve()
             finally:
                 self.snes.setTolerances(max_it=old_max)
                 self._set_linesearch(self._linesearch)
             reason = self._snes_reason()
-            its += self.snes.getIterationNumber()
             if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:  # not expected in phase 2
                 reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
             if reason <= 0:
@@ -1600,9 +1598,8 @@ class Ferrogel:
                           _REASONS.get(reason, reason))
                 z_basin.copy(self.z)
                 self._phase = 3
-                self.snes.solve(None, self.z)
+                its += self._snes_solve()
                 reason = self._snes_reason()
-                its += self.snes.getIterationNumber()
                 if reason == PETSc.SNES.ConvergedReason.CONVERGED_ITS:
                     reason = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         return reason, its
@@ -1630,17 +1627,34 @@ class Ferrogel:
         log.debug("line search failed on a step below stol ‖z‖ at ‖r‖ = %.3e", fnorm)
         return PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
 
-    def _snes_solve(self, max_it: int | None = None) -> None:
-        """snes.solve from z, with at most `max_it` iterations (≥ 1) if given."""
-        if max_it is None:
-            self.snes.solve(None, self.z)
-            return
-        old = self.snes.getTolerances()[3]
-        self.snes.setTolerances(max_it=max(1, min(old, max_it)))
-        try:
-            self.snes.solve(None, self.z)
-        finally:
-            self.snes.setTolerances(max_it=old)
+    def _snes_solve(self, max_it: int | None = None) -> int:
+        """snes.solve from z, with at most `max_it` iterations (≥ 1) if given; its iterations.
+
+        If the linear solve failed for lack of MUMPS workspace (dynamic pivoting outgrew the
+        analysis' estimate, INFOG(1) = -9: the paper sample's cov⇉ member at seed 4, 131.5 %,
+        where every Newton then failed at its first factorisation), the factorisation is
+        redone with a larger ICNTL(14), which the later ones keep, and the solve goes on
+        once from where it stopped.
+        """
+        its = 0
+        for _ in range(2):
+            if max_it is None:
+                self.snes.solve(None, self.z)
+            else:
+                old = self.snes.getTolerances()[3]
+                self.snes.setTolerances(max_it=max(1, min(old, max_it - its)))
+                try:
+                    self.snes.solve(None, self.z)
+                finally:
+                    self.snes.setTolerances(max_it=old)
+            its += self.snes.getIterationNumber()
+            if (self.snes.getConvergedReason() != PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
+                    or (max_it is not None and its >= max_it)):
+                break
+            ksp = self.snes.getKSP()
+            if not stability.retry_with_workspace(ksp, ksp.getOperators()[0]):
+                break
+        return its
 
     def _term_refs(self) -> list:
         return [t.reference() if hasattr(t, "reference") else None for t in self.terms]

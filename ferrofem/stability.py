@@ -157,7 +157,17 @@ def inertia(fg) -> Inertia:
 
 
 def inertia_of(ksp: PETSc.KSP) -> Inertia:
-    """The inertia of a matrix from the KSP holding its LDLᵀ factorisation (`factor`)."""
+    """The inertia of a matrix from the KSP holding its LDLᵀ factorisation (`factor`).
+
+    Raises `SolveError` if MUMPS reports the factorisation failed: its pivot counts are then
+    meaningless (the paper sample's cov⇉ member at seed 4 read "positive definite" from a
+    shifted factorisation that had failed with INFOG(1) = -9 at 131.5 %).
+    """
+    info = mumps_infog(ksp)
+    if info is not None and info[0] < 0:
+        from .solver import SolveError
+
+        raise SolveError(f"the LDLᵀ factorisation failed: {mumps_status(ksp)}")
     neg, zero, pos = ksp.getPC().getFactorMatrix().getInertia()
     return Inertia(int(neg), int(zero), int(pos))
 
@@ -180,6 +190,7 @@ class _Shifted:
         else:
             self.ksp.setOperators(self.B)
             self.ksp.setUp()
+        retry_with_workspace(self.ksp, self.B)  # a workspace error: a larger margin
         return inertia_of(self.ksp)
 
     def destroy(self) -> None:

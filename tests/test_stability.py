@@ -459,3 +459,48 @@ def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
         assert stability.inertia_of(ksp).negative == 0
     finally:
         fg.destroy()
+
+
+def _kkt_matrix(n=300, per_row=5, seed=0):
+    """[[0, B], [Bᵀ, 0]] with B a random sparse n×n matrix: zero diagonal, inertia (n, 0, n)
+    when B is nonsingular (its eigenvalues are ± the singular values of B). MUMPS's LDLᵀ must
+    delay pivots on it and outgrows its default workspace (INFOG(1) = -9, measured)."""
+    rng = np.random.default_rng(seed)
+    A = PETSc.Mat().createAIJ([2 * n, 2 * n], nnz=4 * per_row, comm=MPI.COMM_SELF)
+    A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    for i in range(n):
+        for j in rng.choice(n, per_row, replace=False):
+            v = rng.standard_normal()
+            A.setValue(i, n + j, v, addv=True)
+            A.setValue(n + j, i, v, addv=True)
+        A.setValue(i, i, 0.0, addv=True)
+        A.setValue(n + i, n + i, 0.0, addv=True)
+    A.assemble()
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    return A
+
+
+def test_a_failed_factorisation_has_no_inertia_and_a_larger_workspace_cures_it():
+    """inertia_of refuses a failed LDLᵀ; `_Shifted` (the saddle escape's and L-BFGS's H₀)
+    retries with a larger ICNTL(14) and then gives the exact inertia.
+
+    Before 2026-12-18 a shifted factorisation that failed with INFOG(1) = -9 read as positive
+    definite, and L-BFGS then stopped at its first solve (the paper sample's cov⇉ member,
+    seed 4, at 131.5 %).
+    """
+    from ferrofem.solver import SolveError
+
+    A = _kkt_matrix()
+    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True)
+    assert stability.mumps_infog(ksp)[0] == -9  # the premise: the default margin is short
+    with pytest.raises(SolveError, match="INFOG\\(1\\) = -9"):
+        stability.inertia_of(ksp)
+    ksp.destroy()
+    shifted = stability._Shifted(A)
+    try:
+        assert shifted.factorise(0.0) == stability.Inertia(300, 0, 300)
+        # a shift below every eigenvalue: positive definite
+        assert shifted.factorise(-1e3).negative == 0
+    finally:
+        shifted.destroy()
+        A.destroy()
