@@ -366,9 +366,13 @@ ESCAPE_SHIFT_TRIES = 3
 def _shifted_hessian(fg, rho: float, tries: int | None = None):
     """A positive definite factorisation of K + σI at the saddle (see ESCAPE_SHIFT_FACTOR).
 
-    None if L-BFGS is off (`solver.lbfgs_max_it = 0`), the solver is not direct Newton, or no
-    tried shift (`tries`, default ESCAPE_SHIFT_TRIES) made K + σI positive definite.
+    None if L-BFGS is off (`solver.lbfgs_max_it = 0`), the solver is not direct Newton, no
+    tried shift (`tries`, default ESCAPE_SHIFT_TRIES) made K + σI positive definite, or
+    MUMPS could not factorise K + σI even with a larger workspace (`inertia_of` raises):
+    the callers then go on as without H₀ (halve the step, try the other side, ...).
     """
+    from .solver import SolveError
+
     if fg._lbfgs_max_it() == 0 or fg.scene.solver.linear != "direct":
         return None
     if not fg._jacobian_current():
@@ -376,7 +380,12 @@ def _shifted_hessian(fg, rho: float, tries: int | None = None):
     shifted = _Shifted(fg.A)
     sigma = ESCAPE_SHIFT_FACTOR * abs(rho)
     for _ in range(ESCAPE_SHIFT_TRIES if tries is None else tries):
-        if shifted.factorise(-sigma).negative == 0:
+        try:
+            negative = shifted.factorise(-sigma).negative
+        except SolveError as err:
+            log.info("K + %.3e I not factorised: %s", sigma, err)
+            break
+        if negative == 0:
             log.debug("escape: H0 = (K + %.3e I)^-1", sigma)
             return shifted
         sigma *= 4.0

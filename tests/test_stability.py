@@ -462,9 +462,12 @@ def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
 
 
 def _kkt_matrix(n=300, per_row=5, seed=0):
-    """[[0, B], [Bᵀ, 0]] with B a random sparse n×n matrix: zero diagonal, inertia (n, 0, n)
-    when B is nonsingular (its eigenvalues are ± the singular values of B). MUMPS's LDLᵀ must
-    delay pivots on it and outgrows its default workspace (INFOG(1) = -9, measured)."""
+    """[[0, B], [Bᵀ, 0]] with B a random sparse n×n matrix.
+
+    Zero diagonal; inertia (n, 0, n) when B is nonsingular (its eigenvalues are ± the
+    singular values of B). MUMPS's LDLᵀ must delay pivots on it and outgrows its default
+    workspace (INFOG(1) = -9, measured).
+    """
     rng = np.random.default_rng(seed)
     A = PETSc.Mat().createAIJ([2 * n, 2 * n], nnz=4 * per_row, comm=MPI.COMM_SELF)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
@@ -481,8 +484,10 @@ def _kkt_matrix(n=300, per_row=5, seed=0):
 
 
 def test_a_failed_factorisation_has_no_inertia_and_a_larger_workspace_cures_it():
-    """inertia_of refuses a failed LDLᵀ; `_Shifted` (the saddle escape's and L-BFGS's H₀)
-    retries with a larger ICNTL(14) and then gives the exact inertia.
+    """inertia_of refuses a failed LDLᵀ; `_Shifted` retries it with a larger workspace.
+
+    `_Shifted` (the saddle escape's and L-BFGS's H₀) redoes the factorisation with a larger
+    ICNTL(14) and then gives the exact inertia.
 
     Before 2026-12-18 a shifted factorisation that failed with INFOG(1) = -9 read as positive
     definite, and L-BFGS then stopped at its first solve (the paper sample's cov⇉ member,
