@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -41,6 +42,9 @@ from .meshing import FACE_TAGS, load_mesh, particle_tag
 log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
+
+#: a MUMPS control among the PETSc options (without prefix): mat_mumps_icntl_14, …
+_MUMPS_CONTROL = re.compile(r"mat_mumps_(icntl|cntl)_(\d+)$")
 
 #: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
 #: of the resultant loads, however distributed), Newton finishes with full steps (at most
@@ -213,6 +217,37 @@ def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) ->
     else:
         raise ValueError(f"solver.linear = {linear!r}: use 'direct' or 'iterative'")
     return opts
+
+
+def set_mumps_controls(ksp: PETSc.KSP, A: PETSc.Mat, opts: dict[str, str]) -> None:
+    """Give the KSP's MUMPS factor of A the controls mat_mumps_icntl_K / _cntl_K in `opts`.
+
+    PETSc reads these options only at the first factorisation, from the options database;
+    ferrofem removes the options it set there once the solver is configured (so that the
+    next `Ferrogel` is not given this one's), which left them unread before 2026-12-18. They
+    are set on the factor matrix here instead; options given on the command line stay in the
+    database, and MUMPS reads those itself.
+    """
+    controls = []
+    for k, v in opts.items():
+        m = _MUMPS_CONTROL.match(k)
+        if m:
+            controls.append((m.group(1), int(m.group(2)), v))
+    if not controls:
+        return
+    pc = ksp.getPC()
+    if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+        names = ", ".join(f"mat_mumps_{kind}_{k}" for kind, k, _ in controls)
+        raise ValueError(f"[solver.petsc] sets {names}, but the linear solver is "
+                         f"{pc.getType()!r}, not a MUMPS factorisation")
+    ksp.setOperators(A)
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    for kind, k, v in controls:
+        if kind == "icntl":
+            F.setMumpsIcntl(k, int(v))
+        else:
+            F.setMumpsCntl(k, float(v))
 
 
 class Ferrogel:
@@ -940,24 +975,30 @@ class Ferrogel:
             if not db.hasName(name):  # the command line wins
                 db.setValue(name, v)
                 set_here.append(name)
-        snes = PETSc.SNES().create(self.comm)
-        snes.setOptionsPrefix(PREFIX)
-        snes.setFunction(self._snes_F, self.r)
-        counts = dict(self.counts)  # set-up work is not a step's (resumed runs match)
-        self.set_state(self.z)
-        self.residual(self.r)
-        A = self.jacobian()
-        self.counts = counts
-        snes.setJacobian(self._snes_J, A)
-        snes.setObjective(self._snes_obj)
-        snes.setConvergenceTest(self._converged)
-        if sc.linear == "iterative":
-            A.setNearNullSpace(self._near_nullspace())
-        snes.setFromOptions()
-        snes.getKSP().setFromOptions()
-        self._linesearch = db.getString(PREFIX + "snes_linesearch_type", "bt")
-        for name in set_here:
-            db.delValue(name)
+        # the options are removed again even if the set-up fails: a later Ferrogel would
+        # take them for the command line's
+        try:
+            snes = PETSc.SNES().create(self.comm)
+            snes.setOptionsPrefix(PREFIX)
+            snes.setFunction(self._snes_F, self.r)
+            counts = dict(self.counts)  # set-up work is not a step's (resumed runs match)
+            self.set_state(self.z)
+            self.residual(self.r)
+            A = self.jacobian()
+            self.counts = counts
+            snes.setJacobian(self._snes_J, A)
+            snes.setObjective(self._snes_obj)
+            snes.setConvergenceTest(self._converged)
+            if sc.linear == "iterative":
+                A.setNearNullSpace(self._near_nullspace())
+            snes.setFromOptions()
+            snes.getKSP().setFromOptions()
+            ours = {k[len(PREFIX):]: db.getString(k) for k in set_here}
+            set_mumps_controls(snes.getKSP(), A, ours)
+            self._linesearch = db.getString(PREFIX + "snes_linesearch_type", "bt")
+        finally:
+            for name in set_here:
+                db.delValue(name)
         self._res_norms: list[float] = []
         snes.setMonitor(self._monitor)
         return snes

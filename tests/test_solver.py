@@ -1,6 +1,7 @@
 """The reduced Newton system: rigid kinematics, Taylor tests, clamps, convergence."""
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
@@ -271,6 +272,30 @@ def test_petsc_options_override_scene_tolerances():
         fg.destroy()
     assert its[1][0] < its[0][0]
     assert 1e-13 < its[1][1] <= 1e-3 and its[0][1] <= 1e-12
+
+
+def test_scene_mumps_controls_reach_the_factorisation():
+    """[solver.petsc] mat_mumps_icntl_K / cntl_K are MUMPS's controls at Newton's solves.
+
+    PETSc reads them only at the first factorisation; before 2026-12-18 ferrofem had removed
+    its options from the database by then, and they were silently ignored (ICNTL(14) stayed
+    20). With an iterative linear solver they are refused by name.
+    """
+    petsc = {"mat_mumps_icntl_14": 33, "mat_mumps_cntl_1": 0.05}
+    sc = two_particle_scene(displacement=[0.05, 0.0, 0.0])
+    sc = sc.replace(solver={**sc.to_dict()["solver"], "petsc": petsc, "chord_max_it": 0})
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg.relax()
+    assert fg.records[-1].iterations >= 1
+    F = fg.snes.getKSP().getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(14) == 33
+    assert F.getMumpsCntl(1) == pytest.approx(0.05)
+    fg.destroy()
+    sc = sc.replace(solver={**sc.to_dict()["solver"], "linear": "iterative"})
+    with pytest.raises(ValueError, match="mat_mumps_cntl_1, mat_mumps_icntl_14, .*not a MUMPS"):
+        Ferrogel(sc, MPI.COMM_WORLD).relax()
+    # … and the refused set-up leaves none of its options behind for the next Ferrogel
+    assert not PETSc.Options().hasName("ferrofem_ksp_type")
 
 
 def cov_pair_scene(field=(0.0, 0.0, 0.0), coupling="cov-aligned"):

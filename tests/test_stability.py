@@ -509,3 +509,49 @@ def test_a_failed_factorisation_has_no_inertia_and_a_larger_workspace_cures_it()
     finally:
         shifted.destroy()
         A.destroy()
+
+
+def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
+    """`Ferrogel._snes_solve` retries a MUMPS workspace failure with a larger ICNTL(14).
+
+    SNES on r(x) = A x − b with A the KKT matrix above: its first factorisation fails with
+    INFOG(1) = −9 at MUMPS's default margin (the premise, checked on a copy), so Newton
+    stops on DIVERGED_LINEAR_SOLVE. `_snes_solve` factorises again with the larger margin
+    and goes on from there: it must solve the system. Before 2026-12-18 Newton failed at
+    every step size where this happened (the paper sample's cov⇉ member, seed 4, 131.5 %).
+    """
+    from types import SimpleNamespace
+
+    A = _kkt_matrix()
+    b = A.createVecLeft()
+    b.setArray(np.random.default_rng(1).standard_normal(b.getLocalSize()))
+
+    def make_snes():
+        snes = PETSc.SNES().create(MPI.COMM_SELF)
+        snes.setFunction(lambda s, x, r: (A.mult(x, r), r.axpy(-1.0, b)), A.createVecLeft())
+        snes.setJacobian(lambda s, x, J, P: None, A)
+        snes.setTolerances(rtol=1e-12, atol=1e-10, max_it=5)
+        ksp = snes.getKSP()
+        ksp.setType("preonly")
+        ksp.getPC().setType("cholesky")
+        ksp.getPC().setFactorSolverType("mumps")
+        return snes
+
+    plain = make_snes()
+    x = A.createVecRight()
+    plain.solve(None, x)
+    assert plain.getConvergedReason() == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
+    assert stability.mumps_infog(plain.getKSP())[0] == -9
+    plain.destroy()
+
+    snes = make_snes()
+    x.zeroEntries()
+    its = Ferrogel._snes_solve(SimpleNamespace(snes=snes, z=x))
+    assert snes.getConvergedReason() > 0 and its >= 1
+    r = b.duplicate()
+    A.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() <= 1e-9 * b.norm()
+    assert snes.getKSP().getPC().getFactorMatrix().getMumpsIcntl(14) >= 40
+    snes.destroy()
+    A.destroy()
