@@ -637,7 +637,7 @@ class Ferrogel:
             if rows:
                 log.info("floating sample: %s", "; ".join(cons.labels[i] for i in rows))
             mag = self.scene.magnetics
-            if rows and np.any(mag.field) and mag.coupling != "unmag":
+            if rows and np.any(mag.field) and mag.coupling != "unmag" and self.comm.rank == 0:
                 log.warning("floating sample in a field: the gauge particle holds the net "
                             "magnetic torque M × B (hold a face or use clamps to hold it "
                             "elsewhere)")
@@ -1188,7 +1188,7 @@ class Ferrogel:
                           self.counts["residual"] - n0["residual"],
                           self.counts["jacobian"] - n0["jacobian"], chord_its)
         self.records.append(rec)
-        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and self.rank == 0:
             log.warning("Newton's linear solve failed: %s",
                         stability.mumps_status(self.snes.getKSP()) or "no MUMPS factor")
         if reason <= 0:

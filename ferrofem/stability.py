@@ -130,7 +130,8 @@ def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 2) -> bool:
         kept = {k: int(F.getMumpsIcntl(k)) for k in _KEPT_ICNTL}
         cntl7 = float(F.getMumpsCntl(7))
         margin = max(2 * int(F.getMumpsIcntl(14)), 40)
-        log.warning("%s: factorising again with ICNTL(14) = %d", mumps_status(ksp), margin)
+        if ksp.getComm().tompi4py().rank == 0:  # (the same on every rank: once)
+            log.warning("%s: factorising again with ICNTL(14) = %d", mumps_status(ksp), margin)
         pc.reset()
         ksp.setOperators(A)
         pc.setFactorSetUpSolverType()
@@ -451,8 +452,9 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
         except RuntimeError as err:
             # the negative count comes from eigenvalues too close to zero to resolve (a near
             # null mode): keep the state, report it as not verified
-            log.warning("inertia reports %d negative eigenvalues but %s; state kept, "
-                        "marked unstable", ine.negative, err)
+            if fg.comm.rank == 0:
+                log.warning("inertia reports %d negative eigenvalues but %s; state kept, "
+                            "marked unstable", ine.negative, err)
             break
         v.scale(amp / max(v.norm(PETSc.NormType.NORM_INFINITY), 1e-300))
         H = _shifted_hessian(fg, rho)
@@ -506,8 +508,9 @@ def escape(fg, amplitude: float = 0.05, max_tries: int = 12) -> dict:
         fg.drop(saddle)
         amp *= 4.0
         if amp > MAX_AMPLITUDE:
-            log.warning("escape returned to the saddle (energy %.10g -> %.10g) at every "
-                        "amplitude up to %g", E_saddle, found, amp / 4.0)
+            if fg.comm.rank == 0:
+                log.warning("escape returned to the saddle (energy %.10g -> %.10g) at every "
+                            "amplitude up to %g", E_saddle, found, amp / 4.0)
             break
         log.info("escape returned to the saddle (energy %.10g -> %.10g): amplitude %g",
                  E_saddle, found, amp)
