@@ -109,11 +109,13 @@ def mumps_status(ksp: PETSc.KSP) -> str:
 _KEPT_ICNTL = (7, 13, 24, 35, 36)
 
 
-def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 2) -> bool:
+def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 4) -> bool:
     """Factorise A afresh with a larger workspace after a MUMPS workspace error.
 
     After a failed factorisation of A on `ksp`, the margin ICNTL(14) is doubled (at least
-    40 %) while MUMPS reports a workspace error, up to `tries` times.
+    40 %) while MUMPS reports a workspace error, up to `tries` times (so up to 320 % from
+    the default 20 %: the zero-diagonal KKT matrix of the tests needs 40 % serially and 160 %
+    on 2 ranks, measured 2026-12-18; the paper sample's saddle at 131.5 % needed 40 %).
 
     Returns True once a factorisation succeeded. MUMPS sizes its workspace from the analysis'
     estimate plus ICNTL(14) percent; dynamic pivoting in a nearly singular matrix can

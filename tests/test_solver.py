@@ -274,6 +274,7 @@ def test_petsc_options_override_scene_tolerances():
     assert 1e-13 < its[1][1] <= 1e-3 and its[0][1] <= 1e-12
 
 
+@pytest.mark.mpi
 def test_scene_mumps_controls_reach_the_factorisation():
     """[solver.petsc] mat_mumps_icntl_K / cntl_K are MUMPS's controls at Newton's solves.
 

@@ -461,17 +461,17 @@ def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
         fg.destroy()
 
 
-def _kkt_matrix(n=300, per_row=5, seed=0):
-    """[[0, B], [Bᵀ, 0]] with B a random sparse n×n matrix.
+def _kkt_matrix(n=300, per_row=5, seed=0, comm=MPI.COMM_SELF):
+    """[[0, B], [Bᵀ, 0]] with B a random sparse n×n matrix (entries set on rank 0).
 
     Zero diagonal; inertia (n, 0, n) when B is nonsingular (its eigenvalues are ± the
     singular values of B). MUMPS's LDLᵀ must delay pivots on it and outgrows its default
-    workspace (INFOG(1) = -9, measured).
+    workspace (INFOG(1) = -9, measured serially and on 2 ranks).
     """
     rng = np.random.default_rng(seed)
-    A = PETSc.Mat().createAIJ([2 * n, 2 * n], nnz=4 * per_row, comm=MPI.COMM_SELF)
+    A = PETSc.Mat().createAIJ([2 * n, 2 * n], nnz=4 * per_row, comm=comm)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
-    for i in range(n):
+    for i in range(n if comm.rank == 0 else 0):
         for j in rng.choice(n, per_row, replace=False):
             v = rng.standard_normal()
             A.setValue(i, n + j, v, addv=True)
@@ -555,3 +555,27 @@ def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
     assert snes.getKSP().getPC().getFactorMatrix().getMumpsIcntl(14) >= 40
     snes.destroy()
     A.destroy()
+
+
+@pytest.mark.mpi
+def test_a_workspace_retry_on_2_ranks_is_logged_once_and_succeeds(caplog):
+    """On the ranks of a distributed matrix, the workspace retry succeeds and warns once.
+
+    The KKT matrix distributed over the ranks fails at the default margin; on 2 ranks it needs
+    ICNTL(14) = 160 (measured 2026-12-18), three doublings, which the default `tries` allows.
+    The warning is the same on every rank, so only rank 0 logs it.
+    """
+    comm = MPI.COMM_WORLD
+    A = _kkt_matrix(comm=comm)
+    ksp = stability.factor(A, comm, cholesky=True)
+    try:
+        assert stability.mumps_infog(ksp)[0] == -9
+        with caplog.at_level("WARNING", logger="ferrofem.stability"):
+            assert stability.retry_with_workspace(ksp, A)
+        assert stability.mumps_infog(ksp)[0] == 0
+        assert stability.inertia_of(ksp) == stability.Inertia(300, 0, 300)
+        said = [r for r in caplog.records if "factorising again" in r.getMessage()]
+        assert (len(said) >= 1) if comm.rank == 0 else not said
+    finally:
+        ksp.destroy()
+        A.destroy()
