@@ -505,6 +505,11 @@ class Solver:
             self.atol,
             "solver.rtol and solver.atol cannot both be 0",
         )
+        opts = dict(self.petsc)
+        mumps = [k for k in opts if re.fullmatch(r"mat_mumps_(icntl|cntl)_\d+", k)]
+        _check(not mumps or self.linear == "direct"
+               or opts.get("pc_factor_mat_solver_type") == "mumps", "solver.petsc",
+               ", ".join(mumps), 'sets MUMPS controls, which need solver.linear = "direct"')
 
 
 def _table_array(cls: type) -> Callable[[Any, str], tuple]:

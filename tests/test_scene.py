@@ -333,6 +333,8 @@ BAD_SCENES = [
     ('[solver]\nlinear = "magic"\n', "solver.linear"),
     ("[solver]\nmax_it = 0\n", "solver.max_it"),
     ("[solver]\npetsc = 3\n", "solver.petsc"),
+    ('[solver]\nlinear = "iterative"\npetsc = { mat_mumps_icntl_14 = 60 }\n',
+     "solver.petsc.*mat_mumps_icntl_14.*MUMPS controls"),
     ("matrix = 3\n", "matrix: must be a table"),
 ]
 

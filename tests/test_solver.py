@@ -280,7 +280,7 @@ def test_scene_mumps_controls_reach_the_factorisation():
 
     PETSc reads them only at the first factorisation; before 2026-12-18 ferrofem had removed
     its options from the database by then, and they were silently ignored (ICNTL(14) stayed
-    20). With an iterative linear solver they are refused by name.
+    20). With another linear solver they are refused by name.
     """
     petsc = {"mat_mumps_icntl_14": 33, "mat_mumps_cntl_1": 0.05}
     sc = two_particle_scene(displacement=[0.05, 0.0, 0.0])
@@ -292,10 +292,12 @@ def test_scene_mumps_controls_reach_the_factorisation():
     assert F.getMumpsIcntl(14) == 33
     assert F.getMumpsCntl(1) == pytest.approx(0.05)
     fg.destroy()
-    sc = sc.replace(solver={**sc.to_dict()["solver"], "linear": "iterative"})
-    with pytest.raises(ValueError, match="mat_mumps_cntl_1, mat_mumps_icntl_14, .*not a MUMPS"):
-        Ferrogel(sc, MPI.COMM_WORLD).relax()
-    # … and the refused set-up leaves none of its options behind for the next Ferrogel
+    # a scene refuses them with an iterative solver (test_scene); given directly, so does
+    # the solver's set-up, which leaves none of its options behind for the next Ferrogel
+    sc = sc.replace(solver={**sc.to_dict()["solver"], "petsc": {}})
+    cg = {"ksp_type": "cg", "pc_type": "gamg", "mat_mumps_icntl_14": "33"}
+    with pytest.raises(ValueError, match="mat_mumps_icntl_14, .*'gamg', not a MUMPS"):
+        Ferrogel(sc, MPI.COMM_WORLD, petsc_options=cg).relax()
     assert not PETSc.Options().hasName("ferrofem_ksp_type")
 
 
