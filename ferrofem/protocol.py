@@ -28,7 +28,8 @@
    to the cache's file where the file system allows it, else a copy.
    `resume=True` continues from the last checkpoint on the run's own mesh/ copy (a rebuilt
    mesh differs: gmsh's HXT is not reproducible), and reproduces the steps an uninterrupted
-   run makes.
+   run makes; the rows it recomputes go to steps_superseded.csv and
+   attempts_superseded.csv.
 6. Hard steps are kept for replays: after an accepted step that needed more than
    `KEEP_HARD_NEWTON` Newton iterations or had failed attempts, the last checkpoint before
    it (at most `checkpoint_every` steps back) is copied to hard_steps/step_NNNNN/ with
@@ -392,22 +393,39 @@ class StretchRun:
         fg.z.getArray()[:] = arr
         fg.z.assemble()
         fg.set_state(fg.z)
-        # steps.csv and states beyond the checkpoint are recomputed
+        # steps.csv and states beyond the checkpoint are recomputed; their rows (and those of
+        # the failed attempts before them) are set aside in *_superseded.csv, not lost
         if self.rank == 0:
-            path = self._path("steps.csv")
-            if path.exists():
-                lines = path.read_text().splitlines()
-                io.atomic_write_text(path, "\n".join(lines[:prog.step + 2]) + "\n")
-            path = self._path("attempts.csv")
-            if path.exists():
+            for name in ("steps.csv", "attempts.csv"):
+                path = self._path(name)
+                if not path.exists():
+                    continue
                 with open(path, newline="") as f:
                     rows = list(csv.reader(f))
                 keep = rows[:1] + [r for r in rows[1:] if int(r[0]) <= prog.step]
+                dropped = [r for r in rows[1:] if int(r[0]) > prog.step]
+                if not dropped:
+                    continue
+                self._set_aside(name, rows[0], dropped)
                 buf = StringIO()
-                csv.writer(buf).writerows(keep)
+                # (the line ends the file's writer uses: "\n" for steps, csv's for attempts)
+                end = "\n" if name == "steps.csv" else "\r\n"
+                csv.writer(buf, lineterminator=end).writerows(keep)
                 io.atomic_write_text(path, buf.getvalue())
         self.comm.barrier()
         return prog
+
+    def _set_aside(self, name: str, header: list[str], rows: list[list[str]]) -> None:
+        """Append rows a resume recomputes to NAME_superseded.csv, with the resume's time."""
+        path = self._path(name.replace(".csv", "_superseded.csv"))
+        when = time.strftime("%Y-%m-%dT%H:%M:%S")
+        buf = StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        if not path.exists():
+            w.writerow([*header, "resumed_at"])
+        w.writerows([*r, when] for r in rows)
+        with open(path, "a", newline="") as f:
+            f.write(buf.getvalue())
 
     # ------------------------------------------------------------------ one state
     def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,

@@ -87,6 +87,8 @@ def _same_rows(ra, rb):
 def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     """Stopped after 3 steps (checkpoints every 2) and resumed: the same steps.csv.
 
+    The resume recomputes step 3: its first row goes to steps_superseded.csv.
+
     Everything but the wall time agrees to 1e-12 relative (same operations in the same order:
     bit-identical in practice). With every step counted hard (`KEEP_HARD_NEWTON` = -1), each
     step keeps the checkpoint before it in hard_steps/; resumed from such a copy, as
@@ -127,6 +129,11 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
         _same_rows(ra, rb)
+    # the row of step 3, recomputed from the checkpoint of step 2, is set aside, not lost
+    with open(out / "steps_superseded.csv") as f:
+        gone = list(csv.DictReader(f))
+    assert [r["step"] for r in gone] == ["3"] and gone[0]["resumed_at"]
+    _same_rows(a[3], gone[0])
 
 
 def test_resume_refuses_another_scene(tmp_path):
