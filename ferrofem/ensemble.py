@@ -273,7 +273,8 @@ def progress_table(rows: list[MemberProgress]) -> str:
 #: The strain interval of the particle states an archive keeps (Fig. 4 needs 35 %).
 ARCHIVE_EVERY = 0.05
 #: The files of a run an archive copies whole.
-ARCHIVE_FILES = ("steps.csv", "summary.json", "scene.toml", "attempts.csv")
+ARCHIVE_FILES = ("steps.csv", "summary.json", "scene.toml", "attempts.csv",
+                 "steps_superseded.csv", "attempts_superseded.csv")
 
 
 def archive_member(run: Path, dest: Path, every: float = ARCHIVE_EVERY) -> int:
