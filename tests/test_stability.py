@@ -130,6 +130,7 @@ class _ToySaddle:
         from petsc4py import PETSc
 
         self.basin = basin
+        self.comm = MPI.COMM_SELF  # (escape logs its collective warnings on rank 0)
         self.z = PETSc.Vec().createSeq(1, comm=MPI.COMM_SELF)
         self.z.set(0.0)
         self.starts = []  # |z| each Newton solve started from

@@ -486,9 +486,12 @@ def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch):
     monkeypatch.setattr(solver, "LBFGS_RESTARTS", 0)
     rows = _cut_lbfgs_runs(tmp_path, monkeypatch, 4, "LBFGS_EXTEND",
                            (("cut", 0), ("extended", solver.LBFGS_EXTEND)))
-    assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2 for r in rows["cut"])
+    info = {k: [(r["newton_its"], r["jacobians"], r["chord_its"]) for r in v]
+            for k, v in rows.items()}
+    assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2
+               for r in rows["cut"]), info
     assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
-               and int(r["chord_its"]) > 2 + 4 for r in rows["extended"])
+               and int(r["chord_its"]) > 2 + 4 for r in rows["extended"]), info
 
 
 def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path, monkeypatch):
