@@ -129,6 +129,10 @@ def _optional(convert: Callable[[Any, str], Any]) -> Callable[[Any, str], Any]:
     return lambda value, key: None if value is None else convert(value, key)
 
 
+#: a MUMPS control among the PETSc options (names without prefix): mat_mumps_icntl_14, …
+MUMPS_CONTROL = re.compile(r"mat_mumps_(icntl|cntl)_(\d+)")
+
+
 def _petsc(value: Any, key: str) -> tuple[tuple[str, str], ...]:
     """PETSc options from an inline table or (key, value) pairs, as sorted string pairs."""
     if isinstance(value, Mapping):
@@ -506,7 +510,7 @@ class Solver:
             "solver.rtol and solver.atol cannot both be 0",
         )
         opts = dict(self.petsc)
-        mumps = [k for k in opts if re.fullmatch(r"mat_mumps_(icntl|cntl)_\d+", k)]
+        mumps = [k for k in opts if MUMPS_CONTROL.fullmatch(k)]
         _check(not mumps or self.linear == "direct"
                or opts.get("pc_factor_mat_solver_type") == "mumps", "solver.petsc",
                ", ".join(mumps), 'sets MUMPS controls, which need solver.linear = "direct"')

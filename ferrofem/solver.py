@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import re
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -38,13 +37,11 @@ import numpy as np
 
 from . import elasticity, fire, rigid, rotations, stability
 from .meshing import FACE_TAGS, load_mesh, particle_tag
+from .scene import MUMPS_CONTROL
 
 log = logging.getLogger(__name__)
 
 PREFIX = "ferrofem_"
-
-#: a MUMPS control among the PETSc options (without prefix): mat_mumps_icntl_14, …
-_MUMPS_CONTROL = re.compile(r"mat_mumps_(icntl|cntl)_(\d+)$")
 
 #: Inside the quadratic basin, ‖r‖ ≤ POLISH_BASIN ‖f‖₁ (ℓ1 norm of the nodal forces: the size
 #: of the resultant loads, however distributed), Newton finishes with full steps (at most
@@ -230,7 +227,7 @@ def set_mumps_controls(ksp: PETSc.KSP, A: PETSc.Mat, opts: dict[str, str]) -> No
     """
     controls = []
     for k, v in opts.items():
-        m = _MUMPS_CONTROL.match(k)
+        m = MUMPS_CONTROL.fullmatch(k)
         if m:
             controls.append((m.group(1), int(m.group(2)), v))
     if not controls:
