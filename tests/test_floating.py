@@ -8,6 +8,7 @@ load on the sample: a uniform field exerts no net force).
 """
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
@@ -114,8 +115,11 @@ def test_gauge_removes_the_zero_modes():
     """With the gauge, the equilibrated floating pair's K_z has no zero or negative eigenvalue.
 
     Without it (no constraints at all), even away from equilibrium the three rigid
-    translations are exact null modes: MUMPS reports each as a null pivot or, by round-off,
-    as a negative one (which of the two varies from run to run).
+    translations are exact null modes: K_z maps them to round-off, and MUMPS sees the
+    singularity. Which pivots it reports for them varies with the mesh build: null or, by
+    round-off, negative, and on one CI mesh (2026-12-18) one of the three came out as a tiny
+    positive pivot; so the count is asserted to be at least one, and the null modes
+    themselves are checked on K_z.
     """
     from ferrofem import stability
 
@@ -131,6 +135,13 @@ def test_gauge_removes_the_zero_modes():
     try:
         fg.set_state(fg.z)
         ine = stability.inertia(fg)
-        assert ine.zero + ine.negative >= 3, ine
+        assert ine.zero + ine.negative >= 1, ine
+        K = fg.jacobian()
+        scale = K.norm(PETSc.NormType.NORM_INFINITY)
+        Kv = K.createVecLeft()
+        for v in fg._near_nullspace().getVecs()[:3]:  # the rigid translations, in z
+            K.mult(v, Kv)
+            assert Kv.norm(PETSc.NormType.NORM_INFINITY) <= 1e-9 * scale * v.norm(
+                PETSc.NormType.NORM_INFINITY), Kv.norm()
     finally:
         fg.destroy()
