@@ -233,7 +233,7 @@ def set_mumps_controls(ksp: PETSc.KSP, A: PETSc.Mat, opts: dict[str, str]) -> No
     if not controls:
         return
     pc = ksp.getPC()
-    if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+    if not stability.is_mumps_factor(pc):
         names = ", ".join(f"mat_mumps_{kind}_{k}" for kind, k, _ in controls)
         raise ValueError(f"[solver.petsc] sets {names}, but the linear solver is "
                          f"{pc.getType()!r}, not a MUMPS factorisation")

@@ -80,6 +80,11 @@ MUMPS_ERRORS = {-10: "numerically singular matrix", -13: "memory allocation fail
                 -6: "matrix structurally singular", **MUMPS_WORKSPACE_ERRORS}
 
 
+def is_mumps_factor(pc: PETSc.PC) -> bool:
+    """Whether the PC is a MUMPS factorisation (LU or Cholesky)."""
+    return pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps"
+
+
 def mumps_infog(ksp: PETSc.KSP) -> tuple[int, int] | None:
     """MUMPS's (INFOG(1), INFOG(2)) of the KSP's factorisation.
 
@@ -87,7 +92,7 @@ def mumps_infog(ksp: PETSc.KSP) -> tuple[int, int] | None:
     """
     try:
         pc = ksp.getPC()
-        if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+        if not is_mumps_factor(pc):
             return None
         F = pc.getFactorMatrix()
         return int(F.getMumpsInfog(1)), int(F.getMumpsInfog(2))
