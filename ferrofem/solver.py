@@ -238,13 +238,8 @@ def set_mumps_controls(ksp: PETSc.KSP, A: PETSc.Mat, opts: dict[str, str]) -> No
         raise ValueError(f"[solver.petsc] sets {names}, but the linear solver is "
                          f"{pc.getType()!r}, not a MUMPS factorisation")
     ksp.setOperators(A)
-    pc.setFactorSetUpSolverType()
-    F = pc.getFactorMatrix()
-    for kind, k, v in controls:
-        if kind == "icntl":
-            F.setMumpsIcntl(k, int(v))
-        else:
-            F.setMumpsCntl(k, float(v))
+    stability.set_controls(ksp, {k: int(v) for kind, k, v in controls if kind == "icntl"},
+                           {k: float(v) for kind, k, v in controls if kind == "cntl"})
 
 
 class Ferrogel:

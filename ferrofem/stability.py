@@ -53,16 +53,35 @@ def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True,
     pc.setType("cholesky" if cholesky else "lu")
     pc.setFactorSolverType("mumps")
     pc.setFactorSetUpSolverType()
-    F = pc.getFactorMatrix()
     if cholesky:
-        F.setMumpsIcntl(13, 1 if sequential_root else 0)
-        F.setMumpsIcntl(24, 1)  # null pivot detection
-    for k, v in (icntl or {}).items():
-        F.setMumpsIcntl(k, v)
-    for k, v in (cntl or {}).items():
-        F.setMumpsCntl(k, v)
+        # sequential root (exact inertia in parallel), null pivot detection
+        icntl = {13: 1 if sequential_root else 0, 24: 1, **(icntl or {})}
+    set_controls(ksp, icntl, cntl)
     ksp.setUp()
     return ksp
+
+
+#: the KSP attribute in which `set_controls` keeps the MUMPS controls it set
+_CONTROLS = "ferrofem_mumps_controls"
+
+
+def set_controls(ksp: PETSc.KSP, icntl: dict | None = None, cntl: dict | None = None) -> None:
+    """Set MUMPS controls {index: value} on the KSP's factor matrix, before its analysis.
+
+    They are remembered on the KSP, so that `retry_with_workspace`, which has to make a
+    fresh factor matrix, gives them to that one too.
+    """
+    pc = ksp.getPC()
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    held = dict(ksp.getAttr(_CONTROLS) or {})
+    for k, v in (icntl or {}).items():
+        F.setMumpsIcntl(k, int(v))
+        held["icntl", int(k)] = int(v)
+    for k, v in (cntl or {}).items():
+        F.setMumpsCntl(k, float(v))
+        held["cntl", int(k)] = float(v)
+    ksp.setAttr(_CONTROLS, held)
 
 
 #: MUMPS's INFOG(1) error codes (MUMPS 5 user's guide, Sec. "Error diagnostics") that a
@@ -126,7 +145,9 @@ def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 4) -> bool:
     estimate plus ICNTL(14) percent; dynamic pivoting in a nearly singular matrix can
     exceed it (INFOG(1) = -9). Other failures are not retried (False). PETSc skips the
     numerical factorisation after a failed one (INFOG(1) < 0 is kept), so the PC is reset
-    and analyses A again; the controls in `_KEPT_ICNTL` are carried over.
+    and analyses A again. The fresh factor gets the controls set by `set_controls` (a
+    scene's [solver.petsc] MUMPS controls, `factor`'s) and those in `_KEPT_ICNTL`, with the
+    values the failed one had; options from the command line it reads itself.
     """
     for _ in range(tries):
         info = mumps_infog(ksp)
@@ -143,6 +164,11 @@ def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 4) -> bool:
         ksp.setOperators(A)
         pc.setFactorSetUpSolverType()
         F = pc.getFactorMatrix()
+        for (kind, k), v in (ksp.getAttr(_CONTROLS) or {}).items():
+            if kind == "icntl":
+                F.setMumpsIcntl(k, v)
+            else:
+                F.setMumpsCntl(k, v)
         for k, v in kept.items():
             F.setMumpsIcntl(k, v)
         if kept[35]:

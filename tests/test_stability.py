@@ -8,7 +8,7 @@ import pytest
 
 from ferrofem import stability
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel
+from ferrofem.solver import Ferrogel, set_mumps_controls
 
 
 def pair(field):
@@ -321,14 +321,16 @@ def test_mumps_workspace_error_is_named_and_retried():
     diagonal).
     """
     A = _indefinite_matrix()
-    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True, icntl={14: -50})
+    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True, icntl={14: -50}, cntl={1: 0.05})
     assert stability.mumps_infog(ksp)[0] == -9
     assert "INFOG(1) = -9 (real workspace too small" in stability.mumps_status(ksp)
     assert stability.retry_with_workspace(ksp, A)
     F = ksp.getPC().getFactorMatrix()
     assert F.getMumpsIcntl(14) == 40 and stability.mumps_infog(ksp)[0] == 0
-    # the fresh factorisation keeps ferrofem's controls: exact inertia, null pivots
+    # the fresh factorisation keeps ferrofem's controls (exact inertia, null pivots) and
+    # the caller's (a pivoting threshold of 0.05 against MUMPS's default 0.01)
     assert F.getMumpsIcntl(13) == 1 and F.getMumpsIcntl(24) == 1
+    assert F.getMumpsCntl(1) == pytest.approx(0.05)
     b, x = A.createVecs()
     b.setArray(np.linspace(-1.0, 1.0, b.getSize()))
     ksp.solve(b, x)
@@ -520,6 +522,8 @@ def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
     stops on DIVERGED_LINEAR_SOLVE. `_snes_solve` factorises again with the larger margin
     and goes on from there: it must solve the system. Before 2026-12-18 Newton failed at
     every step size where this happened (the paper sample's cov⇉ member, seed 4, 131.5 %).
+    A scene's MUMPS control (CNTL(1), set as `Ferrogel._make_snes` sets it) must survive
+    the fresh factorisation; until 2026-12-18 (later) it was lost.
     """
     from types import SimpleNamespace
 
@@ -536,6 +540,7 @@ def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
         ksp.setType("preonly")
         ksp.getPC().setType("cholesky")
         ksp.getPC().setFactorSolverType("mumps")
+        set_mumps_controls(ksp, A, {"mat_mumps_cntl_1": "0.05"})  # as a scene's would be
         return snes
 
     plain = make_snes()
@@ -553,7 +558,9 @@ def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
     A.mult(x, r)
     r.axpy(-1.0, b)
     assert r.norm() <= 1e-9 * b.norm()
-    assert snes.getKSP().getPC().getFactorMatrix().getMumpsIcntl(14) >= 40
+    F = snes.getKSP().getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(14) >= 40
+    assert F.getMumpsCntl(1) == pytest.approx(0.05)  # the scene's control survived the retry
     snes.destroy()
     A.destroy()
 
