@@ -219,14 +219,23 @@ class StretchRun:
             f.flush()
             os.fsync(f.fileno())
 
-    def _attempts_total(self) -> tuple[int, float]:
-        """(failed attempts, wall seconds they cost) over the run, from attempts.csv."""
-        path = self._path("attempts.csv")
+    def _attempts_total(self, name: str = "attempts.csv") -> tuple[int, float]:
+        """(failed attempts, wall seconds they cost) over the run, from attempts.csv (or the
+        rows a resume set aside, `name` = attempts_superseded.csv)."""
+        path = self._path(name)
         if not path.exists():
             return 0, 0.0
         with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
         return len(rows), float(sum(float(r["wall_s_lost"]) for r in rows))
+
+    def _rows(self, name: str) -> int:
+        """The number of data rows of the CSV file `name` (0 if there is none)."""
+        path = self._path(name)
+        if not path.exists():
+            return 0
+        with open(path, newline="") as f:
+            return max(sum(1 for _ in csv.reader(f)) - 1, 0)
 
     def _save_state(self, fg: Ferrogel, step: int, strain: float) -> None:
         U, rot = fg.particle_state()
@@ -543,6 +552,10 @@ class StretchRun:
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX) / 2**20
         if self.rank == 0:
             summary["failed_attempts"], summary["failed_s"] = self._attempts_total()
+            # what resumes recomputed (their rows in *_superseded.csv)
+            summary["superseded_steps"] = self._rows("steps_superseded.csv")
+            summary["superseded_attempts"], summary["superseded_s"] = self._attempts_total(
+                "attempts_superseded.csv")
             io.write_json(self._path("summary.json"), summary)
         fg.destroy()
         return summary

@@ -97,4 +97,7 @@ def test_failed_attempt_is_recorded_and_the_half_step_held(tmp_path, monkeypatch
         assert s2["status"] == "completed" and s2["failed_attempts"] == 1, every
         assert len(attempts(out2)) == 1
         assert state["fail"] == (every == 2)  # fired (recomputed) only from step 0
+        # from step 0 the resume set the first run's failure aside: summary counts it there
+        assert s2["superseded_attempts"] == (every == 5), every
+        assert s2["superseded_steps"] == (3 if every == 5 else 1), every
         assert np.allclose(column(read_steps(out2 / "steps.csv"), "strain"), eps)

@@ -125,6 +125,8 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     assert len(read_steps(out / "steps.csv")) == 4  # steps 0..3 written before the stop
     again, _ = run(tmp_path, "part", sc, checkpoint_every=2, resume=True)
     assert again["status"] == "completed"
+    assert part["superseded_steps"] == 0 and again["superseded_steps"] == 1
+    assert again["superseded_attempts"] == 0
     a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
