@@ -220,8 +220,10 @@ class StretchRun:
             os.fsync(f.fileno())
 
     def _attempts_total(self, name: str = "attempts.csv") -> tuple[int, float]:
-        """(failed attempts, wall seconds they cost) over the run, from attempts.csv (or the
-        rows a resume set aside, `name` = attempts_superseded.csv)."""
+        """(failed attempts, wall seconds they cost) over the run, from attempts.csv.
+
+        With `name` = attempts_superseded.csv: of the rows resumes set aside.
+        """
         path = self._path(name)
         if not path.exists():
             return 0, 0.0
