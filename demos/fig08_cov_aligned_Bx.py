@@ -15,7 +15,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, field_figure, plateau_ratio
+from figures_common import FIELDS_COV, by_field, field_figure, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -24,7 +24,7 @@ def checks(demo, table, fields):
     ok = [r < 1 / 3 for r in ratios.values() if np.isfinite(r)]
     demo.check("the plateau remains at every parallel field (slope ratio < 1/3)",
                bool(all(ok)) if ok else None,
-               ", ".join(f"{b:g}: {r:.3f}" for b, r in ratios.items()))
+               by_field(ratios))
 
 
 def main(argv=None) -> int:

@@ -15,7 +15,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, field_figure, plateau_ratio
+from figures_common import FIELDS_COV, by_field, field_figure, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -26,7 +26,7 @@ def checks(demo, table, fields):
     demo.check("a plateau at zero field", bool(r0 < 1 / 3) if known else None, f"{r0:.3f}")
     demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
                bool(r1 > r0 and r1 >= 1 / 3) if known else None,
-               ", ".join(f"{b:g}: {r:.3f}" for b, r in ratios.items()))
+               by_field(ratios))
 
 
 def main(argv=None) -> int:

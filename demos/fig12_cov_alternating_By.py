@@ -17,7 +17,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, field_figure, plateau_ratio
+from figures_common import FIELDS_COV, by_field, field_figure, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -27,7 +27,7 @@ def checks(demo, table, fields):
     known = np.isfinite(r0) and np.isfinite(r1)
     demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
                bool(r1 > r0 and r1 >= 1 / 3) if known else None,
-               ", ".join(f"{b:g}: {r:.3f}" for b, r in ratios.items()))
+               by_field(ratios))
     lo = table[(fields[-1], "S_m")][0]
     ok = np.isfinite(lo.mean)
     if ok.any() and lo.strain[ok].max() >= 0.1:

@@ -430,3 +430,16 @@ def plateau_ratio(loading, window=(0.1, 0.5), initial=(0.0, 0.02)) -> float:
     if b < 0.3:
         return float("nan")
     return mean_slope(loading, window[0], b) / mean_slope(loading, *initial)
+
+
+def by_field(values: dict) -> str:
+    """'0: 0.079, 10: 0.382 (2, 4, 6, 8 B0 not computed)': the finite values per field.
+
+    Fields without data are named apart, not printed as nan: a nan in a check's detail makes
+    it a SKIP (`Demo.check`), which is right only where the check needs those fields.
+    """
+    shown = ", ".join(f"{b:g}: {v:.3f}" for b, v in values.items() if np.isfinite(v))
+    missing = [f"{b:g}" for b, v in values.items() if not np.isfinite(v)]
+    if missing:
+        shown += f" ({', '.join(missing)} B0 not computed)"
+    return shown

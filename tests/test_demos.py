@@ -103,3 +103,39 @@ def test_archived_members_are_plotted_without_running(work):
     assert sorted(rows) == sorted(fig03) and fig03 <= completed, proc.stdout
     assert "4 of 4 members completed" in proc.stdout
     assert list(empty.iterdir()) == [] and not (work / "fig03_status" / "checks.json").exists()
+
+
+
+def test_a_field_check_judges_the_fields_it_has(monkeypatch):
+    """Fields without members are named apart, not as nan (which would make a SKIP).
+
+    Fig. 12's plateau check needs the zero and the largest field only: with a field between
+    them missing it must still give a verdict, and with the largest missing none.
+    """
+    import importlib
+    from types import SimpleNamespace
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    by_field = importlib.import_module("figures_common").by_field
+    fig12 = importlib.import_module("fig12_cov_alternating_By")
+    nan = float("nan")
+    assert by_field({0.0: 0.0564, 2.0: nan, 10.0: 0.4391}) == \
+        "0: 0.056, 10: 0.439 (2 B0 not computed)"
+    assert by_field({0.0: 0.1, 6.0: 0.2}) == "0: 0.100, 6: 0.200"
+
+    strain = np.linspace(0.0, 0.6, 61)
+    def branch(values):  # one branch as `Demo.curves` gives it
+        return [SimpleNamespace(strain=strain, mean=values)]
+
+    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
+    table = {(0.0, "force"): branch(plateau), (2.0, "force"): branch(np.full(61, nan)),
+             (10.0, "force"): branch(500 * strain), (10.0, "S_m"): branch(0.3 + strain)}
+    results = []
+    demo = SimpleNamespace(check=lambda statement, passed, detail:
+                           results.append((passed, detail)))
+    fig12.checks(demo, table, (0.0, 2.0, 10.0))
+    assert results[0] == (True, "0: 0.010, 10: 1.000 (2 B0 not computed)")
+    table[(10.0, "force")] = branch(np.full(61, nan))
+    results.clear()
+    fig12.checks(demo, table, (0.0, 2.0, 10.0))
+    assert results[0][0] is None
