@@ -4,6 +4,12 @@
 # The paper: the field rotates the particles (moments anchored) towards y, weakening the
 # attraction along the stretching axis, and the plateau is gradually removed. Checked: a
 # plateau at zero field, and the slope ratio grows with the field (gone at the largest).
+# Panels c, d: "already a moderate magnetic field strength can maintain a state of global
+# polar magnetic order up to the maximum elongation" (S_m at the largest field stays above
+# 0.9 on loading, where zero field's falls below it), and "a strong field removes this large
+# drop [of S_r] so that a relatively constant intermediate level of structural order
+# remains" (S_r's fall on loading, its largest minus its smallest value, under half of zero
+# field's).
 #
 # Run: `python demos/fig11_cov_aligned_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -27,7 +33,25 @@ def checks(demo, table, fields):
     demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
                bool(r1 > r0 and r1 >= 1 / 3) if known else None,
                by_field(ratios))
-
+    b = fields[-1]
+    s0, s1 = table[(fields[0], "S_m")][0], table[(b, "S_m")][0]
+    ok = np.isfinite(s0.mean) & np.isfinite(s1.mean)
+    statement = f"S_m above 0.9 up to the largest strain at B_y = {b:g}, not at 0"
+    if ok.any():
+        m0, m1, top = s0.mean[ok].min(), s1.mean[ok].min(), s1.strain[ok].max()
+        demo.check(statement, bool(m1 > 0.9 and m0 < 0.9),
+                   f"smallest S_m {m1:.3f} against {m0:.3f} at 0, to {100 * top:.0f} %")
+    else:
+        demo.check(statement, None, "no data")
+    r0, r1 = table[(fields[0], "S_r")][0], table[(b, "S_r")][0]
+    ok = np.isfinite(r0.mean) & np.isfinite(r1.mean)
+    statement = f"S_r's drop on loading at B_y = {b:g} under half of zero field's"
+    if ok.any():
+        d0, d1 = np.ptp(r0.mean[ok]), np.ptp(r1.mean[ok])
+        demo.check(statement, bool(d1 < d0 / 2),
+                   f"largest minus smallest S_r {d1:.3f} against {d0:.3f}")
+    else:
+        demo.check(statement, None, "no data")
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""

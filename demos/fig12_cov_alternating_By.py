@@ -4,8 +4,10 @@
 # The paper: both polarities rotate towards y (clockwise and counter-clockwise), the
 # plateau is gradually removed as for cov⇉, and for B_y ≳ 8 B0 the y direction is preferred
 # already unstretched, so S_m grows with strain from the start. Checked: the plateau is
-# removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), and S_m at
-# 10 % exceeds S_m at 0 for the largest field.
+# removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), S_m at
+# 10 % exceeds S_m at 0 for the largest field, and (panel d) "the minimum in S_r shifts to
+# lower strains when increasing the field strength and the overall value beyond the minimum
+# is increased": at the largest field against zero field, on loading.
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -36,6 +38,29 @@ def checks(demo, table, fields):
                    f"S_m {s0:.3f} -> {s1:.3f} at 10 %")
     else:
         demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", None, "10 % not reached")
+    check_s_r_minimum(demo, table[(fields[0], "S_r")][0], table[(fields[-1], "S_r")][0],
+                      fields[-1])
+
+
+def check_s_r_minimum(demo, zero, strong, b):
+    """S_r's minimum at a lower strain under the field, and S_r higher beyond the minimum.
+
+    "Beyond the minimum": over the strains past zero field's minimum (where the field's
+    curve has passed its own minimum too), the mean of each loading curve on the grid.
+    """
+    statement = (f"the S_r minimum at a lower strain at B_y = {b:g} than at 0, "
+                 "S_r higher beyond it")
+    ok = np.isfinite(zero.mean) & np.isfinite(strong.mean)
+    if ok.sum() < 3:
+        demo.check(statement, None, "no data")
+        return
+    eps, s0, s1 = zero.strain[ok], zero.mean[ok], strong.mean[ok]
+    i0, i1 = int(np.argmin(s0)), int(np.argmin(s1))
+    beyond = eps >= eps[i0]
+    m0, m1 = float(s0[beyond].mean()), float(s1[beyond].mean())
+    demo.check(statement, bool(eps[i1] < eps[i0] and m1 > m0),
+               f"minimum at {eps[i1]:.0%} against {eps[i0]:.0%}; mean S_r from "
+               f"{eps[i0]:.0%} on {m1:.3f} against {m0:.3f}".replace("%", " %"))
 
 
 def main(argv=None) -> int:

@@ -129,13 +129,51 @@ def test_a_field_check_judges_the_fields_it_has(monkeypatch):
 
     plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
     table = {(0.0, "force"): branch(plateau), (2.0, "force"): branch(np.full(61, nan)),
-             (10.0, "force"): branch(500 * strain), (10.0, "S_m"): branch(0.3 + strain)}
+             (10.0, "force"): branch(500 * strain), (10.0, "S_m"): branch(0.3 + strain),
+             (0.0, "S_r"): branch(0.2 + (strain - 0.33) ** 2),  # Fig. 12d: the minimum
+             (10.0, "S_r"): branch(0.3 + (strain - 0.06) ** 2)}  # earlier, higher beyond
     results = []
     demo = SimpleNamespace(check=lambda statement, passed, detail:
                            results.append((passed, detail)))
     fig12.checks(demo, table, (0.0, 2.0, 10.0))
     assert results[0] == (True, "0: 0.010, 10: 1.000 (2 B0 not computed)")
+    assert [r[0] for r in results] == [True, True, True], results
+    table[(0.0, "S_r")], table[(10.0, "S_r")] = table[(10.0, "S_r")], table[(0.0, "S_r")]
+    results.clear()
+    fig12.checks(demo, table, (0.0, 2.0, 10.0))
+    assert results[2] == (False, "minimum at 33 % against 6 %; mean S_r from 6 % on "
+                          "0.225 against 0.398"), results[2]
     table[(10.0, "force")] = branch(np.full(61, nan))
     results.clear()
     fig12.checks(demo, table, (0.0, 2.0, 10.0))
     assert results[0][0] is None
+
+
+def test_fig11_order_checks_follow_the_paper(monkeypatch):
+    """Fig. 11c, d: S_m kept above 0.9 by the field, S_r's drop halved; each can fail."""
+    import importlib
+    from types import SimpleNamespace
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    fig11 = importlib.import_module("fig11_cov_aligned_By")
+    strain = np.linspace(0.0, 1.5, 151)
+    def branch(values):
+        return [SimpleNamespace(strain=strain, mean=values)]
+
+    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
+    table = {(0.0, "force"): branch(plateau), (10.0, "force"): branch(500 * strain),
+             (0.0, "S_m"): branch(0.98 - 0.3 * strain), (10.0, "S_m"): branch(0.96 + 0 * strain),
+             (0.0, "S_r"): branch(np.where(strain < 0.3, 1.0, 0.25)),
+             (10.0, "S_r"): branch(0.65 - 0.2 * strain)}
+    results = []
+    demo = SimpleNamespace(check=lambda statement, passed, detail:
+                           results.append((passed, detail)))
+    fig11.checks(demo, table, (0.0, 10.0))
+    assert [r[0] for r in results] == [True, True, True, True], results
+    assert results[2][1] == "smallest S_m 0.960 against 0.530 at 0, to 150 %"
+    assert results[3][1] == "largest minus smallest S_r 0.300 against 0.750"
+    table[(10.0, "S_m")] = branch(0.96 - 0.1 * strain)  # falls below 0.9 at 60 %
+    table[(10.0, "S_r")] = branch(0.65 - 0.3 * strain)  # falls by 0.45 > 0.75 / 2
+    results.clear()
+    fig11.checks(demo, table, (0.0, 10.0))
+    assert [r[0] for r in results] == [True, True, False, False], results
