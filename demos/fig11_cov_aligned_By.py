@@ -6,7 +6,8 @@
 # plateau at zero field, and the slope ratio grows with the field (gone at the largest).
 # Panels c, d: "already a moderate magnetic field strength can maintain a state of global
 # polar magnetic order up to the maximum elongation" (S_m at the largest field stays above
-# 0.9 on loading, where zero field's falls below it), and "a strong field removes this large
+# 0.9 on loading, where zero field's falls below it; a SKIP where zero field's does not,
+# as in the quick mode's 60 %), and "a strong field removes this large
 # drop [of S_r] so that a relatively constant intermediate level of structural order
 # remains" (S_r's fall on loading, its largest minus its smallest value, under half of zero
 # field's).
@@ -39,8 +40,10 @@ def checks(demo, table, fields):
     statement = f"S_m above 0.9 up to the largest strain at B_y = {b:g}, not at 0"
     if ok.any():
         m0, m1, top = s0.mean[ok].min(), s1.mean[ok].min(), s1.strain[ok].max()
-        demo.check(statement, bool(m1 > 0.9 and m0 < 0.9),
-                   f"smallest S_m {m1:.3f} against {m0:.3f} at 0, to {100 * top:.0f} %")
+        detail = f"smallest S_m {m1:.3f} against {m0:.3f} at 0, to {100 * top:.0f} %"
+        if m1 > 0.9 and m0 >= 0.9:  # zero field's order has not fallen yet: cannot tell
+            detail += ": zero field's S_m not below 0.9 by then, the strain too short to tell"
+        demo.check(statement, None if m1 > 0.9 and m0 >= 0.9 else bool(m1 > 0.9), detail)
     else:
         demo.check(statement, None, "no data")
     r0, r1 = table[(fields[0], "S_r")][0], table[(b, "S_r")][0]

@@ -177,3 +177,8 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
     results.clear()
     fig11.checks(demo, table, (0.0, 10.0))
     assert [r[0] for r in results] == [True, True, False, False], results
+    table[(10.0, "S_m")] = branch(0.96 + 0 * strain)
+    table[(0.0, "S_m")] = branch(0.98 - 0.01 * strain)  # zero field's kept too: no verdict
+    results.clear()
+    fig11.checks(demo, table, (0.0, 10.0))
+    assert results[2][0] is None, results[2]
