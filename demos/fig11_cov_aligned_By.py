@@ -56,6 +56,7 @@ def checks(demo, table, fields):
     else:
         demo.check(statement, None, "no data")
 
+
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
     return field_figure("fig11", "cov-aligned", "y", FIELDS_COV, (10.0, 0.35), __doc__, argv,

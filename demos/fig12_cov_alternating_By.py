@@ -45,8 +45,8 @@ def checks(demo, table, fields):
 def check_s_r_minimum(demo, zero, strong, b):
     """S_r's minimum at a lower strain under the field, and S_r higher beyond the minimum.
 
-    "Beyond the minimum": over the strains past zero field's minimum (where the field's
-    curve has passed its own minimum too), the mean of each loading curve on the grid.
+    "Beyond the minimum": the strains from zero field's minimum on (the later of the two
+    where the check passes); there the mean of each loading curve on the grid.
     """
     statement = (f"the S_r minimum at a lower strain at B_y = {b:g} than at 0, "
                  "S_r higher beyond it")
@@ -59,8 +59,8 @@ def check_s_r_minimum(demo, zero, strong, b):
     beyond = eps >= eps[i0]
     m0, m1 = float(s0[beyond].mean()), float(s1[beyond].mean())
     demo.check(statement, bool(eps[i1] < eps[i0] and m1 > m0),
-               f"minimum at {eps[i1]:.0%} against {eps[i0]:.0%}; mean S_r from "
-               f"{eps[i0]:.0%} on {m1:.3f} against {m0:.3f}".replace("%", " %"))
+               f"minimum at {100 * eps[i1]:.0f} % against {100 * eps[i0]:.0f} %; mean S_r "
+               f"from {100 * eps[i0]:.0f} % on {m1:.3f} against {m0:.3f}")
 
 
 def main(argv=None) -> int:
