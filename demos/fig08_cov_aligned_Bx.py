@@ -3,7 +3,11 @@
 #
 # The paper: the field along the anchored moments leaves the detachment mechanism intact,
 # so the superelastic plateau remains at every field. Checked: the plateau (mean slope over
-# 10–50 % below a third of the initial slope) at every field.
+# 10–50 % below a third of the initial slope) at every field; and panel a, "the
+# stress-strain curves for different external magnetic field strengths are almost identical
+# up to the end of the superelastic plateau. Beyond this point, higher field strengths
+# increase the stiffness": on loading, every field's force within 10 % of zero field's over
+# 10–50 %, and at the largest strain the largest field's force above zero field's.
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -22,9 +26,31 @@ def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers."""
     ratios = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
     ok = [r < 1 / 3 for r in ratios.values() if np.isfinite(r)]
+    known = any(np.isfinite(ratios[b]) for b in fields[1:])  # a field, not zero's alone
     demo.check("the plateau remains at every parallel field (slope ratio < 1/3)",
-               bool(all(ok)) if ok else None,
+               bool(all(ok)) if known else None,
                by_field(ratios))
+    zero = table[(fields[0], "force")][0]
+    apart, ok0 = {}, np.isfinite(zero.mean) & (zero.strain >= 0.1) & (zero.strain <= 0.5)
+    for b in fields[1:]:
+        lo = table[(b, "force")][0]
+        ok = ok0 & np.isfinite(lo.mean)
+        apart[b] = (float(np.max(np.abs(lo.mean[ok] / zero.mean[ok] - 1))) if ok.any()
+                    else float("nan"))
+    told = [d for d in apart.values() if np.isfinite(d)]
+    demo.check("the forces at every field within 10 % of zero field's over 10–50 %",
+               bool(max(told) < 0.1) if told else None,
+               "largest relative difference " + by_field(apart))
+    top = table[(fields[-1], "force")][0]
+    ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
+    statement = f"stiffer beyond the plateau: at the largest strain F(B_x = {fields[-1]:g}) > F(0)"
+    if ok.any():
+        i = np.flatnonzero(ok)[-1]
+        demo.check(statement, bool(top.mean[i] > zero.mean[i]),
+                   f"{top.mean[i]:.1f} against {zero.mean[i]:.1f} F0 at "
+                   f"{100 * zero.strain[i]:.0f} %")
+    else:
+        demo.check(statement, None, "no data")
 
 
 def main(argv=None) -> int:

@@ -442,4 +442,4 @@ def by_field(values: dict) -> str:
     missing = [f"{b:g}" for b, v in values.items() if not np.isfinite(v)]
     if missing:
         shown += f" ({', '.join(missing)} B0 not computed)"
-    return shown
+    return shown.strip()

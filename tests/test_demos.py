@@ -182,3 +182,39 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
     results.clear()
     fig11.checks(demo, table, (0.0, 10.0))
     assert results[2][0] is None, results[2]
+
+
+def test_fig08_force_checks_follow_the_paper(monkeypatch):
+    """Fig. 8a: the curves agree over the plateau, the largest field stiffer beyond it."""
+    import importlib
+    from types import SimpleNamespace
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    fig08 = importlib.import_module("fig08_cov_aligned_Bx")
+    strain = np.linspace(0.0, 1.5, 151)
+    def branch(values):
+        return [SimpleNamespace(strain=strain, mean=values)]
+
+    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
+    stiff = plateau + np.where(strain > 0.5, 200 * (strain - 0.5), 0.0)
+    nan = np.full(151, np.nan)
+    table = {(0.0, "force"): branch(plateau), (6.0, "force"): branch(nan),
+             (10.0, "force"): branch(stiff * (1 + 0.05 * (strain > 0.2)))}
+    results = []
+    demo = SimpleNamespace(check=lambda statement, passed, detail:
+                           results.append((passed, detail)))
+    fig08.checks(demo, table, (0.0, 6.0, 10.0))
+    assert [r[0] for r in results] == [True, True, True], results
+    assert results[1][1] == "largest relative difference 10: 0.050 (6 B0 not computed)"
+    table[(10.0, "force")] = branch(stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
+    results.clear()
+    fig08.checks(demo, table, (0.0, 6.0, 10.0))
+    assert [r[0] for r in results] == [True, False, True], results
+    table[(10.0, "force")] = branch(plateau - 10 * (strain > 0.5))  # softer beyond
+    results.clear()
+    fig08.checks(demo, table, (0.0, 6.0, 10.0))
+    assert [r[0] for r in results] == [True, True, False], results
+    table[(10.0, "force")] = branch(nan)  # zero field alone: no verdict on "every field"
+    results.clear()
+    fig08.checks(demo, table, (0.0, 6.0, 10.0))
+    assert [r[0] for r in results] == [None, None, None], results
