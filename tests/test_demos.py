@@ -106,115 +106,107 @@ def test_archived_members_are_plotted_without_running(work):
 
 
 
-def test_a_field_check_judges_the_fields_it_has(monkeypatch):
-    """Fields without members are named apart, not as nan (which would make a SKIP).
-
-    Fig. 12's plateau check needs the zero and the largest field only: with a field between
-    them missing it must still give a verdict, and with the largest missing none.
-    """
+def _field_checks(monkeypatch, name):
+    """Demo `name`'s `checks` with a recorder: run(table, fields) -> [(passed, detail)]."""
     import importlib
     from types import SimpleNamespace
 
     monkeypatch.syspath_prepend(str(DEMOS))
-    by_field = importlib.import_module("figures_common").by_field
-    fig12 = importlib.import_module("fig12_cov_alternating_By")
+    module = importlib.import_module(name)
+
+    def run(table, fields):
+        results = []
+        module.checks(SimpleNamespace(check=lambda statement, passed, detail:
+                                      results.append((passed, detail))), table, fields)
+        return results
+
+    return run
+
+
+def _branch(strain, values):
+    """One averaged branch as `Demo.curves` gives it (the strain grid and the mean)."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(strain=strain, mean=values)]
+
+
+def _plateau(strain):
+    """A force with a superelastic plateau: slope 1000 F0 up to 10 %, then 10 (ratio 0.01)."""
+    return np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
+
+
+def test_a_field_check_judges_the_fields_it_has(monkeypatch):
+    """Fields without members are named apart, not as nan (which would make a SKIP).
+
+    Fig. 12's plateau check needs the zero and the largest field only: with a field between
+    them missing it must still give a verdict, and with the largest missing none. Its S_r
+    check (panel d): the minimum earlier and S_r higher beyond it under the field.
+    """
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
+    from figures_common import by_field
+
     nan = float("nan")
     assert by_field({0.0: 0.0564, 2.0: nan, 10.0: 0.4391}) == \
         "0: 0.056, 10: 0.439 (2 B0 not computed)"
     assert by_field({0.0: 0.1, 6.0: 0.2}) == "0: 0.100, 6: 0.200"
 
     strain = np.linspace(0.0, 0.6, 61)
-    def branch(values):  # one branch as `Demo.curves` gives it
-        return [SimpleNamespace(strain=strain, mean=values)]
-
-    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
-    table = {(0.0, "force"): branch(plateau), (2.0, "force"): branch(np.full(61, nan)),
-             (10.0, "force"): branch(500 * strain), (10.0, "S_m"): branch(0.3 + strain),
-             (0.0, "S_r"): branch(0.2 + (strain - 0.33) ** 2),  # Fig. 12d: the minimum
-             (10.0, "S_r"): branch(0.3 + (strain - 0.06) ** 2)}  # earlier, higher beyond
-    results = []
-    demo = SimpleNamespace(check=lambda statement, passed, detail:
-                           results.append((passed, detail)))
-    fig12.checks(demo, table, (0.0, 2.0, 10.0))
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (2.0, "force"): _branch(strain, np.full(61, nan)),
+             (10.0, "force"): _branch(strain, 500 * strain),
+             (10.0, "S_m"): _branch(strain, 0.3 + strain),
+             (0.0, "S_r"): _branch(strain, 0.2 + (strain - 0.33) ** 2),
+             (10.0, "S_r"): _branch(strain, 0.3 + (strain - 0.06) ** 2)}
+    results = run(table, (0.0, 2.0, 10.0))
     assert results[0] == (True, "0: 0.010, 10: 1.000 (2 B0 not computed)")
     assert [r[0] for r in results] == [True, True, True], results
     table[(0.0, "S_r")], table[(10.0, "S_r")] = table[(10.0, "S_r")], table[(0.0, "S_r")]
-    results.clear()
-    fig12.checks(demo, table, (0.0, 2.0, 10.0))
+    results = run(table, (0.0, 2.0, 10.0))
     assert results[2] == (False, "minimum at 33 % against 6 %; mean S_r from 6 % on "
                           "0.225 against 0.398"), results[2]
-    table[(10.0, "force")] = branch(np.full(61, nan))
-    results.clear()
-    fig12.checks(demo, table, (0.0, 2.0, 10.0))
-    assert results[0][0] is None
+    table[(10.0, "force")] = _branch(strain, np.full(61, nan))
+    assert run(table, (0.0, 2.0, 10.0))[0][0] is None
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
     """Fig. 11c, d: S_m kept above 0.9 by the field, S_r's drop halved; each can fail."""
-    import importlib
-    from types import SimpleNamespace
-
-    monkeypatch.syspath_prepend(str(DEMOS))
-    fig11 = importlib.import_module("fig11_cov_aligned_By")
+    run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
     strain = np.linspace(0.0, 1.5, 151)
-    def branch(values):
-        return [SimpleNamespace(strain=strain, mean=values)]
-
-    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
-    table = {(0.0, "force"): branch(plateau), (10.0, "force"): branch(500 * strain),
-             (0.0, "S_m"): branch(0.98 - 0.3 * strain), (10.0, "S_m"): branch(0.96 + 0 * strain),
-             (0.0, "S_r"): branch(np.where(strain < 0.3, 1.0, 0.25)),
-             (10.0, "S_r"): branch(0.65 - 0.2 * strain)}
-    results = []
-    demo = SimpleNamespace(check=lambda statement, passed, detail:
-                           results.append((passed, detail)))
-    fig11.checks(demo, table, (0.0, 10.0))
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, 500 * strain),
+             (0.0, "S_m"): _branch(strain, 0.98 - 0.3 * strain),
+             (10.0, "S_m"): _branch(strain, 0.96 + 0 * strain),
+             (0.0, "S_r"): _branch(strain, np.where(strain < 0.3, 1.0, 0.25)),
+             (10.0, "S_r"): _branch(strain, 0.65 - 0.2 * strain)}
+    results = run(table, (0.0, 10.0))
     assert [r[0] for r in results] == [True, True, True, True], results
     assert results[2][1] == "smallest S_m 0.960 against 0.530 at 0, to 150 %"
     assert results[3][1] == "largest minus smallest S_r 0.300 against 0.750"
-    table[(10.0, "S_m")] = branch(0.96 - 0.1 * strain)  # falls below 0.9 at 60 %
-    table[(10.0, "S_r")] = branch(0.65 - 0.3 * strain)  # falls by 0.45 > 0.75 / 2
-    results.clear()
-    fig11.checks(demo, table, (0.0, 10.0))
+    table[(10.0, "S_m")] = _branch(strain, 0.96 - 0.1 * strain)  # below 0.9 from 60 %
+    table[(10.0, "S_r")] = _branch(strain, 0.65 - 0.3 * strain)  # falls by 0.45 > 0.75 / 2
+    results = run(table, (0.0, 10.0))
     assert [r[0] for r in results] == [True, True, False, False], results
-    table[(10.0, "S_m")] = branch(0.96 + 0 * strain)
-    table[(0.0, "S_m")] = branch(0.98 - 0.01 * strain)  # zero field's kept too: no verdict
-    results.clear()
-    fig11.checks(demo, table, (0.0, 10.0))
-    assert results[2][0] is None, results[2]
+    table[(10.0, "S_m")] = _branch(strain, 0.96 + 0 * strain)
+    table[(0.0, "S_m")] = _branch(strain, 0.98 - 0.01 * strain)  # zero field's kept too
+    assert run(table, (0.0, 10.0))[2][0] is None  # so no verdict
 
 
 def test_fig08_force_checks_follow_the_paper(monkeypatch):
     """Fig. 8a: the curves agree over the plateau, the largest field stiffer beyond it."""
-    import importlib
-    from types import SimpleNamespace
-
-    monkeypatch.syspath_prepend(str(DEMOS))
-    fig08 = importlib.import_module("fig08_cov_aligned_Bx")
+    run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx")
     strain = np.linspace(0.0, 1.5, 151)
-    def branch(values):
-        return [SimpleNamespace(strain=strain, mean=values)]
-
-    plateau = np.where(strain < 0.1, 1000 * strain, 100 + 10 * (strain - 0.1))
+    plateau = _plateau(strain)
     stiff = plateau + np.where(strain > 0.5, 200 * (strain - 0.5), 0.0)
     nan = np.full(151, np.nan)
-    table = {(0.0, "force"): branch(plateau), (6.0, "force"): branch(nan),
-             (10.0, "force"): branch(stiff * (1 + 0.05 * (strain > 0.2)))}
-    results = []
-    demo = SimpleNamespace(check=lambda statement, passed, detail:
-                           results.append((passed, detail)))
-    fig08.checks(demo, table, (0.0, 6.0, 10.0))
+    fields = (0.0, 6.0, 10.0)
+    table = {(0.0, "force"): _branch(strain, plateau), (6.0, "force"): _branch(strain, nan),
+             (10.0, "force"): _branch(strain, stiff * (1 + 0.05 * (strain > 0.2)))}
+    results = run(table, fields)
     assert [r[0] for r in results] == [True, True, True], results
     assert results[1][1] == "largest relative difference 10: 0.050 (6 B0 not computed)"
-    table[(10.0, "force")] = branch(stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
-    results.clear()
-    fig08.checks(demo, table, (0.0, 6.0, 10.0))
-    assert [r[0] for r in results] == [True, False, True], results
-    table[(10.0, "force")] = branch(plateau - 10 * (strain > 0.5))  # softer beyond
-    results.clear()
-    fig08.checks(demo, table, (0.0, 6.0, 10.0))
-    assert [r[0] for r in results] == [True, True, False], results
-    table[(10.0, "force")] = branch(nan)  # zero field alone: no verdict on "every field"
-    results.clear()
-    fig08.checks(demo, table, (0.0, 6.0, 10.0))
-    assert [r[0] for r in results] == [None, None, None], results
+    table[(10.0, "force")] = _branch(strain, stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
+    assert [r[0] for r in run(table, fields)] == [True, False, True]
+    table[(10.0, "force")] = _branch(strain, plateau - 10 * (strain > 0.5))  # softer beyond
+    assert [r[0] for r in run(table, fields)] == [True, True, False]
+    table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
+    assert [r[0] for r in run(table, fields)] == [None, None, None]
