@@ -41,16 +41,17 @@ def checks(demo, table, fields):
     if ok.any():
         m0, m1, top = s0.mean[ok].min(), s1.mean[ok].min(), s1.strain[ok].max()
         detail = f"smallest S_m {m1:.3f} against {m0:.3f} at 0, to {100 * top:.0f} %"
-        if m1 > 0.9 and m0 >= 0.9:  # zero field's order has not fallen yet: cannot tell
+        untold = m1 > 0.9 and m0 >= 0.9  # zero field's order has not fallen yet
+        if untold:
             detail += ": zero field's S_m not below 0.9 by then, the strain too short to tell"
-        demo.check(statement, None if m1 > 0.9 and m0 >= 0.9 else bool(m1 > 0.9), detail)
+        demo.check(statement, None if untold else bool(m1 > 0.9), detail)
     else:
         demo.check(statement, None, "no data")
-    r0, r1 = table[(fields[0], "S_r")][0], table[(b, "S_r")][0]
-    ok = np.isfinite(r0.mean) & np.isfinite(r1.mean)
+    t0, t1 = table[(fields[0], "S_r")][0], table[(b, "S_r")][0]
+    ok = np.isfinite(t0.mean) & np.isfinite(t1.mean)
     statement = f"S_r's drop on loading at B_y = {b:g} under half of zero field's"
     if ok.any():
-        d0, d1 = np.ptp(r0.mean[ok]), np.ptp(r1.mean[ok])
+        d0, d1 = np.ptp(t0.mean[ok]), np.ptp(t1.mean[ok])
         demo.check(statement, bool(d1 < d0 / 2),
                    f"largest minus smallest S_r {d1:.3f} against {d0:.3f}")
     else:
