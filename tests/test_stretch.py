@@ -2,6 +2,8 @@
 
 import csv
 import json
+import logging
+import re
 import shutil
 from pathlib import Path
 
@@ -448,52 +450,81 @@ def test_lbfgs_extension_projects_the_goal_from_the_recent_rate():
     assert ext(slow_tail, 1e-9) == 0
 
 
-def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants):
+def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants, caplog=None):
     """Runs with L-BFGS cut at `lbfgs_max_it`, one per (name, value) of solver.<knob>.
 
     The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS. Returns
     {name: rows after the equilibration}; all variants reach the same states to the
-    solver's tolerance (asserted).
+    solver's tolerance (asserted). With `caplog`, also {name: per step after the
+    equilibration, whether L-BFGS was granted its extension (`_lbfgs_extension`'s message)}.
     """
     from ferrofem import solver
 
     base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
     sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
                               "lbfgs_max_it": lbfgs_max_it})
-    rows = {}
+    rows, granted = {}, {}
+    if caplog is not None:
+        caplog.set_level(logging.INFO, logger="ferrofem")
     for name, value in variants:
         monkeypatch.setattr(solver, knob, value)
+        if caplog is not None:
+            caplog.clear()
         summary, out = run(tmp_path, name, sc, check_stability=True)
         assert summary["status"] == "completed", summary["status"]
         rows[name] = read_steps(out / "steps.csv")
+        if caplog is not None:  # the solver's messages of a step come before its line
+            flags, now = [], False
+            for rec in caplog.records:
+                msg = rec.getMessage()
+                if rec.name == "ferrofem.solver" and "more (the goal" in msg:
+                    now = True
+                elif rec.name == "ferrofem.protocol" and re.match(r"step +\d+ cycle", msg):
+                    flags.append(now)
+                    now = False
+            assert len(flags) == len(rows[name]), (flags, len(rows[name]))
+            granted[name] = flags[1:]
     first, *others = rows.values()
     for other in others:
         assert len(other) == len(first) >= 4
         for key in ("force", "energy_total", "S_m"):
             a, b = column(first, key), column(other, key)
             assert np.allclose(b, a, rtol=1e-6, atol=1e-9), (key, a, b)
-    return {name: r[1:] for name, r in rows.items()}
+    rows = {name: r[1:] for name, r in rows.items()}
+    return rows if caplog is None else (rows, granted)
 
 
-def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch):
-    """L-BFGS cut at 4 iterations: extended, it finishes every step without Newton.
+def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch, caplog):
+    """L-BFGS cut at 4 iterations: extended, it finishes the steps without Newton.
 
     2 chord iterations, then L-BFGS limited to 4 iterations (it needs about 8), no restarts.
     Without the extension each step ends with a Newton iteration (its Jacobian, 2 a step
-    with the stability check's); with it none does (the stability check's only), and the
-    states are the same to the solver's tolerance.
+    with the stability check's). With it, every step whose residual's rate projects the goal
+    within LBFGS_EXTEND is granted the extension and needs no Newton (the stability check's
+    Jacobian only); the states are the same to the solver's tolerance. Whether a step is
+    granted depends on the mesh build: on one build of 15 the load reversal's L-BFGS was at
+    ‖r‖ = 4e-2 after its 4 iterations, too far for the rate to project the goal, and Newton
+    finished it in both runs. So the test asks for the extension on most steps (≥ 4 of 6),
+    no Newton wherever it was granted, and Newton wherever it was not.
     """
     from ferrofem import solver
 
     monkeypatch.setattr(solver, "LBFGS_RESTARTS", 0)
-    rows = _cut_lbfgs_runs(tmp_path, monkeypatch, 4, "LBFGS_EXTEND",
-                           (("cut", 0), ("extended", solver.LBFGS_EXTEND)))
+    rows, granted = _cut_lbfgs_runs(tmp_path, monkeypatch, 4, "LBFGS_EXTEND",
+                                    (("cut", 0), ("extended", solver.LBFGS_EXTEND)), caplog)
     info = {k: [(r["newton_its"], r["jacobians"], r["chord_its"]) for r in v]
             for k, v in rows.items()}
+    info["granted"] = granted["extended"]
+    assert not any(granted["cut"]), info
     assert all(int(r["newton_its"]) >= 1 and int(r["jacobians"]) >= 2
                for r in rows["cut"]), info
-    assert all(int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1
-               and int(r["chord_its"]) > 2 + 4 for r in rows["extended"]), info
+    assert sum(granted["extended"]) >= 4, info
+    for r, g in zip(rows["extended"], granted["extended"], strict=True):
+        if g:
+            assert int(r["newton_its"]) == 0 and int(r["jacobians"]) == 1 \
+                and int(r["chord_its"]) > 2 + 4, info
+        else:
+            assert int(r["newton_its"]) >= 1, info
 
 
 def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path, monkeypatch):
