@@ -2,10 +2,17 @@
 # # Fig. 7 — free system, field parallel to the chains (B_x = 0, 1, 2, 3 B0)
 #
 # The paper: a parallel field does not impede the detachment mechanism (the moments stay
-# along the chains), but it hinders the flip events, so the hysteresis shrinks and a flat
-# plateau remains. Checked: (1) the plateau remains at the largest field (mean slope over
+# along the chains), but it "gradually deactivates the flipping mechanism": the plateau is
+# flattened, "the dip at ΔL/L0 ≈ 50 % and the hysteresis are removed until the behavior
+# resembles the one for the cov⇉ system" at zero field (Fig. 3), and "the minimum in S̃_m is
+# gradually removed". Checked: (1) the plateau remains at the largest field (mean slope over
 # 10–50 % below a third of the initial slope); (2) the hysteresis area at the largest field
-# is below that at zero field.
+# is below that at zero field; (3) the dip (the loading force's largest fall below its
+# running maximum) at the largest field under a quarter of zero field's (SKIP where zero
+# field's curve has no dip of 1 % of its force); (4) the loading curve at the largest field
+# nearer to cov⇉'s at zero field than half the distance of zero field's (RMS difference over
+# 10 % to the largest strain, relative; SKIP without cov⇉ members, which Figs. 2–6 compute);
+# (5) S̃_m's fall on loading at the largest field under half of zero field's.
 #
 # Run: `python demos/fig07_free_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -17,7 +24,8 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, field_figure, hysteresis_area, plateau_ratio
+from figures_common import (FIELDS_FREE, curve_distance, drawdown, field_figure,
+                            hysteresis_area, order_drop, plateau_ratio)
 
 
 def checks(demo, table, fields):
@@ -28,7 +36,29 @@ def checks(demo, table, fields):
                bool(r < 1 / 3) if np.isfinite(r) else None, f"ratio {r:.3f}")
     a0, a1 = (hysteresis_area(*table[(b, "force")]) for b in (lo, hi))
     demo.check(f"less hysteresis at B_x = {hi:g} than at {lo:g} (flips hindered)",
-               bool(a1 < a0) if np.isfinite(r) else None, f"areas {a0:.4g} -> {a1:.4g}")
+               bool(a1 < a0) if np.isfinite(a0) and np.isfinite(a1) else None,
+               f"areas {a0:.4g} -> {a1:.4g}")
+    f0, f1 = table[(lo, "force")][0], table[(hi, "force")][0]
+    d0, d1 = drawdown(f0), drawdown(f1)
+    statement = f"the dip is removed at B_x = {hi:g} (under a quarter of zero field's)"
+    detail = f"largest fall below the running maximum {d1:.3g} against {d0:.3g} F0"
+    if np.isfinite(d0) and d0 < 0.01 * np.nanmax(f0.mean):
+        demo.check(statement, None, detail + ": zero field's curve has no dip here")
+    else:
+        demo.check(statement, bool(d1 < d0 / 4) if np.isfinite(d1) else None, detail)
+    cov = demo.curves("cov-aligned", "force", grid=f0.strain)[0]
+    c0, c1 = curve_distance(f0, cov), curve_distance(f1, cov)
+    statement = (f"at B_x = {hi:g} the curve resembles cov⇉'s at zero field (distance under "
+                 "half of zero field's)")
+    if not np.isfinite(cov.mean).any():
+        demo.check(statement, None, "cov⇉ at zero field not computed (Figs. 2–6 run it)")
+    else:
+        demo.check(statement, bool(c1 < c0 / 2) if np.isfinite(c0) and np.isfinite(c1)
+                   else None, f"relative RMS distance {c1:.3f} against {c0:.3f} at 0")
+    m0, m1 = (order_drop(table[(b, "S_m_tilde")][0]) for b in (lo, hi))
+    demo.check(f"S̃_m's minimum removed at B_x = {hi:g} (its fall under half of zero field's)",
+               bool(m1 < m0 / 2) if np.isfinite(m0) and np.isfinite(m1) else None,
+               f"start minus smallest {m1:.3f} against {m0:.3f}")
 
 
 def main(argv=None) -> int:

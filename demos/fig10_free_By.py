@@ -3,8 +3,12 @@
 #
 # The paper: the perpendicular field turns the moments, lowers the initial slope, and at
 # B_y = 3 B0 removes all superelastic nonlinearities (snapshot: B_y = 2, unstretched, many
-# moments already flipped). Checked: (1) the initial slope falls with the field; (2) no
-# plateau at B_y = 3 (slope ratio ≥ 1/3).
+# moments already flipped): "At B_y = 3 B0, the pronounced minima of S̃_m and S̃_r have
+# vanished as all magnetic moments are already reoriented in the unstretched state".
+# Checked: (1) the initial slope falls with the field; (2) no plateau at B_y = 3 (slope
+# ratio ≥ 1/3); (3, 4) the falls of S̃_m and of S̃_r on loading at the largest field under
+# half of zero field's; (5) at the largest field, unstretched, at least 90 % of the moments
+# nearer to y than to x (the paper: all; seed 1's state).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -16,7 +20,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, field_figure, mean_slope, plateau_ratio
+from figures_common import FIELDS_FREE, field_figure, mean_slope, order_drop, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -27,6 +31,22 @@ def checks(demo, table, fields):
     r = plateau_ratio(table[(fields[-1], "force")][0])
     demo.check(f"no plateau at B_y = {fields[-1]:g} (slope ratio >= 1/3)",
                bool(r >= 1 / 3) if np.isfinite(r) else None, f"ratio {r:.3f}")
+    lo, hi = fields[0], fields[-1]
+    for name in ("S_m_tilde", "S_r_tilde"):
+        d0, d1 = (order_drop(table[(b, name)][0]) for b in (lo, hi))
+        label = {"S_m_tilde": "S̃_m", "S_r_tilde": "S̃_r"}[name]
+        demo.check(f"{label}'s minimum gone at B_y = {hi:g} (its fall under half of zero "
+                   "field's)", bool(d1 < d0 / 2) if np.isfinite(d0) and np.isfinite(d1)
+                   else None, f"start minus smallest {d1:.3f} against {d0:.3f}")
+    statement = f"the moments reoriented towards y unstretched at B_y = {hi:g} (>= 90 %)"
+    st = demo.state("free", 0.0, (0.0, hi, 0.0))
+    if st is None:
+        demo.check(statement, None, "no unstretched state")
+    else:
+        m = np.asarray(st["moments"])
+        share = float(np.mean(np.abs(m[:, 1]) > np.abs(m[:, 0])))
+        demo.check(statement, bool(share >= 0.9),
+                   f"{100 * share:.0f} % of {len(m)} nearer to y than to x")
 
 
 def main(argv=None) -> int:

@@ -432,6 +432,36 @@ def plateau_ratio(loading, window=(0.1, 0.5), initial=(0.0, 0.02)) -> float:
     return mean_slope(loading, window[0], b) / mean_slope(loading, *initial)
 
 
+def drawdown(loading) -> float:
+    """The loading curve's largest fall below its running maximum (F0): a dip's depth.
+
+    0 for a curve that never decreases; NaN without data.
+    """
+    F = loading.mean[np.isfinite(loading.mean)]
+    if F.size < 2:
+        return float("nan")
+    return float(np.max(np.maximum.accumulate(F) - F))
+
+
+def curve_distance(a, b, lo: float = 0.1) -> float:
+    """RMS of a − b over the strains ≥ `lo` both curves have, relative to b's RMS there.
+
+    `a`, `b`: averaged branches on the same grid. NaN if they share fewer than 3 such points.
+    """
+    ok = np.isfinite(a.mean) & np.isfinite(b.mean) & (a.strain >= lo - 1e-12)
+    if ok.sum() < 3:
+        return float("nan")
+    return float(np.sqrt(np.mean((a.mean[ok] - b.mean[ok]) ** 2) / np.mean(b.mean[ok] ** 2)))
+
+
+def order_drop(loading) -> float:
+    """How far an order parameter falls on loading: its start minus its smallest value."""
+    v = loading.mean[np.isfinite(loading.mean)]
+    if v.size < 2:
+        return float("nan")
+    return float(v[0] - v.min())
+
+
 def by_field(values: dict) -> str:
     """'0: 0.079, 10: 0.382 (2, 4, 6, 8 B0 not computed)': the finite values per field.
 

@@ -106,8 +106,11 @@ def test_archived_members_are_plotted_without_running(work):
 
 
 
-def _field_checks(monkeypatch, name):
-    """Demo `name`'s `checks` with a recorder: run(table, fields) -> [(passed, detail)]."""
+def _field_checks(monkeypatch, name, **demo):
+    """Demo `name`'s `checks` with a recorder: run(table, fields) -> [(passed, detail)].
+
+    `demo`: further attributes of the demo the checks use (`curves`, `state`).
+    """
     import importlib
     from types import SimpleNamespace
 
@@ -117,7 +120,7 @@ def _field_checks(monkeypatch, name):
     def run(table, fields):
         results = []
         module.checks(SimpleNamespace(check=lambda statement, passed, detail:
-                                      results.append((passed, detail))), table, fields)
+                                      results.append((passed, detail)), **demo), table, fields)
         return results
 
     return run
@@ -128,6 +131,14 @@ def _branch(strain, values):
     from types import SimpleNamespace
 
     return [SimpleNamespace(strain=strain, mean=values)]
+
+
+def _cycle(strain, loading, unloading):
+    """Averaged loading and unloading branches of one member (count 1 where finite)."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(strain=strain, mean=v, count=np.isfinite(v).astype(int))
+            for v in (loading, unloading)]
 
 
 def _plateau(strain):
@@ -210,3 +221,55 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     assert [r[0] for r in run(table, fields)] == [True, True, False]
     table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
     assert [r[0] for r in run(table, fields)] == [None, None, None]
+
+
+def test_fig07_checks_follow_the_paper(monkeypatch):
+    """Fig. 7: at the largest parallel field the dip, the hysteresis and S̃_m's minimum go,
+    and the curve comes near cov⇉'s at zero field; each check can fail, and without cov⇉
+    members the comparison is a SKIP."""
+    strain = np.linspace(0.0, 0.6, 61)
+    cov = _plateau(strain) + 100 * strain  # rising: no dip
+    dip = cov - 30 * np.exp(-((strain - 0.4) / 0.05) ** 2)  # 30 F0 below it around 40 %
+    reference = {"cov": _cycle(strain, cov, cov)}
+    run = _field_checks(monkeypatch, "fig07_free_Bx",
+                        curves=lambda system, column, grid=None: reference["cov"])
+    table = {(0.0, "force"): _cycle(strain, dip, dip - 5),
+             (3.0, "force"): _cycle(strain, cov + 1, cov + 1),
+             (0.0, "S_m_tilde"): _branch(strain, 0.9 - 0.7 * np.sin(np.pi * strain / 0.6)),
+             (3.0, "S_m_tilde"): _branch(strain, 0.95 - 0.1 * strain)}
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results] == [True, True, True, True, True], results
+    table[(3.0, "force")] = _cycle(strain, dip + 1, dip - 5)  # the dip and a wider loop
+    table[(3.0, "S_m_tilde")] = table[(0.0, "S_m_tilde")]
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results] == [True, False, False, False, False], results
+    table[(0.0, "force")] = _cycle(strain, cov, cov)  # zero field without a dip: no verdict
+    assert run(table, (0.0, 3.0))[2][0] is None
+    reference["cov"] = _cycle(strain, np.full(61, np.nan), np.full(61, np.nan))
+    assert run(table, (0.0, 3.0))[3] == (None, "cov⇉ at zero field not computed "
+                                               "(Figs. 2–6 run it)")
+
+
+def test_fig10_checks_follow_the_paper(monkeypatch):
+    """Fig. 10: at B_y = 3 B0 the minima of S̃_m and S̃_r are gone and the moments turned to
+    y unstretched; each check can fail, and without a state the last is a SKIP."""
+    moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
+    run = _field_checks(monkeypatch, "fig10_free_By",
+                        state=lambda system, strain, field: (
+                            None if moments["m"] is None else {"moments": moments["m"]}))
+    strain = np.linspace(0.0, 0.6, 61)
+    dip = 0.9 - 0.7 * np.sin(np.pi * strain / 0.6)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (3.0, "force"): _branch(strain, 300 * strain),
+             (0.0, "S_m_tilde"): _branch(strain, dip), (0.0, "S_r_tilde"): _branch(strain, dip),
+             (3.0, "S_m_tilde"): _branch(strain, 0.8 + 0.1 * strain),
+             (3.0, "S_r_tilde"): _branch(strain, 0.6 - 0.2 * strain)}
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results] == [True, True, True, True, True], results
+    assert results[4][1] == "100 % of 20 nearer to y than to x"
+    table[(3.0, "S_r_tilde")] = _branch(strain, 0.9 - 0.5 * np.sin(np.pi * strain / 0.6))
+    moments["m"][:3] = [1.0, 0.2, 0.0]  # 3 of 20 still along x: 85 %
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results] == [True, True, True, False, False], results
+    moments["m"] = None
+    assert run(table, (0.0, 3.0))[4] == (None, "no unstretched state")
