@@ -7,8 +7,11 @@
 # vanished as all magnetic moments are already reoriented in the unstretched state".
 # Checked: (1) the initial slope falls with the field; (2) no plateau at B_y = 3 (slope
 # ratio ≥ 1/3); (3, 4) the falls of S̃_m and of S̃_r on loading at the largest field under
-# half of zero field's; (5) at the largest field, unstretched, at least 90 % of the moments
-# nearer to y than to x (the paper: all; seed 1's state).
+# half of zero field's; (5) "increasing the magnetic field strength shifts the local
+# minimum" of S̃_m "to lower strains": at each field below the largest (where the minimum
+# has not vanished) it lies at a lower strain than at the field before (SKIP without such a
+# field); (6) at the largest field, unstretched, at least 90 % of the moments nearer to y
+# than to x (the paper: all; seed 1's state).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -21,6 +24,12 @@ import sys
 
 import numpy as np
 from figures_common import FIELDS_FREE, field_figure, mean_slope, order_drop, plateau_ratio
+
+
+def _minimum_at(loading) -> float:
+    """The strain of a loading curve's smallest value (NaN without data)."""
+    ok = np.isfinite(loading.mean)
+    return float(loading.strain[ok][np.argmin(loading.mean[ok])]) if ok.any() else float("nan")
 
 
 def checks(demo, table, fields):
@@ -38,6 +47,16 @@ def checks(demo, table, fields):
         demo.check(f"{label}'s minimum gone at B_y = {hi:g} (its fall under half of zero "
                    "field's)", bool(d1 < d0 / 2) if np.isfinite(d0) and np.isfinite(d1)
                    else None, f"start minus smallest {d1:.3f} against {d0:.3f}")
+    mids = [b for b in fields[1:-1] if np.isfinite(table[(b, "S_m_tilde")][0].mean).any()]
+    statement = "the S̃_m minimum at a lower strain under the field (fields below the largest)"
+    if not mids:
+        demo.check(statement, None, f"no field between 0 and {hi:g} B0 computed")
+    else:
+        at = {b: _minimum_at(table[(b, "S_m_tilde")][0]) for b in (lo, *mids)}
+        shown = ", ".join(f"{b:g} B0: {100 * e:.0f} %" for b, e in at.items())
+        strains = list(at.values())
+        demo.check(statement, bool(all(np.diff(strains) < 0)) if np.all(np.isfinite(strains))
+                   else None, f"minimum at {shown}")
     statement = f"the moments reoriented towards y unstretched at B_y = {hi:g} (>= 90 %)"
     st = demo.state("free", 0.0, (0.0, hi, 0.0))
     if st is None:

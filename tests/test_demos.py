@@ -252,24 +252,36 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
 
 def test_fig10_checks_follow_the_paper(monkeypatch):
     """Fig. 10: at B_y = 3 B0 the minima of S̃_m and S̃_r are gone and the moments turned to
-    y unstretched; each check can fail, and without a state the last is a SKIP."""
+    y unstretched; at the fields between, S̃_m's minimum comes earlier. Each check can fail;
+    without a state, or without a field between, it is a SKIP."""
     moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
     run = _field_checks(monkeypatch, "fig10_free_By",
                         state=lambda system, strain, field: (
                             None if moments["m"] is None else {"moments": moments["m"]}))
     strain = np.linspace(0.0, 0.6, 61)
-    dip = 0.9 - 0.7 * np.sin(np.pi * strain / 0.6)
+
+    def dip(at):  # falls from 0.9 to 0.2 at strain `at`, back to 0.9 at 60 %
+        phase = np.where(strain < at, strain / (2 * at), 0.5 + (strain - at) / (2 * (0.6 - at)))
+        return 0.9 - 0.7 * np.sin(np.pi * phase)
+
     table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (1.0, "S_m_tilde"): _branch(strain, dip(0.25)),
              (3.0, "force"): _branch(strain, 300 * strain),
-             (0.0, "S_m_tilde"): _branch(strain, dip), (0.0, "S_r_tilde"): _branch(strain, dip),
+             (0.0, "S_m_tilde"): _branch(strain, dip(0.35)),
+             (0.0, "S_r_tilde"): _branch(strain, dip(0.35)),
              (3.0, "S_m_tilde"): _branch(strain, 0.8 + 0.1 * strain),
              (3.0, "S_r_tilde"): _branch(strain, 0.6 - 0.2 * strain)}
-    results = run(table, (0.0, 3.0))
-    assert [r[0] for r in results] == [True, True, True, True, True], results
-    assert results[4][1] == "100 % of 20 nearer to y than to x"
-    table[(3.0, "S_r_tilde")] = _branch(strain, 0.9 - 0.5 * np.sin(np.pi * strain / 0.6))
+    fields = (0.0, 1.0, 3.0)
+    results = run(table, fields)
+    assert [r[0] for r in results] == [True, True, True, True, True, True], results
+    assert results[4][1] == "minimum at 0 B0: 35 %, 1 B0: 25 %"
+    assert results[5][1] == "100 % of 20 nearer to y than to x"
+    table[(3.0, "S_r_tilde")] = _branch(strain, dip(0.3))
+    table[(1.0, "S_m_tilde")] = _branch(strain, dip(0.45))  # later, not earlier
     moments["m"][:3] = [1.0, 0.2, 0.0]  # 3 of 20 still along x: 85 %
-    results = run(table, (0.0, 3.0))
-    assert [r[0] for r in results] == [True, True, True, False, False], results
+    results = run(table, fields)
+    assert [r[0] for r in results] == [True, True, True, False, False, False], results
     moments["m"] = None
-    assert run(table, (0.0, 3.0))[4] == (None, "no unstretched state")
+    results = run(table, (0.0, 3.0))
+    assert results[4] == (None, "no field between 0 and 3 B0 computed")
+    assert results[5] == (None, "no unstretched state")
