@@ -24,8 +24,15 @@
 import sys
 
 import numpy as np
-from figures_common import (FIELDS_FREE, curve_distance, drawdown, field_figure,
-                            hysteresis_area, order_drop, plateau_ratio)
+from figures_common import (
+    FIELDS_FREE,
+    curve_distance,
+    drawdown,
+    field_figure,
+    hysteresis_area,
+    order_drop,
+    plateau_ratio,
+)
 
 
 def checks(demo, table, fields):

@@ -224,9 +224,11 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
-    """Fig. 7: at the largest parallel field the dip, the hysteresis and S̃_m's minimum go,
-    and the curve comes near cov⇉'s at zero field; each check can fail, and without cov⇉
-    members the comparison is a SKIP."""
+    """Fig. 7: the dip, the loop and S̃_m's minimum go; the curve comes near cov⇉'s.
+
+    At the largest parallel field. Each check can fail, and without cov⇉ members the
+    comparison is a SKIP.
+    """
     strain = np.linspace(0.0, 0.6, 61)
     cov = _plateau(strain) + 100 * strain  # rising: no dip
     dip = cov - 30 * np.exp(-((strain - 0.4) / 0.05) ** 2)  # 30 F0 below it around 40 %
@@ -251,9 +253,12 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig10_checks_follow_the_paper(monkeypatch):
-    """Fig. 10: at B_y = 3 B0 the minima of S̃_m and S̃_r are gone and the moments turned to
-    y unstretched; at the fields between, S̃_m's minimum comes earlier. Each check can fail;
-    without a state, or without a field between, it is a SKIP."""
+    """Fig. 10: the S̃ minima gone at 3 B0, earlier between; the moments turned to y.
+
+    At B_y = 3 B0 the minima of S̃_m and S̃_r are gone and the moments turned to y
+    unstretched; at the fields between, S̃_m's minimum comes earlier. Each check can fail;
+    without a state, or without a field between, it is a SKIP.
+    """
     moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
     run = _field_checks(monkeypatch, "fig10_free_By",
                         state=lambda system, strain, field: (
