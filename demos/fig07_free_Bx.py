@@ -9,10 +9,11 @@
 # 10–50 % below a third of the initial slope); (2) the hysteresis area at the largest field
 # is below that at zero field; (3) the dip (the loading force's largest fall below its
 # running maximum) at the largest field under a quarter of zero field's (SKIP where zero
-# field's curve has no dip of 1 % of its force); (4) the loading curve at the largest field
-# nearer to cov⇉'s at zero field than half the distance of zero field's (RMS difference over
-# 10 % to the largest strain, relative; SKIP without cov⇉ members, which Figs. 2–6 compute);
-# (5) S̃_m's fall on loading at the largest field under half of zero field's.
+# field's curve has no dip of 1 % of its force); (4) "the shape of the superelastic plateau
+# becomes almost identical to the one for the cov⇉ system" at zero field: over the plateau
+# (10–50 %) the loading curve at the largest field nearer to cov⇉'s than half the distance
+# of zero field's (relative RMS difference; SKIP without cov⇉ members, which Figs. 2–6
+# compute); (5) S̃_m's fall on loading at the largest field under half of zero field's.
 #
 # Run: `python demos/fig07_free_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -55,8 +56,8 @@ def checks(demo, table, fields):
         demo.check(statement, bool(d1 < d0 / 4) if np.isfinite(d1) else None, detail)
     cov = demo.curves("cov-aligned", "force", grid=f0.strain)[0]
     c0, c1 = curve_distance(f0, cov), curve_distance(f1, cov)
-    statement = (f"at B_x = {hi:g} the curve resembles cov⇉'s at zero field (distance under "
-                 "half of zero field's)")
+    statement = (f"at B_x = {hi:g} the plateau resembles cov⇉'s at zero field (distance over "
+                 "10–50 % under half of zero field's)")
     if not np.isfinite(cov.mean).any():
         demo.check(statement, None, "cov⇉ at zero field not computed (Figs. 2–6 run it)")
     else:

@@ -443,12 +443,14 @@ def drawdown(loading) -> float:
     return float(np.max(np.maximum.accumulate(F) - F))
 
 
-def curve_distance(a, b, lo: float = 0.1) -> float:
-    """RMS of a − b over the strains ≥ `lo` both curves have, relative to b's RMS there.
+def curve_distance(a, b, window=(0.1, 0.5)) -> float:
+    """RMS of a − b over the strains in `window` both curves have, relative to b's RMS there.
 
-    `a`, `b`: averaged branches on the same grid. NaN if they share fewer than 3 such points.
+    `a`, `b`: averaged branches on the same grid. The default window is the plateau's
+    (`plateau_ratio`). NaN if they share fewer than 3 such points.
     """
-    ok = np.isfinite(a.mean) & np.isfinite(b.mean) & (a.strain >= lo - 1e-12)
+    ok = (np.isfinite(a.mean) & np.isfinite(b.mean) & (a.strain >= window[0] - 1e-12)
+          & (a.strain <= window[1] + 1e-12))
     if ok.sum() < 3:
         return float("nan")
     return float(np.sqrt(np.mean((a.mean[ok] - b.mean[ok]) ** 2) / np.mean(b.mean[ok] ** 2)))

@@ -241,6 +241,9 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
              (3.0, "S_m_tilde"): _branch(strain, 0.95 - 0.1 * strain)}
     results = run(table, (0.0, 3.0))
     assert [r[0] for r in results] == [True, True, True, True, True], results
+    softer = cov + 1 - 40 * np.maximum(strain - 0.5, 0) / 0.1  # beyond the plateau: no matter
+    table[(3.0, "force")] = _cycle(strain, softer, softer)
+    assert run(table, (0.0, 3.0))[3][0] is True
     table[(3.0, "force")] = _cycle(strain, dip + 1, dip - 5)  # the dip and a wider loop
     table[(3.0, "S_m_tilde")] = table[(0.0, "S_m_tilde")]
     results = run(table, (0.0, 3.0))
