@@ -147,6 +147,19 @@ _REASONS = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.Co
             if not k.startswith("_")}
 
 
+def norms_summary(norms, head: int = 3, tail: int = 5) -> str:
+    """Residual norms for a message, shortened where a record is long.
+
+    All of up to head + tail + 2 norms, else the first `head`, "…" and the last `tail`, with
+    the count (a failed solve's record can hold hundreds: chord and L-BFGS iterations first).
+    """
+    shown = [f"{n:.3e}" for n in norms]
+    if len(shown) <= head + tail + 2:
+        return ", ".join(shown)
+    return (", ".join(shown[:head]) + ", …, " + ", ".join(shown[-tail:])
+            + f"; {len(shown)} in all")
+
+
 class SolveError(RuntimeError):
     """A nonlinear solve did not converge (the message gives PETSc's reason)."""
 
@@ -1187,9 +1200,10 @@ class Ferrogel:
             self._set_term_refs(refs_start)
             z_start.copy(self.z)
             self.set_state(self.z)
-            norms = ", ".join(f"{n:.3e}" for n in rec.residual_norms)
-            raise SolveError(f"{method} did not converge: {rec.reason} after "
-                             f"{its} iterations (residual norms {norms})", reason, its)
+            before = f", {chord_its} chord/L-BFGS before them" if chord_its else ""
+            raise SolveError(f"{method} did not converge: {rec.reason} after {its} "
+                             f"iterations{before} (residual norms "
+                             f"{norms_summary(rec.residual_norms)})", reason, its)
         bad = None
         if not np.isfinite(self.energy()):
             bad = "non-finite energy after the solve"

@@ -701,3 +701,30 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch, descent_
             assert esc["tries"] == 0 and esc["energy_after"] == E, esc
     finally:
         fg.destroy()
+
+
+def test_a_failed_solve_names_its_norms_briefly():
+    """A failure's message keeps the first 3 and last 5 residual norms of a long record.
+
+    The paper sample's cov⇆ member at B_x = 10 B0 failed a step after 23 Newton iterations
+    with 170 norms in its record (chord and L-BFGS iterations first), all in one log line.
+    """
+    from ferrofem.solver import norms_summary
+
+    assert norms_summary([1.0, 0.5]) == "1.000e+00, 5.000e-01"
+    assert norms_summary(np.arange(1.0, 11.0)).count(",") == 9  # 10: all of them
+    long = norms_summary(np.arange(1.0, 171.0))
+    assert long == ("1.000e+00, 2.000e+00, 3.000e+00, …, 1.660e+02, 1.670e+02, 1.680e+02, "
+                    "1.690e+02, 1.700e+02; 170 in all")
+    # and a real failure's message: Newton cut at 1 iteration
+    from ferrofem.solver import SolveError
+
+    sc = two_particle_scene(displacement=[0.2, 0.0, 0.0], rotation=[0.0, 0.0, 0.4])
+    sc = sc.replace(solver={**sc.to_dict()["solver"], "chord_max_it": 0, "max_it": 1})
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    try:
+        with pytest.raises(SolveError, match=r"did not converge: \S+ after 1 iterations "
+                                             r"\(residual norms \d\.\d{3}e[+-]\d\d, "):
+            fg.relax()
+    finally:
+        fg.destroy()
