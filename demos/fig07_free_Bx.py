@@ -71,7 +71,7 @@ def checks(demo, table, fields):
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
-    return field_figure("fig07", "free", "x", FIELDS_FREE, (3.0, 0.35), __doc__, argv,
+    return field_figure("fig07", "free", "x", FIELDS_FREE, (1.0, 1.0), __doc__, argv,
                         checks)
 
 

@@ -55,7 +55,7 @@ def checks(demo, table, fields):
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
-    return field_figure("fig08", "cov-aligned", "x", FIELDS_COV, (10.0, 0.35), __doc__, argv,
+    return field_figure("fig08", "cov-aligned", "x", FIELDS_COV, (10.0, 1.0), __doc__, argv,
                         checks)
 
 

@@ -65,7 +65,7 @@ def check_s_r_minimum(demo, zero, strong, b):
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
-    return field_figure("fig12", "cov-alternating", "y", FIELDS_COV, (10.0, 0.35), __doc__, argv,
+    return field_figure("fig12", "cov-alternating", "y", FIELDS_COV, (10.0, 0.0), __doc__, argv,
                         checks)
 
 

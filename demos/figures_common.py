@@ -363,9 +363,10 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
                  argv=None, checks=None) -> int:
     """One of Figs. 7–12: a system under fields along x or y.
 
-    Panels: (a) stress–strain per field, (b) a snapshot at (field, strain) = `snapshot_at`,
-    (c) magnetic and (d) structural order against strain per field (S̃ for free, as the
-    paper, S for the cov systems). `checks(demo, table, fields)` checks the paper's
+    Panels: (a) stress–strain per field, (b) a snapshot at (field, strain) = `snapshot_at`
+    (the paper's; the strain capped at the mode's largest; where that field has no state,
+    the largest field that has one, and the title says so), (c) magnetic and (d) structural
+    order against strain per field (S̃ for free, as the paper, S for the cov systems). `checks(demo, table, fields)` checks the paper's
     statements. In quick and tiny modes the field list is the `quick_fields` subset.
     """
     args = parser(doc).parse_args(argv)
@@ -398,6 +399,8 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     for i, b in enumerate(fields):
         colour = cmap(i / max(len(fields) - 1, 1))
         label = f"B_{axis} = {b:g} B0"
+        if not np.isfinite(table[(b, "force")][0].mean).any():
+            label += " (not computed)"
         plot_branches(ax_f, *table[(b, "force")], label, colour, band=False)
         plot_branches(ax_m, *table[(b, order[0])], label, colour, band=False)
         plot_branches(ax_r, *table[(b, order[1])], label, colour, band=False)
@@ -406,12 +409,18 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     for ax, name in ((ax_f, "stress–strain"), (ax_m, order[0]), (ax_r, order[1])):
         ax.set_xlabel("strain ΔL / L0")
         ax.set_title(name, fontsize=9)
-    b_snap, e_snap = snapshot_at
-    b_snap = b_snap if b_snap in fields else fields[-1]
-    st = demo.state(system, min(e_snap, demo.mode.scene.load.max_strain), vec(b_snap))
-    if st is not None:
-        snapshot(ax_s, st, f"{LABELS[system]}, B_{axis} = {b_snap:g} B0 at "
-                 f"{float(st['strain']):.2f} strain")
+    # the paper's snapshot field; where it has no state (not in this mode, or not computed),
+    # the largest field that has one
+    b_want, e_snap = snapshot_at
+    e_snap = min(e_snap, demo.mode.scene.load.max_strain)
+    st, b_snap = None, b_want
+    for b in dict.fromkeys([b_want, *sorted(fields, reverse=True)]):
+        if b in fields and (st := demo.state(system, e_snap, vec(b))) is not None:
+            b_snap = b
+            break
+    note = "" if b_snap == b_want else f" (B = {b_want:g} B0 not computed)"
+    snapshot(ax_s, st, f"{LABELS[system]}, B_{axis} = {b_snap:g} B0 at "
+             f"{float(st['strain']) if st is not None else e_snap:.2f} strain{note}")
     fig.suptitle(f"{figure} ({demo.mode.name}): {LABELS[system]}, field along {axis}",
                  fontsize=9)
     fig.tight_layout()
