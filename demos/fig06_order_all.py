@@ -17,7 +17,7 @@
 import sys
 
 import numpy as np
-from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
+from figures_common import COLOURS, LABELS, Demo, minimum_at, parser, plot_branches, pyplot
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 
@@ -81,14 +81,7 @@ def main(argv=None) -> int:
     demo.check("S_r starts high in every system (> 0.8)", all(v > 0.8 for v in first.values()),
                ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in first.items()))
 
-    def argmin_strain(s):
-        lo = table[(s, "S_r")][0]
-        ok = np.isfinite(lo.mean)
-        if not ok.any():  # no member of this system computed (yet)
-            return float("nan")
-        return float(lo.strain[ok][int(np.argmin(lo.mean[ok]))])
-
-    where = {s: argmin_strain(s) for s in SYSTEMS}
+    where = {s: minimum_at(table[(s, "S_r")][0]) for s in SYSTEMS}
     later = all(where[s] > where["unmag"] for s in SYSTEMS if s != "unmag")
     reached = where["unmag"] < top - 1e-9
     demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)

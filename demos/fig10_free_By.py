@@ -23,13 +23,14 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, field_figure, mean_slope, order_drop, plateau_ratio
-
-
-def _minimum_at(loading) -> float:
-    """The strain of a loading curve's smallest value (NaN without data)."""
-    ok = np.isfinite(loading.mean)
-    return float(loading.strain[ok][np.argmin(loading.mean[ok])]) if ok.any() else float("nan")
+from figures_common import (
+    FIELDS_FREE,
+    field_figure,
+    mean_slope,
+    minimum_at,
+    order_drop,
+    plateau_ratio,
+)
 
 
 def checks(demo, table, fields):
@@ -52,7 +53,7 @@ def checks(demo, table, fields):
     if not mids:
         demo.check(statement, None, f"no field between 0 and {hi:g} B0 computed")
     else:
-        at = {b: _minimum_at(table[(b, "S_m_tilde")][0]) for b in (lo, *mids)}
+        at = {b: minimum_at(table[(b, "S_m_tilde")][0]) for b in (lo, *mids)}
         shown = ", ".join(f"{b:g} B0: {100 * e:.0f} %" for b, e in at.items())
         strains = list(at.values())
         demo.check(statement, bool(all(np.diff(strains) < 0)) if np.all(np.isfinite(strains))

@@ -366,8 +366,9 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     Panels: (a) stress–strain per field, (b) a snapshot at (field, strain) = `snapshot_at`
     (the paper's; the strain capped at the mode's largest; where that field has no state,
     the largest field that has one, and the title says so), (c) magnetic and (d) structural
-    order against strain per field (S̃ for free, as the paper, S for the cov systems). `checks(demo, table, fields)` checks the paper's
-    statements. In quick and tiny modes the field list is the `quick_fields` subset.
+    order against strain per field (S̃ for free, as the paper, S for the cov systems).
+    `checks(demo, table, fields)` checks the paper's statements. In quick and tiny modes the
+    field list is the `quick_fields` subset.
     """
     args = parser(doc).parse_args(argv)
     demo = Demo(figure, args)
@@ -463,6 +464,14 @@ def curve_distance(a, b, window=(0.1, 0.5)) -> float:
     if ok.sum() < 3:
         return float("nan")
     return float(np.sqrt(np.mean((a.mean[ok] - b.mean[ok]) ** 2) / np.mean(b.mean[ok] ** 2)))
+
+
+def minimum_at(loading) -> float:
+    """The strain of a loading curve's smallest value (NaN without data)."""
+    ok = np.isfinite(loading.mean)
+    if not ok.any():  # no member computed (yet)
+        return float("nan")
+    return float(loading.strain[ok][int(np.argmin(loading.mean[ok]))])
 
 
 def order_drop(loading) -> float:
