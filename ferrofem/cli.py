@@ -114,9 +114,9 @@ def main(argv: list[str] | None = None) -> int:
                 return 3
             print(mesh_summary(info))
         return 0
+    from .errors import SolveError
     from .meshing import MeshError
     from .run import run_relax
-    from .solver import SolveError
 
     try:
         if scene.load.kind == "relax":

@@ -1,4 +1,4 @@
-"""The paper's quasi-static stretch (Sec. II; DESIGN.md §6): equilibrate, load, unload, repeat.
+"""The paper's quasi-static stretch (Sec. II): equilibrate, load, unload, repeat.
 
 1. Initial equilibration (`Ferrogel.equilibrate`) with the clamps free to translate relative
    to each other along x; its result is the unstretched state, and L0 is the x-distance
@@ -8,14 +8,15 @@
    each step the sample is re-equilibrated (tangent predictor, chord iterations with the
    last stability check's factorisation, Newton if they stall) and the clamp force
    recorded, F = (F_right − F_left)/2 in F0.
-3. Steps adapt (`StepControl`): halve on failure (no convergence, inverted cells, or a
-   saddle that could not be escaped) or after more than `HARD_ITS` Newton iterations, double
-   (up to `load.step`) after `GROW_AFTER` accepted steps in a row at the current size with at
-   most `EASY_ITS` each, and are clipped so that the turning point and the return to zero
-   are hit exactly. A failed step is taken to be past a fold of the load path and
-   re-minimised by descent (`_descend_past_fold`) at the `FOLD_DESCENT_AFTER`-th failed
-   attempt since the last step accepted without one (once per such row of failures) and at
-   the smallest step, `load.step / MIN_STEP_DIVISOR`; below it the run stops cleanly,
+3. Steps adapt (`ferrofem.continuation.StepController`, options of `SolverOptions`): halve
+   on failure (no convergence, inverted cells, or a saddle that could not be escaped) or
+   after more than `hard_its` Newton iterations, double (up to `load.step`) after
+   `grow_after` accepted steps in a row at the current size with at most `easy_its` each,
+   and are clipped so that the turning point and the return to zero are hit exactly. A
+   failed step is taken to be past a fold of the load path and re-minimised by descent
+   (`_descend_past_fold`) at the `fold_descent_after`-th failed attempt since the last step
+   accepted without one (once per such row of failures) and at the smallest step,
+   `load.step / min_step_divisor`; below it the run stops cleanly,
    keeping everything computed. Every failed attempt is a row of attempts.csv
    (`ATTEMPT_COLUMNS`: the reason and the wall time it cost).
 4. Every accepted state is checked to be a local minimum (`ferrofem.stability`): a saddle is
@@ -31,9 +32,9 @@
    run makes; the rows it recomputes go to steps_superseded.csv and
    attempts_superseded.csv.
 6. Hard steps are kept for replays: after an accepted step that needed more than
-   `KEEP_HARD_NEWTON` Newton iterations or had failed attempts, the last checkpoint before
+   `keep_hard_newton` Newton iterations or had failed attempts, the last checkpoint before
    it (at most `checkpoint_every` steps back) is copied to hard_steps/step_NNNNN/ with
-   scene.toml, steps.csv, why.json and mesh/ (at most `KEEP_HARD_MAX` of them). Such a
+   scene.toml, steps.csv, why.json and mesh/ (at most `keep_hard_max` of them). Such a
    folder is a run copy that `benchmarks/replay.py` resumes with solver variants, on any
    machine.
 """
@@ -56,7 +57,10 @@ from mpi4py import MPI
 import numpy as np
 
 from . import io, observables, stability
-from .solver import Ferrogel, SolveError
+from .continuation import StepController
+from .errors import SolveError
+from .ferrogel import Ferrogel
+from .options import SolverOptions
 
 log = logging.getLogger(__name__)
 
@@ -66,29 +70,7 @@ STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,ener
                 "residuals,jacobians,inverted_cells,chord_its").split(",")
 ATTEMPT_COLUMNS = ("step,cycle,phase,strain_from,target,step_size,wall_s_lost,residuals,"
                    "jacobians,reason").split(",")
-EASY_ITS = 3
-HARD_ITS = 8
-#: A halved step grows back only after this many easy steps in a row at its size. Doubling
-#: after one (the earlier rule) made the paper sample alternate, unloading near 140 %, between
-#: a failed full step (40-55 s) and a passing half step (10 s): the difficulty that halved the
-#: step is rarely over after one step.
-GROW_AFTER = 2
-MIN_STEP_DIVISOR = 64
-#: At the third failed attempt since the last step accepted without one, the failed step is
-#: re-minimised by descent (once per such row of failures; again at the smallest step, as
-#: before). Every failure row of the paper's sample so far that reached a third failure was
-#: at a snap; halving on to `load.step`/64 first cost 7 failed attempts of 1.6-4.6 min at
-#: each of the cov⇆ B_x = 6 B0 member's three folds (benchmarks/RESULTS.md, "Folds passed at
-#: the third failure"). 0: at the smallest step only.
-FOLD_DESCENT_AFTER = 3
 CHECKPOINT_FORMAT = 1
-#: A step with more Newton iterations than this (or with failed attempts) keeps a copy of the
-#: checkpoint before it in hard_steps/: the steps that decide a Newton budget
-#: (`solver.STEP_NEWTON_IT`) can then be replayed. 10: of 2447 archived steps of the paper's
-#: sample, 12 needed more (benchmarks/RESULTS.md, "A fold's failed load steps").
-KEEP_HARD_NEWTON = 10
-#: At most this many hard steps are kept per run (each is z, about 1 MB on the paper sample).
-KEEP_HARD_MAX = 50
 
 
 class ResumeError(RuntimeError):
@@ -109,43 +91,9 @@ class Progress:
     x0_right: float = 0.0
     wall_s: float = 0.0  # wall time spent before this process (resumed runs)
     stopped: str = ""
-    calm: int = 0  # easy steps in a row at the current size (`StepControl`)
+    calm: int = 0  # easy steps in a row at the current size (`StepController`)
     troubled: int = 0  # failed attempts since the last step accepted without one
     early_descent: bool = False  # a descent was tried in this row of failures (`_loop`)
-
-
-class StepControl:
-    """The load step's size (protocol item 3), on a `Progress` (its `h` and `calm`).
-
-    `failed` halves it; `accepted` halves it after a hard step (> `HARD_ITS` Newton
-    iterations), and doubles it (up to `h_nom`) once `GROW_AFTER` easy steps (≤ `EASY_ITS`)
-    in a row were made at the current size. `grow=False` (FIRE: its step counts say nothing
-    about the load step) keeps the size after accepted steps.
-    """
-
-    def __init__(self, prog: Progress, h_nom: float, grow: bool = True):
-        self.prog, self.h_nom, self.grow = prog, h_nom, grow
-
-    def failed(self) -> None:
-        """An attempt failed: halve the step."""
-        self.prog.h /= 2
-        self.prog.calm = 0
-
-    def accepted(self, its: int) -> None:
-        """A step was accepted after `its` Newton iterations: the size for the next one."""
-        p = self.prog
-        if not self.grow:
-            return
-        if its > HARD_ITS:
-            p.h /= 2
-            p.calm = 0
-        elif its <= EASY_ITS:
-            p.calm += 1
-            if p.calm >= GROW_AFTER and p.h < self.h_nom:
-                p.h = min(2 * p.h, self.h_nom)
-                p.calm = 0
-        else:
-            p.calm = 0
 
 
 class StretchRun:
@@ -161,12 +109,13 @@ class StretchRun:
         stop_after: stop (as if interrupted) after this many accepted steps (tests).
         check_stability: verify every accepted state (inertia); off only for benchmarks.
         keep_hard: keep the checkpoint before each hard step in hard_steps/ (item 6 above).
+        options: the solver options; default `SolverOptions.from_scene(scene)`.
     """
 
     def __init__(self, scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
                  checkpoint_every: int = 5, matrix_every: int = 10,
                  stop_after: int | None = None, check_stability: bool = True,
-                 keep_hard: bool = True):
+                 keep_hard: bool = True, options: SolverOptions | None = None):
         if scene.load.kind != "stretch":
             raise ValueError('StretchRun needs load.kind = "stretch"')
         self.scene, self.comm, self.out = scene, comm, Path(out)
@@ -176,6 +125,7 @@ class StretchRun:
         self.stop_after = stop_after
         self.check_stability = check_stability
         self.keep_hard = keep_hard
+        self.options = options if options is not None else SolverOptions.from_scene(scene)
         self.rank = comm.rank
         self.t0 = time.perf_counter()
 
@@ -328,8 +278,8 @@ class StretchRun:
             kept = sorted(root.glob("step_*")) if root.exists() else []
             src = self._path("checkpoint")
             meta = src / "meta.json"
-            if len(kept) >= KEEP_HARD_MAX:
-                log.info("hard step %d not kept: %d kept already (KEEP_HARD_MAX)",
+            if len(kept) >= self.options.keep_hard_max:
+                log.info("hard step %d not kept: %d kept already (keep_hard_max)",
                          prog.step, len(kept))
             elif meta.exists():
                 dst = root / f"step_{prog.step:05d}"
@@ -383,9 +333,7 @@ class StretchRun:
         # the terms as they were (cov-alternating: moments already fixed), then the clamps
         if fg.fix_moments_pending and not meta["fix_moments_pending"]:
             t = meta["terms"][0]
-            fg.terms = [CovMagnetics(fg.centers, np.array(t["a"]), t["moment"])]
-            fg.fix_moments_pending = False
-            fg._setup_reduced()
+            fg.replace_terms([CovMagnetics(fg.centers, np.array(t["a"]), t["moment"])])
         prog = Progress(**meta["progress"])
         if prog.step > 0 or prog.L0 > 0:
             fg.fix_clamps()
@@ -515,7 +463,7 @@ class StretchRun:
         on_own = self.resume and self._mesh_kept  # the mesh the checkpoints were written on
         if on_own:
             log.info("resuming on the run's own mesh %s", own)
-        fg = Ferrogel(sc, comm, mesh_path=own if on_own else None)
+        fg = Ferrogel(sc, comm, mesh_path=own if on_own else None, options=self.options)
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
                    "mesh": self._mesh_stats(fg),
@@ -587,7 +535,8 @@ class StretchRun:
         log.info("equilibrated: L0 = %.6g R", L0)
         return prog
 
-    def _clamp_values(self, fg: Ferrogel, prog: Progress, strain: float) -> np.ndarray:
+    def clamp_values(self, fg: Ferrogel, prog: Progress, strain: float) -> np.ndarray:
+        """The constraint values with the clamps moved apart symmetrically to `strain`."""
         d = np.array(fg.constraints.rhs, dtype=float)
         half = 0.5 * strain * prog.L0
         d[fg.clamp_rows["left"]] = prog.x0_left - half
@@ -622,19 +571,18 @@ class StretchRun:
 
         Where the equilibrium branch ends (a limit point), no state near the previous one
         balances the next load, and the step's Newton fails however small the step (the
-        paper sample's cov⇆ member at B_x = 6 B0 failed from 1 % down to 0.03 % at 86 %
-        strain, each last state a verified minimum). As in a field ramp's fold
-        (`Ferrogel._ramp_descend`), L-BFGS with H₀ = (K + σI)⁻¹ from the predicted state only
-        goes downhill, to the branch the sample snaps to. Returns (record, stability) of the
-        accepted state, or (None, None) with the state restored to `before` (also when the
-        failure was a linear solve or NaN, which `_ramp_descend` does not retry).
+        benchmarks/RESULTS.md, "Folds passed at the third failure"). As in a field ramp's fold
+        (`Continuation.descend_past_fold`), L-BFGS with H₀ = (K + σI)⁻¹ from the predicted
+        state only goes downhill, to the branch the sample snaps to. Returns (record,
+        stability) of the accepted state, or (None, None) with the state restored to `before`
+        (also when the failure was a linear solve or NaN, which the descent does not retry).
         """
         try:
-            fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target), solve=False)
+            fg.step_load(fg.dir_values, self.clamp_values(fg, prog, target), solve=False)
         except SolveError:
             fg.restore(before)
             return None, None
-        rec = fg._ramp_descend("load step", target, err)
+        rec = fg.continuation.descend_past_fold("load step", target, err)
         if rec is not None:
             try:
                 stab = self._verify(fg)
@@ -652,9 +600,11 @@ class StretchRun:
         load = self.scene.load
         self._prog = prog
         h_nom = load.step
-        h_min = h_nom / MIN_STEP_DIVISOR
+        o = self.options
+        h_min = h_nom / o.min_step_divisor
         # FIRE's step counts say nothing about the load step: it is cut on failure only
-        control = StepControl(prog, h_nom, grow=self.scene.solver.method != "fire")
+        control = StepController(prog, h_nom, o.easy_its, o.hard_its, o.grow_after,
+                                 grow=o.method != "fire")
         since_ckpt = 0
         failed = 0  # failed attempts since the last accepted step
         while prog.phase != "done":
@@ -670,7 +620,7 @@ class StretchRun:
             counts = dict(fg.counts)
             t_try = time.perf_counter()
             try:
-                rec = fg.step_load(fg.dir_values, self._clamp_values(fg, prog, target))
+                rec = fg.step_load(fg.dir_values, self.clamp_values(fg, prog, target))
                 stab = self._verify(fg)
                 if not stab["stable"]:
                     fg.restore(before)
@@ -680,7 +630,7 @@ class StretchRun:
             except SolveError as err:
                 rec = stab = None
                 prog.troubled += 1
-                early = (FOLD_DESCENT_AFTER > 0 and prog.troubled >= FOLD_DESCENT_AFTER
+                early = (o.fold_descent_after > 0 and prog.troubled >= o.fold_descent_after
                          and not prog.early_descent)
                 if prog.h / 2 < h_min or early:  # a fold? (at the smallest step: the last try)
                     prog.early_descent = prog.early_descent or early
@@ -706,7 +656,7 @@ class StretchRun:
             prog.strain = target
             its = rec.iterations
             self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
-            if self.keep_hard and (its > KEEP_HARD_NEWTON or failed):
+            if self.keep_hard and (its > o.keep_hard_newton or failed):
                 self._keep_hard_step(prog, its, failed)  # before the next checkpoint
             if not failed:
                 prog.troubled, prog.early_descent = 0, False

@@ -11,7 +11,8 @@ from mpi4py import MPI
 import numpy as np
 
 from . import io, stability
-from .solver import Ferrogel, SolveError
+from .errors import SolveError
+from .ferrogel import Ferrogel
 
 log = logging.getLogger(__name__)
 

@@ -10,8 +10,8 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel
 
 L = (3.0, 2.0, 2.0)
 

@@ -9,8 +9,8 @@ from mpi4py import MPI
 
 import numpy as np
 
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 COARSE = {"size": 0.5, "far_size": 1.0}

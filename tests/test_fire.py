@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from ferrofem import fire
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.protocol import run_stretch
 from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 

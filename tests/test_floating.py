@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from ferrofem import rigid
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import SceneError, scene_from_dict
-from ferrofem.solver import Ferrogel
 
 
 def floating_pair(field=(0.0, 0.0, 0.0), **load):
@@ -139,9 +139,12 @@ def test_gauge_removes_the_zero_modes():
         K = fg.jacobian()
         scale = K.norm(PETSc.NormType.NORM_INFINITY)
         Kv = K.createVecLeft()
-        for v in fg._near_nullspace().getVecs()[:3]:  # the rigid translations, in z
+        nns, modes = fg.near_nullspace()
+        for v in nns.getVecs()[:3]:  # the rigid translations, in z
             K.mult(v, Kv)
             assert Kv.norm(PETSc.NormType.NORM_INFINITY) <= 1e-9 * scale * v.norm(
                 PETSc.NormType.NORM_INFINITY), Kv.norm()
+        for obj in (nns, Kv, *modes):
+            obj.destroy()
     finally:
         fg.destroy()

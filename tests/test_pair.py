@@ -16,8 +16,9 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+from ferrofem.errors import SolveError
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel, SolveError
 
 NU = 0.3
 M = 0.2  # small moment: Δd/d ~ 5e-5, the linear regime (finite-strain terms O(Δd/d))

@@ -10,8 +10,8 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel
 
 pytestmark = pytest.mark.mpi
 
@@ -141,7 +141,7 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
 
 
 def test_restriction_without_P_equals_P_transpose():
-    """`Ferrogel._restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
+    """`DisplacementModel.restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
 
     Two clamped chains of three free particles, turned by rotations of up to 0.8 rad (the
     closed-form range of the exponential map's coefficients) and shifted: for a random
@@ -165,8 +165,8 @@ def test_restriction_without_P_equals_P_transpose():
         b = fg.b.duplicate()
         b.setArray(rng.normal(size=b.getLocalSize()))
         r1, r2 = z.duplicate(), z.duplicate()
-        fg._restrict(b, r1)
-        fg._current_P().multTranspose(b, r2)
+        fg.restrict(b, r1)
+        fg.current_P().multTranspose(b, r2)
         scale = r2.norm(PETSc.NormType.NORM_INFINITY)
         r1.axpy(-1.0, r2)
         assert r1.norm(PETSc.NormType.NORM_INFINITY) <= 1e-13 * scale

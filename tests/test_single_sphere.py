@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from shell import shell_mesh, shell_scene, stokes_like_force, translation_factor
 
-from ferrofem.solver import Ferrogel
+from ferrofem.ferrogel import Ferrogel
 
 B = B_SHELL = 4.0  # shell radius: k = 0.25
 U = THETA = 1e-3

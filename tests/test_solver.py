@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from ferrofem import magnetics, rotations
+from ferrofem.continuation import Continuation
+from ferrofem.ferrogel import Ferrogel
+from ferrofem.options import SolverOptions
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel
 
 
 def two_particle_scene(outer="fixed", degree=1, **load0):
@@ -347,20 +349,17 @@ def assert_quadratic(norms, floor=1e-12):
 
 
 @pytest.mark.parametrize("coupling", ["cov-aligned", "free"])
-def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling, monkeypatch):
+def test_magnetic_pair_attracts_and_newton_converges_quadratically(coupling):
     """Two moments along +x attract along x; Newton converges quadratically (m = 3, B ∥ y).
 
-    The set-up's ramp stages are solved by Newton here (`solver.RAMP_DESCENT` off: by
-    default they are solved by descent, which stops just below the tolerance where
-    Newton overshoots it, as on CI's mesh of 2026-12-17: 1.2e-12).
+    The set-up's ramp stages are solved by Newton here (`ramp_descent` off: by default they
+    are solved by descent, which can stop just below the tolerance where Newton overshoots
+    it, so that no Newton iterations are left to judge).
     """
-    from ferrofem import solver
-
-    monkeypatch.setattr(solver, "RAMP_DESCENT", False)
     sc = cov_pair_scene((0.0, 0.3, 0.0), coupling)
     sc = sc.replace(magnetics={"coupling": coupling, "moment": 3.0, "field": [0, 0.3, 0],
                                "initial": "x"})
-    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    fg = Ferrogel(sc, MPI.COMM_WORLD, options=SolverOptions.from_scene(sc, ramp_descent=False))
     fg.equilibrate()
     U = fg.q.reshape(-1, 6)[:, :3]
     assert U[0, 0] > 0 > U[1, 0]  # they approach each other along x
@@ -430,7 +429,7 @@ def test_cov_alternating_fixes_equilibrated_moments():
 
 
 def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
-    """A ramp stage over `RAMP_STAGE_IT` Newton iterations is halved (or re-minimised), alike.
+    """A ramp stage over `ramp_stage_it` Newton iterations is halved (or re-minimised), alike.
 
     The tiny magnetised sample (cov-aligned, m = 10) switches its moments on in one stage of
     several iterations; capped at 4 the ramp must split into more, smaller stages (each with
@@ -443,18 +442,16 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     sys.path.insert(0, str(Path(__file__).parent))
     from samples import tiny_sample
 
-    from ferrofem import solver
-
     sc = tiny_sample(coupling="cov-aligned")
-    results, default = {}, solver.RAMP_STAGE_IT
-    descend = Ferrogel._ramp_descend
-    monkeypatch.setattr(solver, "RAMP_DESCENT", False)  # Newton's stages are capped
+    results, default = {}, SolverOptions().ramp_stage_it
+    descend = Continuation.descend_past_fold
     for cap, rescue in ((default, True), (4, False), (4, True)):
-        monkeypatch.setattr(solver, "RAMP_STAGE_IT", cap)
-        # without the descent re-minimisation (`_ramp_descend`) a capped stage is halved
-        monkeypatch.setattr(Ferrogel, "_ramp_descend",
+        # Newton's stages are capped (no descent first)
+        opts = SolverOptions.from_scene(sc, ramp_descent=False, ramp_stage_it=cap)
+        # without the descent re-minimisation (`descend_past_fold`) a capped stage is halved
+        monkeypatch.setattr(Continuation, "descend_past_fold",
                             descend if rescue else (lambda self, *args: None))
-        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        fg = Ferrogel(sc, MPI.COMM_WORLD, options=opts)
         recs = fg.ramp_moments()
         results[cap, rescue] = (recs, fg.energy(), fg.q.copy())
         fg.destroy()
@@ -462,7 +459,7 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     capped, e_cap, q_cap = results[4, False]
     assert max(r.iterations for r in free) > 4  # the cap can bite
     assert len(capped) > len(free)
-    assert all(r.iterations <= 4 + solver.POLISH_STEPS for r in capped)
+    assert all(r.iterations <= 4 + SolverOptions().polish_steps for r in capped)
     assert e_cap == pytest.approx(e_free, rel=1e-9)
     assert np.max(np.abs(q_cap - q_free)) < 1e-7
     # with it, the capped stage is re-minimised by L-BFGS instead, to the same minimum
@@ -471,11 +468,11 @@ def test_capped_ramp_stages_reach_the_same_equilibrium(monkeypatch):
     assert np.max(np.abs(q_desc - q_free)) < 1e-7
 
 
-def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum(monkeypatch):
-    """`RAMP_DESCENT`: ramp stages by descent first end where Newton's stages do, cheaper.
+def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum():
+    """`ramp_descent`: ramp stages by descent first end where Newton's stages do, cheaper.
 
     The tiny magnetised sample (cov-aligned, m = 10) switching its moments on. With
-    RAMP_DESCENT off every stage is solved by Newton; on, by L-BFGS from H₀ factorised at the
+    ramp_descent off every stage is solved by Newton; on, by L-BFGS from H₀ factorised at the
     stage's start. Required: the descent's ramp takes no Newton iteration and fewer Jacobians
     (measured on one mesh: 1 against 6), and ends in the same minimum (positions to 1e-7 R,
     energy to 1e-9 relative, the solver's level).
@@ -486,13 +483,11 @@ def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum(monkeypatc
     sys.path.insert(0, str(Path(__file__).parent))
     from samples import tiny_sample
 
-    from ferrofem import solver
-
     sc = tiny_sample(coupling="cov-aligned")
     results = {}
     for descent in (False, True):
-        monkeypatch.setattr(solver, "RAMP_DESCENT", descent)
-        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        fg = Ferrogel(sc, MPI.COMM_WORLD,
+                      options=SolverOptions.from_scene(sc, ramp_descent=descent))
         recs = fg.ramp_moments()
         results[descent] = (recs, fg.counts["jacobian"], fg.energy(), fg.q.copy())
         fg.destroy()
@@ -506,45 +501,45 @@ def test_ramp_stages_start_with_the_descent_and_reach_newtons_minimum(monkeypatc
 
 
 def test_full_steps_out_of_budget_at_roundoff_count_as_converged():
-    """Phase 2 (full Newton steps) that runs out of POLISH_STEPS converges only at round-off.
+    """Phase 2 (full Newton steps) that runs out of polish_steps converges only at round-off.
 
-    The decision of `Ferrogel._converged` on the last allowed iteration: below the round-off
-    floor (here ROUNDOFF_DROP × the residual phase 2 started from, 1e-6) it has converged;
-    above, it has not; and phase 1 at its iteration limit never counts as converged.
+    The decision of `Newton.convergence_test` on the last allowed iteration: below the
+    round-off floor (here roundoff_drop × the residual phase 2 started from, 1e-6) it has
+    converged; above, it has not; and phase 1 at its iteration limit never counts as
+    converged.
     """
     from petsc4py import PETSc
 
-    from ferrofem import solver
-
     fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0]), MPI.COMM_WORLD)
+    opts, newton = fg.options, fg.solver.newton
 
     class Snes:
         def getTolerances(self):
-            return 1e-9, 1e-10, 0.0, solver.POLISH_STEPS
+            return 1e-9, 1e-10, 0.0, opts.polish_steps
 
     Reason = PETSc.SNES.ConvergedReason
-    fg._phase, fg._r_first, fg._scale, fg._r_phase2, fg._r_last = 2, 1.0, 1e3, 1e-3, 1e-6
-    floor = fg._roundoff_floor()
-    assert floor == pytest.approx(solver.ROUNDOFF_DROP * 1e-3)
-    last = solver.POLISH_STEPS
-    assert fg._converged(Snes(), last, (0, 0, 0.5 * floor)) == Reason.CONVERGED_FNORM_ABS
-    assert fg._converged(Snes(), last, (0, 0, 2.0 * floor)) == Reason.DIVERGED_MAX_IT
-    assert fg._converged(Snes(), last - 1, (0, 0, 0.5 * floor)) == Reason.ITERATING
-    fg._phase = 1
-    assert fg._converged(Snes(), last, (0, 0, 0.5 * floor)) == Reason.DIVERGED_MAX_IT
+    newton.phase, newton.r_first, newton.r_phase2, newton.r_last = 2, 1.0, 1e-3, 1e-6
+    fg.model.load_scale = 1e3
+    floor = newton.roundoff_floor()
+    assert floor == pytest.approx(opts.roundoff_drop * 1e-3)
+    last = opts.polish_steps
+    test = newton.convergence_test
+    assert test(Snes(), last, (0, 0, 0.5 * floor)) == Reason.CONVERGED_FNORM_ABS
+    assert test(Snes(), last, (0, 0, 2.0 * floor)) == Reason.DIVERGED_MAX_IT
+    assert test(Snes(), last - 1, (0, 0, 0.5 * floor)) == Reason.ITERATING
+    newton.phase = 1
+    assert test(Snes(), last, (0, 0, 0.5 * floor)) == Reason.DIVERGED_MAX_IT
     fg.destroy()
 
 
 def test_snorm_relative_counts_only_at_the_tolerances_or_round_off():
     """PETSc's CONVERGED_SNORM_RELATIVE (a failed line search on a tiny step) is judged.
 
-    SNESSolve_NEWTONLS returns it without asking the convergence test. `_snes_reason` makes
-    it a convergence below atol, rtol ‖r_first‖ or the round-off floor (ROUNDOFF_FLOOR ‖f‖₁),
+    SNESSolve_NEWTONLS returns it without asking the convergence test. `Newton.reason` makes
+    it a convergence below atol, rtol ‖r_first‖ or the round-off floor (roundoff_floor ‖f‖₁),
     and DIVERGED_LINE_SEARCH above; other reasons pass unchanged.
     """
     from petsc4py import PETSc
-
-    from ferrofem import solver
 
     fg = Ferrogel(two_particle_scene(displacement=[0.2, 0.0, 0.0]), MPI.COMM_WORLD)
     Reason = PETSc.SNES.ConvergedReason
@@ -562,33 +557,34 @@ def test_snorm_relative_counts_only_at_the_tolerances_or_round_off():
         def getTolerances(self):
             return 1e-9, 1e-10, 1e-14, 50
 
-    real = fg.snes
+    newton = fg.solver.newton
+    real = newton.ensure()
     try:
-        fg._r_first, fg._scale = 1e-2, 1e3
-        floor = solver.ROUNDOFF_FLOOR * 1e3  # 1e-8, above atol and rtol × r_first
+        newton.r_first, fg.model.load_scale = 1e-2, 1e3
+        floor = fg.options.roundoff_floor * 1e3  # 1e-8, above atol and rtol × r_first
         cases = [(1e-3, Reason.DIVERGED_LINE_SEARCH), (2.0 * floor, Reason.DIVERGED_LINE_SEARCH),
                  (0.5 * floor, Reason.CONVERGED_FNORM_ABS), (np.nan, Reason.DIVERGED_LINE_SEARCH)]
         for fnorm, expected in cases:
-            fg.snes = Snes(fnorm)
-            assert fg._snes_reason() == expected, fnorm
-        fg._scale = 1.0  # now the floor (1e-11) is below atol: atol decides
-        fg.snes = Snes(0.5e-10)
-        assert fg._snes_reason() == Reason.CONVERGED_FNORM_ABS
-        fg.snes = Snes(2e-10)
-        assert fg._snes_reason() == Reason.DIVERGED_LINE_SEARCH
-        fg.snes = Snes(1e-3, Reason.DIVERGED_MAX_IT)
-        assert fg._snes_reason() == Reason.DIVERGED_MAX_IT
+            newton.snes = Snes(fnorm)
+            assert newton.reason() == expected, fnorm
+        fg.model.load_scale = 1.0  # now the floor (1e-11) is below atol: atol decides
+        newton.snes = Snes(0.5e-10)
+        assert newton.reason() == Reason.CONVERGED_FNORM_ABS
+        newton.snes = Snes(2e-10)
+        assert newton.reason() == Reason.DIVERGED_LINE_SEARCH
+        newton.snes = Snes(1e-3, Reason.DIVERGED_MAX_IT)
+        assert newton.reason() == Reason.DIVERGED_MAX_IT
     finally:
-        fg.snes = real
+        newton.snes = real
         fg.destroy()
 
 
 def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
-    """`_safeguard_predictor` on a pair at its equilibrium z*, from z_old = z* + δ.
+    """`Continuation.safeguard_predictor` on a pair at its equilibrium z*, from z_old = z* + δ.
 
     The problem is nearly linear for a small δ, so the residual at z* + kδ is about |k|
     times that at z_old. dz = −δ leads to z* (residual ≈ 0): kept, α = 1. dz = −30δ
-    overshoots to z* − 29δ, beyond `PREDICTOR_TOLERANCE` = 10 times the residual at z_old;
+    overshoots to z* − 29δ, beyond `predictor_tolerance` = 10 times the residual at z_old;
     α = 1/2 gives z* − 14δ, still beyond; α = 1/4 gives z* − 6.5δ, within. dz of
     1e3 × random entries: every α is far worse than no predictor, so α = 0 and the state is
     z_old again.
@@ -613,7 +609,7 @@ def test_predictor_safeguard_keeps_a_good_step_and_cuts_a_bad_one():
     z_old.axpy(1.0, delta)
 
     def run(dz):
-        alpha = fg._safeguard_predictor(z_old, dz)
+        alpha = fg.continuation.safeguard_predictor(z_old, dz)
         d = fg.z.copy()
         d.axpy(-1.0, z_old)
         return alpha, d
@@ -643,20 +639,19 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch, descent_
     cov⇆, 2 chains of 3, B_x = 10 B0: the particles whose moments point against the field
     turn over while it is ramped, and Newton stalls at the folds of that branch.
 
-    With `_ramp_descend` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp uses it and
-    reaches the full field in a converged state. The descent only goes downhill, but a
-    converged critical point need not be a minimum: on most meshes it is stable, on the
-    mesh CI built on 2026-12-15 it was a saddle with one negative eigenvalue (HXT builds a
-    new mesh every time, README). The protocol verifies the equilibrated state and
-    escapes a saddle (`stability.escape`, `StretchRun._equilibrate`), and that is what is
+    With `descend_past_fold` (L-BFGS, H₀ = (K + σI)⁻¹ positive definite) the ramp uses it
+    and reaches the full field in a converged state. The descent only goes downhill, but a
+    converged critical point need not be a minimum: on most meshes it is stable, on some it
+    is a saddle with one negative eigenvalue (HXT builds a new mesh every time). The protocol
+    verifies the equilibrated state and escapes a saddle (`stability.escape`), which is what is
     asserted here: a minimum at full field, at or below the ramp's energy. (Without the
     descent, halving the stages stalled at 95 % of the field here, but not on a freshly
     built mesh of a clean clone: whether halving alone gets past the fold depends on
     round-off, so that is not asserted.)
 
-    Both ways of the ramp (`solver.RAMP_DESCENT`): Newton first and the descent where it
-    stalls (`_ramp_descend`, which must be used), or every stage by descent first (no
-    `_ramp_descend`; some stage must take L-BFGS iterations).
+    Both ways of the ramp (`ramp_descent`): Newton first and the descent where it stalls
+    (`descend_past_fold`, which must be used), or every stage by descent first (no
+    `descend_past_fold`; some stage must take L-BFGS iterations).
     """
     import sys
     from pathlib import Path
@@ -664,22 +659,21 @@ def test_field_ramp_past_a_fold_is_re_minimised_by_descent(monkeypatch, descent_
     sys.path.insert(0, str(Path(__file__).parent))
     from samples import tiny_sample
 
-    from ferrofem import solver, stability
-
-    monkeypatch.setattr(solver, "RAMP_DESCENT", descent_first)
+    from ferrofem import stability
 
     sc = tiny_sample(coupling="cov-alternating", field=[10.0, 0.0, 0.0])
     sc = sc.replace(load={"kind": "relax", "clamped": True})
     calls = []
-    descend = Ferrogel._ramp_descend
+    descend = Continuation.descend_past_fold
 
     def counted(self, *args):
         rec = descend(self, *args)
         calls.append(rec is not None)
         return rec
 
-    monkeypatch.setattr(Ferrogel, "_ramp_descend", counted)
-    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    monkeypatch.setattr(Continuation, "descend_past_fold", counted)
+    fg = Ferrogel(sc, MPI.COMM_WORLD,
+                  options=SolverOptions.from_scene(sc, ramp_descent=descent_first))
     try:
         recs = fg.equilibrate()
         if descent_first:
@@ -709,7 +703,7 @@ def test_a_failed_solve_names_its_norms_briefly():
     The paper sample's cov⇆ member at B_x = 10 B0 failed a step after 23 Newton iterations
     with 170 norms in its record (chord and L-BFGS iterations first), all in one log line.
     """
-    from ferrofem.solver import norms_summary
+    from ferrofem.nonlinear import norms_summary
 
     assert norms_summary([1.0, 0.5]) == "1.000e+00, 5.000e-01"
     assert norms_summary(np.arange(1.0, 11.0)).count(",") == 9  # 10: all of them
@@ -717,7 +711,7 @@ def test_a_failed_solve_names_its_norms_briefly():
     assert long == ("1.000e+00, 2.000e+00, 3.000e+00, …, 1.660e+02, 1.670e+02, 1.680e+02, "
                     "1.690e+02, 1.700e+02; 170 in all")
     # and a real failure's message: Newton cut at 1 iteration
-    from ferrofem.solver import SolveError
+    from ferrofem.errors import SolveError
 
     sc = two_particle_scene(displacement=[0.2, 0.0, 0.0], rotation=[0.0, 0.0, 0.4])
     sc = sc.replace(solver={**sc.to_dict()["solver"], "chord_max_it": 0, "max_it": 1})

@@ -6,9 +6,13 @@ from petsc4py import PETSc
 import numpy as np
 import pytest
 
-from ferrofem import stability
+from ferrofem import eigen, linalg, stability
+from ferrofem.errors import SolveError
+from ferrofem.ferrogel import Ferrogel
+from ferrofem.newton import Newton
+from ferrofem.options import SolverOptions
+from ferrofem.quasinewton import Lbfgs, shifted_h0
 from ferrofem.scene import scene_from_dict
-from ferrofem.solver import Ferrogel, set_mumps_controls
 
 
 def pair(field):
@@ -102,8 +106,8 @@ def test_negative_curvature_direction(where):
     eigs = eigs[perm]
     i_min = int(np.argmin(eigs))
     A, x0, lo, hi = diagonal(eigs)
-    ksp = stability.factor(A, MPI.COMM_WORLD, cholesky=True)
-    v, theta, shifts = stability.negative_curvature(A, ksp.solve, x0)
+    ksp = linalg.factor(A, MPI.COMM_WORLD, cholesky=True)
+    v, theta, shifts = eigen.negative_curvature(A, ksp.solve, x0)
     Av = v.duplicate()
     A.mult(v, Av)
     assert theta < 0 and abs(v.dot(Av) - theta) <= 1e-10 * abs(theta)
@@ -134,6 +138,9 @@ class _ToySaddle:
         self.z = PETSc.Vec().createSeq(1, comm=MPI.COMM_SELF)
         self.z.set(0.0)
         self.starts = []  # |z| each Newton solve started from
+        # no L-BFGS: the escape's solve is "Newton" from the start
+        self.options = SolverOptions(lbfgs_max_it=0)
+        self.model = self.solver = self  # (escape asks the model and the solver)
 
     def value(self):
         return float(self.z.getArray(readonly=True)[0])
@@ -159,10 +166,7 @@ class _ToySaddle:
     def inverted_cells(self):
         return 0
 
-    def _lbfgs_max_it(self):  # no L-BFGS: the escape's solve is "Newton" from the start
-        return 0
-
-    def solve(self, qn=None):
+    def solve(self, qn=None, descend=False):
         from types import SimpleNamespace
 
         d = self.value()
@@ -182,7 +186,7 @@ def toy_escape(monkeypatch, basin):
         return v, -1.0
 
     monkeypatch.setattr(stability, "inertia",
-                        lambda f: stability.Inertia(int(f.value() == 0.0), 0, 1))
+                        lambda f: linalg.Inertia(int(f.value() == 0.0), 0, 1))
     monkeypatch.setattr(stability, "unstable_direction", direction)
     return fg, stability.escape(fg, amplitude=0.05)
 
@@ -204,28 +208,27 @@ def test_escape_back_on_its_saddle_retries_with_four_times_the_amplitude(monkeyp
 
 def test_escape_back_on_its_saddle_at_every_amplitude_gives_up_on_the_saddle(monkeypatch,
                                                                               caplog):
-    """Beyond MAX_AMPLITUDE the escape stops: the saddle is kept and reported as not stable."""
-    fg, rec = toy_escape(monkeypatch, basin=2 * stability.MAX_AMPLITUDE)
+    """Beyond escape_max_amplitude the escape stops: the saddle is kept, reported unstable."""
+    top = SolverOptions().escape_max_amplitude
+    fg, rec = toy_escape(monkeypatch, basin=2 * top)
     assert not rec["stable"]
-    amplitudes = [0.05 * 4 ** k for k in range(8) if 0.05 * 4 ** k <= stability.MAX_AMPLITUDE]
+    amplitudes = [0.05 * 4 ** k for k in range(8) if 0.05 * 4 ** k <= top]
     assert fg.starts == pytest.approx(amplitudes)  # 0.05, 0.2, 0.8; 3.2 is never tried
     assert fg.value() == 0.0 and rec["energy_after"] == 0.0
     assert "at every amplitude" in caplog.text
 
 
-def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
+def test_escape_with_lbfgs_reaches_newtons_minimum():
     """The escape's re-minimisation with L-BFGS (H₀ = (K + σI)⁻¹ at the saddle) or Newton alone.
 
     The pair's moments flipped against the field (as above): both end in the same minimum
     (energy to 1e-9 relative, moments to 1e-6), and L-BFGS needs no more Jacobians than
     Newton alone (measured 7 against 15). The shifted factorisation is positive definite.
     """
-    from ferrofem import solver
-
     out = {}
-    for n in (0, solver.LBFGS_MAX_IT):
-        monkeypatch.setattr(solver, "LBFGS_MAX_IT", n)
-        fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    sc = pair((0.0, 0.0, 0.0))
+    for n in (0, SolverOptions().lbfgs_max_it):
+        fg = Ferrogel(sc, MPI.COMM_WORLD, options=SolverOptions.from_scene(sc, lbfgs_max_it=n))
         fg.equilibrate()
         fg.set_field((-2.0, 0.0, 0.0))
         fg.set_line_search("basic")
@@ -233,8 +236,8 @@ def test_escape_with_lbfgs_reaches_newtons_minimum(monkeypatch):
         fg.set_line_search("bt")
         if n:
             stability.inertia(fg)
-            H = stability._shifted_hessian(fg, stability.unstable_direction(fg)[1])
-            assert H is not None and stability.inertia_of(H.ksp).negative == 0
+            H = shifted_h0(fg.model, fg.options, eigen.unstable_direction(fg.model)[1])
+            assert H is not None and linalg.inertia_of(H.ksp).negative == 0
             H.destroy()
         jac = fg.counts["jacobian"]
         rec = stability.escape(fg)
@@ -269,24 +272,24 @@ def test_lbfgs_restart_from_an_indefinite_state_goes_down_with_a_shifted_h0(
     fg.set_line_search("basic")
     fg.solve()
     E_saddle = fg.energy()
-    v, _ = stability.unstable_direction(fg)
+    v, _ = eigen.unstable_direction(fg)
     fg.z.axpy(0.05 / v.norm(PETSc.NormType.NORM_INFINITY), v)
     v.destroy()
     fg.set_state(fg.z)
     fg.residual(fg.r)
     r0 = fg.r.norm()
-    fg._res_norms = [r0]
     jac = fg.counts["jacobian"]
     if underestimated:
-        true_direction = stability.unstable_direction
+        true_direction = eigen.unstable_direction
 
         def weak(fg_, seed=0):
             v_, rho = true_direction(fg_, seed)
             return v_, 1e-6 * rho
 
-        monkeypatch.setattr(stability, "unstable_direction", weak)
-    with caplog.at_level(logging.INFO, logger="ferrofem.solver"):
-        reason, its = fg._lbfgs_restart(r0)
+        monkeypatch.setattr(eigen, "unstable_direction", weak)
+    with caplog.at_level(logging.INFO, logger="ferrofem.quasinewton"):
+        res = fg.solver.lbfgs.restart([r0], fg.solver.tolerances(), r0)
+    reason, its = res.reason, res.iterations
     assert "H0 = (K_z + σI)" in caplog.text
     assert ("σ scaled from" in caplog.text) == underestimated
     assert (reason is None or reason > 0) and its > 0
@@ -321,12 +324,12 @@ def test_mumps_workspace_error_is_named_and_retried():
     diagonal).
     """
     A = _indefinite_matrix()
-    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True, icntl={14: -50}, cntl={1: 0.05})
-    assert stability.mumps_infog(ksp)[0] == -9
-    assert "INFOG(1) = -9 (real workspace too small" in stability.mumps_status(ksp)
-    assert stability.retry_with_workspace(ksp, A)
+    ksp = linalg.factor(A, MPI.COMM_SELF, cholesky=True, icntl={14: -50}, cntl={1: 0.05})
+    assert linalg.mumps_infog(ksp)[0] == -9
+    assert "INFOG(1) = -9 (real workspace too small" in linalg.mumps_status(ksp)
+    assert linalg.retry_with_workspace(ksp, A)
     F = ksp.getPC().getFactorMatrix()
-    assert F.getMumpsIcntl(14) == 40 and stability.mumps_infog(ksp)[0] == 0
+    assert F.getMumpsIcntl(14) == 40 and linalg.mumps_infog(ksp)[0] == 0
     # the fresh factorisation keeps ferrofem's controls (exact inertia, null pivots) and
     # the caller's (a pivoting threshold of 0.05 against MUMPS's default 0.01)
     assert F.getMumpsIcntl(13) == 1 and F.getMumpsIcntl(24) == 1
@@ -353,10 +356,10 @@ def test_mumps_singular_matrix_is_named_and_not_retried():
     for i in range(n - 1):
         A.setValue(i, i, 1.0)
     A.assemble()
-    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=False)
-    assert stability.mumps_infog(ksp)[0] == -10
-    assert "numerically singular" in stability.mumps_status(ksp)
-    assert not stability.retry_with_workspace(ksp, A)
+    ksp = linalg.factor(A, MPI.COMM_SELF, cholesky=False)
+    assert linalg.mumps_infog(ksp)[0] == -10
+    assert "numerically singular" in linalg.mumps_status(ksp)
+    assert not linalg.retry_with_workspace(ksp, A)
     ksp.destroy()
     A.destroy()
 
@@ -365,14 +368,15 @@ def _escape_by_long_descent(monkeypatch, refresh: int):
     """The pair's moments against the field, its saddle left by the long descent alone.
 
     The solver's usual re-minimisation (L-BFGS with its iteration limit, then Newton) is
-    made to fail, so that only the long descent (`solver.DESCENT_LBFGS_IT`) is left, with
-    `solver.DESCENT_REFRESH_IT = refresh`. Returns (escape record, saddle energy, energy,
-    moments, (descent_it, lbfgs_max_it) per solve, L-BFGS restarts), the Ferrogel destroyed.
+    made to fail, so that only the long descent (``descent_lbfgs_it``) is left, with
+    ``descent_refresh_it = refresh``. Returns (escape record, saddle energy, energy,
+    moments, whether each solve was a descent, L-BFGS restarts), the Ferrogel destroyed.
     """
-    from ferrofem import solver
+    from ferrofem.nonlinear import NonlinearSolver
 
-    monkeypatch.setattr(solver, "DESCENT_REFRESH_IT", refresh)
-    fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    sc = pair((0.0, 0.0, 0.0))
+    fg = Ferrogel(sc, MPI.COMM_WORLD,
+                  options=SolverOptions.from_scene(sc, descent_refresh_it=refresh))
     try:
         fg.equilibrate()
         fg.set_field((-2.0, 0.0, 0.0))
@@ -381,23 +385,22 @@ def _escape_by_long_descent(monkeypatch, refresh: int):
         fg.set_line_search("bt")
         E_saddle = fg.energy()
         seen, restarts = [], []
-        real, real_restart = Ferrogel.solve, Ferrogel._lbfgs_restart
+        real, real_restart = NonlinearSolver.solve, Lbfgs.restart
 
         def solve(self, *args, **kw):
-            seen.append((self._descent_it, self._lbfgs_max_it()))
-            if self._descent_it is None:
-                raise solver.SolveError("made to fail")
+            seen.append(kw.get("descend", False))
+            if not kw.get("descend", False):
+                raise SolveError("made to fail")
             return real(self, *args, **kw)
 
         def restart(self, *args, **kw):
             restarts.append(args)
             return real_restart(self, *args, **kw)
 
-        monkeypatch.setattr(Ferrogel, "solve", solve)
-        monkeypatch.setattr(Ferrogel, "_lbfgs_restart", restart)
+        monkeypatch.setattr(NonlinearSolver, "solve", solve)
+        monkeypatch.setattr(Lbfgs, "restart", restart)
         rec = stability.escape(fg)
         monkeypatch.undo()
-        assert fg._descent_it is None
         assert stability.inertia(fg).negative == 0
         return (rec, E_saddle, fg.energy(), fg.terms[0].moments(fg.q_aug()).copy(), seen,
                 len(restarts))
@@ -406,25 +409,22 @@ def _escape_by_long_descent(monkeypatch, refresh: int):
 
 
 def test_escape_falls_back_to_a_long_descent_when_newton_fails_on_both_sides(monkeypatch):
-    """Both signs' re-minimisation fails (as on the paper sample at 137 %): a long descent.
+    """Both signs' re-minimisation fails: the escape falls back to a long descent.
 
     The pair's moments against the field (as above). The solver's usual re-minimisation is
     made to fail, L-BFGS with its iteration limit then Newton, so that only the long descent
-    (L-BFGS for `solver.DESCENT_LBFGS_IT` iterations) is left: it must be tried, on the
-    lower side, with that limit (and reset after), and reach the minimum with the moments
-    along the field.
+    (L-BFGS for ``descent_lbfgs_it`` iterations) is left: it must be tried last, once, on
+    the lower side, and reach the minimum with the moments along the field.
     """
-    from ferrofem import solver
-
     rec, E_saddle, E, m, seen, _ = _escape_by_long_descent(monkeypatch, 0)
     assert rec["stable"] and rec["tries"] == 1
-    assert seen == [(None, solver.LBFGS_MAX_IT)] * 2 + [(solver.DESCENT_LBFGS_IT,) * 2]
+    assert seen == [False, False, True]
     assert E < E_saddle - 3.0
     assert np.all(m[:, 0] < -0.99)
 
 
 def test_long_descent_refreshes_its_h0_on_the_way_and_reaches_the_same_minimum(monkeypatch):
-    """`solver.DESCENT_REFRESH_IT`: the descent's H₀ is refactorised on the way.
+    """``descent_refresh_it``: the descent's H₀ is refactorised on the way.
 
     Every so many iterations the descent's H₀ is factorised anew where it stands. With a
     refresh every 2 iterations the descent of the test above restarts (it takes more than
@@ -446,7 +446,7 @@ def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
     a mesh build can outgrow it with delayed pivots. The kept factorisation must then be
     valid (INFOG(1) = 0) and its inertia the positive definite one of the equilibrated pair.
     """
-    real = stability.factor
+    real = linalg.factor
 
     def small(A, comm, cholesky, **kw):
         return real(A, comm, cholesky, icntl={14: -50})
@@ -454,12 +454,12 @@ def test_factorise_retries_a_mumps_workspace_error(monkeypatch):
     fg = Ferrogel(pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
     try:
         fg.equilibrate()
-        fg._ldlt = None  # the next factorise creates its KSP (with the small workspace)
-        monkeypatch.setattr(stability, "factor", small)
+        fg.model.reset_factorisation()  # the next factorise makes its KSP (small workspace)
+        monkeypatch.setattr(linalg, "factor", small)
         ksp = fg.factorise()
-        assert stability.mumps_infog(ksp)[0] == 0
+        assert linalg.mumps_infog(ksp)[0] == 0
         assert ksp.getPC().getFactorMatrix().getMumpsIcntl(14) == 40
-        assert stability.inertia_of(ksp).negative == 0
+        assert linalg.inertia_of(ksp).negative == 0
     finally:
         fg.destroy()
 
@@ -487,26 +487,22 @@ def _kkt_matrix(n=300, per_row=5, seed=0, comm=MPI.COMM_SELF):
 
 
 def test_a_failed_factorisation_has_no_inertia_and_a_larger_workspace_cures_it():
-    """inertia_of refuses a failed LDLᵀ; `_Shifted` retries it with a larger workspace.
+    """inertia_of refuses a failed LDLᵀ; `Shifted` retries it with a larger workspace.
 
-    `_Shifted` (the saddle escape's and L-BFGS's H₀) redoes the factorisation with a larger
-    ICNTL(14) and then gives the exact inertia.
-
-    Before 2026-12-18 a shifted factorisation that failed with INFOG(1) = -9 read as positive
-    definite, and L-BFGS then stopped at its first solve (the paper sample's cov⇉ member,
-    seed 4, at 131.5 %).
+    `Shifted` (the saddle escape's and L-BFGS's H₀) redoes the factorisation with a larger
+    ICNTL(14) and then gives the exact inertia. A failed factorisation's pivot counts are
+    meaningless: read as an inertia, it can look positive definite (benchmarks/RESULTS.md,
+    "MUMPS's workspace at an indefinite Hessian").
     """
-    from ferrofem.solver import SolveError
-
     A = _kkt_matrix()
-    ksp = stability.factor(A, MPI.COMM_SELF, cholesky=True)
-    assert stability.mumps_infog(ksp)[0] == -9  # the premise: the default margin is short
+    ksp = linalg.factor(A, MPI.COMM_SELF, cholesky=True)
+    assert linalg.mumps_infog(ksp)[0] == -9  # the premise: the default margin is short
     with pytest.raises(SolveError, match="INFOG\\(1\\) = -9"):
-        stability.inertia_of(ksp)
+        linalg.inertia_of(ksp)
     ksp.destroy()
-    shifted = stability._Shifted(A)
+    shifted = linalg.Shifted(A)
     try:
-        assert shifted.factorise(0.0) == stability.Inertia(300, 0, 300)
+        assert shifted.factorise(0.0) == linalg.Inertia(300, 0, 300)
         # a shift below every eigenvalue: positive definite
         assert shifted.factorise(-1e3).negative == 0
     finally:
@@ -515,15 +511,13 @@ def test_a_failed_factorisation_has_no_inertia_and_a_larger_workspace_cures_it()
 
 
 def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
-    """`Ferrogel._snes_solve` retries a MUMPS workspace failure with a larger ICNTL(14).
+    """Newton's SNES solve retries a MUMPS workspace failure with a larger ICNTL(14).
 
     SNES on r(x) = A x − b with A the KKT matrix above: its first factorisation fails with
     INFOG(1) = −9 at MUMPS's default margin (the premise, checked on a copy), so Newton
-    stops on DIVERGED_LINEAR_SOLVE. `_snes_solve` factorises again with the larger margin
-    and goes on from there: it must solve the system. Before 2026-12-18 Newton failed at
-    every step size where this happened (the paper sample's cov⇉ member, seed 4, 131.5 %).
-    A scene's MUMPS control (CNTL(1), set as `Ferrogel._make_snes` sets it) must survive
-    the fresh factorisation; until 2026-12-18 (later) it was lost.
+    stops on DIVERGED_LINEAR_SOLVE. The Newton stage factorises again with the larger margin
+    and goes on from there: it must solve the system. A scene's MUMPS control (CNTL(1), set
+    as the Newton stage sets it) must survive the fresh factorisation.
     """
     from types import SimpleNamespace
 
@@ -540,19 +534,21 @@ def test_newton_redoes_a_factorisation_that_outgrew_its_workspace():
         ksp.setType("preonly")
         ksp.getPC().setType("cholesky")
         ksp.getPC().setFactorSolverType("mumps")
-        set_mumps_controls(ksp, A, {"mat_mumps_cntl_1": "0.05"})  # as a scene's would be
+        linalg.set_mumps_controls(ksp, A, {"mat_mumps_cntl_1": "0.05"})  # as a scene's
         return snes
 
     plain = make_snes()
     x = A.createVecRight()
     plain.solve(None, x)
     assert plain.getConvergedReason() == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
-    assert stability.mumps_infog(plain.getKSP())[0] == -9
+    assert linalg.mumps_infog(plain.getKSP())[0] == -9
     plain.destroy()
 
     snes = make_snes()
     x.zeroEntries()
-    its = Ferrogel._snes_solve(SimpleNamespace(snes=snes, z=x))
+    newton = Newton(SimpleNamespace(z=x), SolverOptions())
+    newton.snes = snes
+    its = newton.snes_solve()
     assert snes.getConvergedReason() > 0 and its >= 1
     r = b.duplicate()
     A.mult(x, r)
@@ -570,18 +566,18 @@ def test_a_workspace_retry_on_2_ranks_is_logged_once_and_succeeds(caplog):
     """On the ranks of a distributed matrix, the workspace retry succeeds and warns once.
 
     The KKT matrix distributed over the ranks fails at the default margin; on 2 ranks it needs
-    ICNTL(14) = 160 (measured 2026-12-18), three doublings, which the default `tries` allows.
+    ICNTL(14) = 160, three doublings, which the default `tries` allows.
     The warning is the same on every rank, so only rank 0 logs it.
     """
     comm = MPI.COMM_WORLD
     A = _kkt_matrix(comm=comm)
-    ksp = stability.factor(A, comm, cholesky=True)
+    ksp = linalg.factor(A, comm, cholesky=True)
     try:
-        assert stability.mumps_infog(ksp)[0] == -9
-        with caplog.at_level("WARNING", logger="ferrofem.stability"):
-            assert stability.retry_with_workspace(ksp, A)
-        assert stability.mumps_infog(ksp)[0] == 0
-        assert stability.inertia_of(ksp) == stability.Inertia(300, 0, 300)
+        assert linalg.mumps_infog(ksp)[0] == -9
+        with caplog.at_level("WARNING", logger="ferrofem.linalg"):
+            assert linalg.retry_with_workspace(ksp, A)
+        assert linalg.mumps_infog(ksp)[0] == 0
+        assert linalg.inertia_of(ksp) == linalg.Inertia(300, 0, 300)
         said = [r for r in caplog.records if "factorising again" in r.getMessage()]
         assert (len(said) >= 1) if comm.rank == 0 else not said
     finally:

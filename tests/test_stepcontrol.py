@@ -7,14 +7,20 @@ import pytest
 from test_stretch import column, read_steps, run, small_stretch
 
 from ferrofem import protocol
-from ferrofem.protocol import EASY_ITS, GROW_AFTER, HARD_ITS, Progress, StepControl
-from ferrofem.solver import Ferrogel, SolveError
+from ferrofem.continuation import StepController
+from ferrofem.errors import SolveError
+from ferrofem.ferrogel import Ferrogel
+from ferrofem.options import SolverOptions
+from ferrofem.protocol import Progress
+
+OPTS = SolverOptions()
+EASY_ITS, GROW_AFTER, HARD_ITS = OPTS.easy_its, OPTS.grow_after, OPTS.hard_its
 
 
 def sizes(events, grow=True):
     """The step size after each event: "f" a failure, an int an accepted step's iterations."""
     prog = Progress(h=0.01)
-    c = StepControl(prog, 0.01, grow=grow)
+    c = StepController(prog, 0.01, EASY_ITS, HARD_ITS, GROW_AFTER, grow=grow)
     out = []
     for e in events:
         c.failed() if e == "f" else c.accepted(e)
@@ -54,7 +60,7 @@ def test_failed_attempt_is_recorded_and_the_half_step_held(tmp_path, monkeypatch
     keeps only the rows up to the checkpoint, and the rerun records the failure again, once.
     """
     state = {"target": None, "fail": True}  # target: (from, to) of the load step attempted
-    original_step, original_clamps = Ferrogel.step_load, protocol.StretchRun._clamp_values
+    original_step, original_clamps = Ferrogel.step_load, protocol.StretchRun.clamp_values
 
     def clamps(self, fg, prog, strain):
         state["target"] = (prog.strain, strain) if prog.phase == "load" else None
@@ -66,7 +72,7 @@ def test_failed_attempt_is_recorded_and_the_half_step_held(tmp_path, monkeypatch
             raise SolveError("injected failure")
         return original_step(self, *args, **kw)
 
-    monkeypatch.setattr(protocol.StretchRun, "_clamp_values", clamps)
+    monkeypatch.setattr(protocol.StretchRun, "clamp_values", clamps)
     monkeypatch.setattr(Ferrogel, "step_load", flaky)
     sc = small_stretch(max_strain=0.04, step=0.01)
     s, out = run(tmp_path, "f", sc)

@@ -15,6 +15,7 @@ import pytest
 from samples import tiny_sample
 
 from ferrofem import meshing, protocol
+from ferrofem.options import SolverOptions
 from ferrofem.protocol import STEP_COLUMNS, run_stretch
 from ferrofem.scene import load_scene
 
@@ -92,15 +93,15 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     The resume recomputes step 3: its first row goes to steps_superseded.csv.
 
     Everything but the wall time agrees to 1e-12 relative (same operations in the same order:
-    bit-identical in practice). With every step counted hard (`KEEP_HARD_NEWTON` = -1), each
+    bit-identical in practice). With every step counted hard (`keep_hard_newton` = -1), each
     step keeps the checkpoint before it in hard_steps/; resumed from such a copy, as
     benchmarks/replay.py does, the step is the uninterrupted run's again. The run and each
     copy hold the mesh file the checkpoints were written on (mesh/, the cache's bytes), and
     the copy resumes on it with an empty mesh cache: it reads no cache and builds no mesh.
     """
-    monkeypatch.setattr(protocol, "KEEP_HARD_NEWTON", -1)
     sc = small_stretch()
-    full, out_full = run(tmp_path, "full", sc, checkpoint_every=2)
+    full, out_full = run(tmp_path, "full", sc, checkpoint_every=2,
+                         options=SolverOptions.from_scene(sc, keep_hard_newton=-1))
     kept = sorted(p.name for p in (out_full / "hard_steps").iterdir())
     assert kept == [f"step_{k:05d}" for k in range(1, 9)]
     why = json.loads((out_full / "hard_steps" / "step_00003" / "why.json").read_text())
@@ -273,22 +274,20 @@ def test_magnetised_chain_shows_detachment_drops(tmp_path):
 
 
 @pytest.mark.slow
-def test_strong_perpendicular_field_free_saddle_escaped(tmp_path, monkeypatch):
+def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
     """Free moments, m = 10, B = 20 B0 ∥ y: a saddle at the equilibration is escaped.
 
     Measured: two negative eigenvalues, escaped with the energy going from −1210 to −1612;
     every accepted state is then stable. The saddle lies on the path of uncapped ramp
-    stages (the field in one stage); with the default cap (`RAMP_STAGE_IT`) the ramp is
+    stages (the field in one stage); with the default cap (`ramp_stage_it`) the ramp is
     halved and ends in a minimum directly, so the cap is lifted, and Newton solves the
-    stages (not the descent, `RAMP_DESCENT`, which only goes downhill), to test the escape.
+    stages (not the descent, `ramp_descent`, which only goes downhill), to test the escape.
     """
-    from ferrofem import solver
-
-    monkeypatch.setattr(solver, "RAMP_STAGE_IT", 1000)
-    monkeypatch.setattr(solver, "RAMP_DESCENT", False)  # the saddle lies on Newton's path
     sc = small_stretch(max_strain=0.2, step=0.1).replace(
         magnetics={"coupling": "free", "moment": 10.0, "field": [0.0, 20.0, 0.0]})
-    s, out = run(tmp_path, "f", sc)
+    # the saddle lies on Newton's path
+    s, out = run(tmp_path, "f", sc, options=SolverOptions.from_scene(
+        sc, ramp_stage_it=1000, ramp_descent=False))
     rows = _finite_rows(out)
     assert s["status"] == "completed"
     assert all(r["stable"] == "1" for r in rows)
@@ -388,7 +387,7 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
     iterations finish alone assembles the stability check's plus one per refresh, and over
     the run fewer than 60 % of Newton's.
     """
-    from ferrofem.solver import CHORD_REFRESHES
+    CHORD_REFRESHES = SolverOptions().chord_refreshes
 
     base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
     rows = {}
@@ -425,41 +424,40 @@ def test_chord_iterations_reach_newtons_equilibrium(tmp_path):
 
 
 def test_lbfgs_extension_projects_the_goal_from_the_recent_rate():
-    """At its limit L-BFGS gets LBFGS_EXTEND more iterations iff its rate reaches the goal.
+    """At its limit L-BFGS gets lbfgs_extend more iterations iff its rate reaches the goal.
 
     Geometric histories: at 0.7 per iteration and 3 × the goal, ln 3 / ln(1/0.7) = 3.1
     iterations are needed (granted); at 0.98 and 1e3 × the goal, 342 (refused); a residual
     that stalls or grows, or a single iteration, is refused.
     """
-    from ferrofem import solver
-    from ferrofem.solver import Ferrogel
+    from ferrofem.quasinewton import Lbfgs
 
     def geometric(rate, n, end):
         return [end / rate ** (n - k) for k in range(n + 1)]
 
-    ext = Ferrogel._lbfgs_extension
-    assert ext(geometric(0.7, 40, 3e-9), 1e-9) == solver.LBFGS_EXTEND > 0
+    opts = SolverOptions()
+    ext = Lbfgs(None, opts).extension
+    assert ext(geometric(0.7, 40, 3e-9), 1e-9) == opts.lbfgs_extend > 0
     assert ext(geometric(0.98, 40, 1e-6), 1e-9) == 0
     assert ext(geometric(1.0, 40, 1e-6), 1e-9) == 0
     assert ext(geometric(1.1, 40, 1e-6), 1e-9) == 0
     assert ext([1.0, 0.1], 1e-2) == 0
     # fewer iterations than the window: the rate of all of them
-    assert ext(geometric(0.5, 3, 4e-9), 1e-9) == solver.LBFGS_EXTEND
+    assert ext(geometric(0.5, 3, 4e-9), 1e-9) == opts.lbfgs_extend
     # the window is the recent rate: fast at first, then at 0.98 per iteration
     slow_tail = geometric(0.1, 30, 1e-3)[:-1] + geometric(0.98, 10, 1e-4)
     assert ext(slow_tail, 1e-9) == 0
 
 
-def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants, caplog=None):
-    """Runs with L-BFGS cut at `lbfgs_max_it`, one per (name, value) of solver.<knob>.
+def _cut_lbfgs_runs(tmp_path, lbfgs_max_it, knob, variants, caplog=None, **fixed):
+    """Runs with L-BFGS cut at `lbfgs_max_it`, one per (name, value) of the option `knob`.
 
-    The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS. Returns
-    {name: rows after the equilibration}; all variants reach the same states to the
-    solver's tolerance (asserted). With `caplog`, also {name: per step after the
-    equilibration, whether L-BFGS was granted its extension (`_lbfgs_extension`'s message)}.
+    The magnetised tiny sample of the chord test, 2 chord iterations, then L-BFGS; `fixed`
+    sets further options. Returns {name: rows after the equilibration}; all variants reach
+    the same states to the solver's tolerance (asserted). With `caplog`, also {name: per step
+    after the equilibration, whether L-BFGS was granted its extension (`Lbfgs.extension`'s
+    message)}.
     """
-    from ferrofem import solver
-
     base = tiny_sample(max_strain=0.06, step=0.02, coupling="cov-aligned")
     sc = base.replace(solver={**base.to_dict()["solver"], "chord_max_it": 2,
                               "lbfgs_max_it": lbfgs_max_it})
@@ -467,17 +465,17 @@ def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants, caplog=
     if caplog is not None:
         caplog.set_level(logging.INFO, logger="ferrofem")
     for name, value in variants:
-        monkeypatch.setattr(solver, knob, value)
         if caplog is not None:
             caplog.clear()
-        summary, out = run(tmp_path, name, sc, check_stability=True)
+        summary, out = run(tmp_path, name, sc, check_stability=True,
+                           options=SolverOptions.from_scene(sc, **{knob: value}, **fixed))
         assert summary["status"] == "completed", summary["status"]
         rows[name] = read_steps(out / "steps.csv")
         if caplog is not None:  # the solver's messages of a step come before its line
             flags, now = [], False
             for rec in caplog.records:
                 msg = rec.getMessage()
-                if rec.name == "ferrofem.solver" and "more (the goal" in msg:
+                if rec.name == "ferrofem.quasinewton" and "more (the goal" in msg:
                     now = True
                 elif rec.name == "ferrofem.protocol" and re.match(r"step +\d+ cycle", msg):
                     flags.append(now)
@@ -494,24 +492,22 @@ def _cut_lbfgs_runs(tmp_path, monkeypatch, lbfgs_max_it, knob, variants, caplog=
     return rows if caplog is None else (rows, granted)
 
 
-def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch, caplog):
+def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, caplog):
     """L-BFGS cut at 4 iterations: extended, it finishes the steps without Newton.
 
     2 chord iterations, then L-BFGS limited to 4 iterations (it needs about 8), no restarts.
     Without the extension each step ends with a Newton iteration (its Jacobian, 2 a step
     with the stability check's). With it, every step whose residual's rate projects the goal
-    within LBFGS_EXTEND is granted the extension and needs no Newton (the stability check's
+    within lbfgs_extend is granted the extension and needs no Newton (the stability check's
     Jacobian only); the states are the same to the solver's tolerance. Whether a step is
     granted depends on the mesh build: on one build of 15 the load reversal's L-BFGS was at
     ‖r‖ = 4e-2 after its 4 iterations, too far for the rate to project the goal, and Newton
     finished it in both runs. So the test asks for the extension on most steps (≥ 4 of 6),
     no Newton wherever it was granted, and Newton wherever it was not.
     """
-    from ferrofem import solver
-
-    monkeypatch.setattr(solver, "LBFGS_RESTARTS", 0)
-    rows, granted = _cut_lbfgs_runs(tmp_path, monkeypatch, 4, "LBFGS_EXTEND",
-                                    (("cut", 0), ("extended", solver.LBFGS_EXTEND)), caplog)
+    rows, granted = _cut_lbfgs_runs(tmp_path, 4, "lbfgs_extend",
+                                    (("cut", 0), ("extended", SolverOptions().lbfgs_extend)),
+                                    caplog, lbfgs_restarts=0)
     info = {k: [(r["newton_its"], r["jacobians"], r["chord_its"]) for r in v]
             for k, v in rows.items()}
     info["granted"] = granted["extended"]
@@ -527,19 +523,16 @@ def test_lbfgs_near_the_goal_finishes_instead_of_newton(tmp_path, monkeypatch, c
             assert int(r["newton_its"]) >= 1, info
 
 
-def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path, monkeypatch):
+def test_lbfgs_stopped_far_from_the_goal_restarts_from_a_fresh_h0(tmp_path):
     """L-BFGS cut at 2 iterations (no extension): restarted from K_z, it finishes the steps.
 
-    With LBFGS_RESTARTS = 0 each step ends with Newton; with 2 restarts L-BFGS from
+    With lbfgs_restarts = 0 each step ends with Newton; with 2 restarts L-BFGS from
     H₀ = K_z⁻¹ at the state it reached finishes without Newton. Each restart assembles one
     Jacobian (a step then makes 1 + its restarts, the stability check's included), and the
     states are the same to the solver's tolerance.
     """
-    from ferrofem import solver
-
-    monkeypatch.setattr(solver, "LBFGS_EXTEND", 0)
-    rows = _cut_lbfgs_runs(tmp_path, monkeypatch, 2, "LBFGS_RESTARTS",
-                           (("newton", 0), ("restarted", 2)))
+    rows = _cut_lbfgs_runs(tmp_path, 2, "lbfgs_restarts", (("newton", 0), ("restarted", 2)),
+                           lbfgs_extend=0)
     assert all(int(r["newton_its"]) >= 1 for r in rows["newton"])
     info = [(r["newton_its"], r["chord_its"], r["jacobians"]) for r in rows["restarted"]]
     assert all(int(r["newton_its"]) == 0 and 2 <= int(r["jacobians"]) <= 3
@@ -552,7 +545,7 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch, rule
 
     A fold of the load path is imitated: every solving `step_load` beyond 2.5 % strain fails
     (as Newton's line search does past a limit point) until a descent's predictor has been
-    set. By default (`FOLD_DESCENT_AFTER` = 3) the third failure in a row, at 2.5/4 %, is
+    set. By default (`fold_descent_after` = 3) the third failure in a row, at 2.5/4 %, is
     re-minimised by L-BFGS from the shifted Hessian; with it set to 0 ("smallest step") only
     the failure at the smallest step, 2.5/64 %, is; if the early descent fails, the step
     halves on to the smallest and the descent is tried there again (once per row of
@@ -563,16 +556,16 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch, rule
     slope is O(1) at these strains), against the 1e-3 allowed. Without the descent the run
     stops with "step size below".
     """
-    from ferrofem import protocol
-    from ferrofem.solver import Ferrogel, SolveError
+    from ferrofem.continuation import Continuation
+    from ferrofem.errors import SolveError
+    from ferrofem.ferrogel import Ferrogel
 
-    if rule == "smallest step":
-        monkeypatch.setattr(protocol, "FOLD_DESCENT_AFTER", 0)
     sc = small_stretch(max_strain=0.05)
+    opts = SolverOptions.from_scene(sc, fold_descent_after=0 if rule == "smallest step" else 3)
     ref, out_ref = run(tmp_path, "ref", sc)
     assert ref["status"] == "completed", ref["status"]
-    real_step, real_values = Ferrogel.step_load, protocol.StretchRun._clamp_values
-    real_descend = Ferrogel._ramp_descend
+    real_step, real_values = Ferrogel.step_load, protocol.StretchRun.clamp_values
+    real_descend = Continuation.descend_past_fold
     seen = {"target": 0.0, "failed": 0, "armed": True, "descents": 0}
 
     def clamp_values(self, fg, prog, strain):
@@ -593,10 +586,10 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch, rule
         seen["armed"] = False  # past the fold
         return real_descend(self, what, target, err)
 
-    monkeypatch.setattr(protocol.StretchRun, "_clamp_values", clamp_values)
+    monkeypatch.setattr(protocol.StretchRun, "clamp_values", clamp_values)
     monkeypatch.setattr(Ferrogel, "step_load", folding)
-    monkeypatch.setattr(Ferrogel, "_ramp_descend", descend)
-    summary, out = run(tmp_path, "fold", sc)
+    monkeypatch.setattr(Continuation, "descend_past_fold", descend)
+    summary, out = run(tmp_path, "fold", sc, options=opts)
     assert summary["status"] == "completed", summary["status"]
     n_failed = 3 if rule == "third failure" else 7  # 2.5 % halved to 2.5/4 or 2.5/64 %
     assert seen["failed"] == n_failed and not seen["armed"]
@@ -626,8 +619,8 @@ def test_step_past_a_fold_is_re_minimised_by_descent(tmp_path, monkeypatch, rule
     assert int(past[0]["residuals"]) > 0
 
 
-def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path, monkeypatch):
-    """`solver.STEP_NEWTON_IT` caps a load step's Newton; beyond it the step fails, halves.
+def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path):
+    """`step_newton_it` caps a load step's Newton; beyond it the step fails, halves.
 
     With chord and L-BFGS iterations off, each 2.5 % step of the small stretch is Newton's
     alone, 3 iterations. With a budget of 2 the first full step must fail (a row of
@@ -635,14 +628,12 @@ def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path,
     at the strains both runs reach must be the unlimited run's (the same minima: 1e-6
     relative, the solver tolerance's order).
     """
-    from ferrofem import solver
-
     sc = small_stretch(max_strain=0.05)
     d = sc.to_dict()
     sc = sc.replace(solver={**d["solver"], "chord_max_it": 0, "lbfgs_max_it": 0})
     ref, out_ref = run(tmp_path, "ref", sc)
-    monkeypatch.setattr(solver, "STEP_NEWTON_IT", 2)  # the protocol reads it at each step
-    cut, out_cut = run(tmp_path, "cut", sc)
+    cut, out_cut = run(tmp_path, "cut", sc,
+                       options=SolverOptions.from_scene(sc, step_newton_it=2))
     assert ref["status"] == cut["status"] == "completed"
     assert ref["failed_attempts"] == 0 and cut["failed_attempts"] >= 1
     loading = {}

@@ -1,0 +1,214 @@
+"""The nonlinear solve: minimise the model's energy Π(z) from its z, by stages.
+
+`NonlinearSolver.solve` composes the stages of `ferrofem.quasinewton` (chord iterations,
+L-BFGS, the long descent), `ferrofem.newton` (SNES Newton) and `ferrofem.fire` (FIRE): the
+cheap stages first, each handing over to the next from the best state it reached. Every solve
+checks its outcome — the converged reason, a finite energy, no inverted cell unless
+``solver.allow_inverted`` — restores the start on failure and raises `SolveError`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+from petsc4py import PETSc
+
+import numpy as np
+
+from . import fire, linalg
+from .errors import SolveError
+from .newton import REASONS, Newton
+from .options import SolverOptions
+from .quasinewton import Chord, Lbfgs
+
+log = logging.getLogger(__name__)
+
+
+def norms_summary(norms, head: int = 3, tail: int = 5) -> str:
+    """Residual norms for a message, shortened where a record is long.
+
+    All of up to head + tail + 2 norms, else the first `head`, "…" and the last `tail`, with
+    the count (a failed solve's record can hold hundreds: chord and L-BFGS iterations first).
+    """
+    shown = [f"{n:.3e}" for n in norms]
+    if len(shown) <= head + tail + 2:
+        return ", ".join(shown)
+    return (", ".join(shown[:head]) + ", …, " + ", ".join(shown[-tail:])
+            + f"; {len(shown)} in all")
+
+
+@dataclass
+class SolveRecord:
+    """What one nonlinear solve did."""
+
+    reason: str
+    iterations: int
+    residual_norms: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+    residuals: int = 0  # gradient (residual) assemblies
+    jacobians: int = 0  # Jacobian assemblies
+    chord_iterations: int = 0  # steps with the kept factorisation before Newton (if any)
+
+
+class NonlinearSolver:
+    """The stages and their composition for one model.
+
+    Args:
+        model: the discretisation (state z, `energy`, `residual`, `jacobian`, kept
+            factorisation; `ferrofem.model.DisplacementModel`).
+        options: the solver options.
+        petsc_options: further PETSc options (without prefix) over the scene's.
+    """
+
+    def __init__(self, model, options: SolverOptions,
+                 petsc_options: dict[str, str] | None = None):
+        self.model, self.opts = model, options
+        self.newton = Newton(model, options, petsc_options)
+        self.chord = Chord(model, options)
+        self.lbfgs = Lbfgs(model, options)
+        self.records: list[SolveRecord] = []
+        self.norms: list[float] = []  # the residual history of the last solve
+
+    def tolerances(self) -> tuple[float, float]:
+        """(rtol, atol) of every stage: SNES's, with [solver.petsc] and the command line."""
+        return self.newton.tolerances()
+
+    def set_line_search(self, kind: str) -> None:
+        """Newton's line search for later solves (`Newton.set_line_search`)."""
+        self.newton.set_line_search(kind)
+
+    def first_residual(self) -> float:
+        """‖r‖ at z, which starts the solve's residual history."""
+        m = self.model
+        m.set_state(m.z)
+        m.residual(m.r)
+        r_first = float(m.r.norm())
+        self.norms[:] = [r_first]
+        return r_first
+
+    def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
+              qn: PETSc.KSP | None = None, method: str | None = None,
+              descend: bool = False) -> SolveRecord:
+        """Minimise Π over z from the current z; raise `SolveError` unless it converged.
+
+        Args:
+            chord: a factorisation of K_z at a nearby state (a load step's): chord iterations
+                come first (``solver.chord_max_it``), handing over to L-BFGS with it as H₀
+                (with restarts), then to Newton. Without L-BFGS, the chord iterations
+                refactorise at their best iterate instead (``chord_refreshes``).
+            max_it: caps Newton's energy line search phase (ramp stages, load steps).
+            qn: a positive definite factorisation (the saddle escape's or a fold's shifted
+                Hessian): L-BFGS with it as H₀ first (with `descend`: the long descent).
+            method: "newton" or "fire", overriding ``solver.method`` for this solve.
+            descend: the long descent first (ramp stages; direct solver): from `qn`, or
+                from H₀ factorised at the start (K_z, or K_z + σI if indefinite).
+
+        On failure the state at the start of the solve is restored.
+        """
+        m = self.model
+        self.newton.ensure()
+        t0 = time.perf_counter()
+        n0 = dict(m.counts)
+        z_start = m.z.copy()
+        try:
+            return self._solve(chord, max_it, qn, method, descend, t0, n0, z_start)
+        finally:
+            z_start.destroy()
+
+    def _solve(self, chord, max_it, qn, method, descend, t0, n0, z_start) -> SolveRecord:
+        m, o = self.model, self.opts
+        refs_start = m.term_refs()  # moment references move with `rebase_moments`
+        chord_its = 0
+        method = method or o.method
+        norms = self.norms
+        if method == "fire":
+            reason, its = self._fire()
+        else:
+            reason, r_first = None, None
+            tol = self.tolerances()
+            if chord is not None and o.chord_max_it > 0:
+                # with L-BFGS, the kept factorisation (a verified minimum's: positive
+                # definite) stays its H₀ instead of being refreshed where the chord stalls
+                qn_on = o.lbfgs_max_it > 0
+                res, r_first = self.chord.run(chord, norms, tol,
+                                              refreshes_max=0 if qn_on else o.chord_refreshes)
+                reason, chord_its = res.reason, res.iterations
+                if reason is None and qn_on and r_first is not None:  # (None: r not finite)
+                    res = self.lbfgs.restarted(chord, norms, tol, r_first)
+                    reason, chord_its = res.reason, chord_its + res.iterations
+            elif qn is not None and o.lbfgs_max_it > 0:
+                r_first = self.first_residual()
+                res = (self.lbfgs.descent(qn, norms, tol, r_first) if descend
+                       else self.lbfgs.run(qn, norms, tol, r_first))
+                reason, chord_its = res.reason, res.iterations
+            elif descend and o.lbfgs_max_it > 0 and o.linear == "direct":
+                r_first = self.first_residual()
+                if np.isfinite(r_first):
+                    res = self.lbfgs.descent(None, norms, tol, r_first)
+                    reason, chord_its = res.reason, res.iterations
+            if reason is None:
+                reason, its = self.newton.run(norms, r_first, max_it)
+            else:
+                its = 0
+        m.set_state(m.z)
+        rec = SolveRecord(REASONS.get(reason, str(reason)), its, list(norms),
+                          time.perf_counter() - t0,
+                          m.counts["residual"] - n0["residual"],
+                          m.counts["jacobian"] - n0["jacobian"], chord_its)
+        self.records.append(rec)
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and m.rank == 0:
+            log.warning("Newton's linear solve failed: %s",
+                        linalg.mumps_status(self.newton.snes.getKSP()) or "no MUMPS factor")
+        if reason <= 0:
+            self._back_to(z_start, refs_start)
+            before = f", {chord_its} chord/L-BFGS before them" if chord_its else ""
+            raise SolveError(f"{method} did not converge: {rec.reason} after {its} "
+                             f"iterations{before} (residual norms "
+                             f"{norms_summary(rec.residual_norms)})", reason, its)
+        bad = None
+        if not np.isfinite(m.energy()):
+            bad = "non-finite energy after the solve"
+        else:
+            n_inv, where = m.inverted_where()
+            if n_inv and o.allow_inverted:
+                log.debug("accepted with %d inverted cells (solver.allow_inverted)", n_inv)
+            elif n_inv:
+                pts = "; ".join(np.array2string(p, precision=3) for p in where)
+                bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
+                       f"reference points {pts}: refine the mesh there or reduce the load")
+        if bad is not None:
+            self._back_to(z_start, refs_start)
+            raise SolveError(bad, reason, its)
+        m.rebase_moments()
+        return rec
+
+    def _back_to(self, z_start: PETSc.Vec, refs_start: list) -> None:
+        m = self.model
+        m.set_term_refs(refs_start)
+        z_start.copy(m.z)
+        m.set_state(m.z)
+
+    def _fire(self) -> tuple[int, int]:
+        """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps)."""
+        m, o = self.model, self.opts
+        rtol, atol = self.tolerances()  # as for Newton, options included
+
+        def evaluate(z, r):
+            m.set_state(z)
+            m.residual(r)
+
+        res = fire.minimise(evaluate, m.z, m.r, rtol=rtol, atol=atol,
+                            dt_max=o.fire_dt_max, max_steps=o.fire_max_steps)
+        self.norms[:] = res.residual_norms
+        R = PETSc.SNES.ConvergedReason
+        reason = {"atol": R.CONVERGED_FNORM_ABS, "rtol": R.CONVERGED_FNORM_RELATIVE,
+                  "max_steps": R.DIVERGED_MAX_IT, "nan": R.DIVERGED_FNORM_NAN}[res.converged]
+        log.debug("FIRE: %s after %d steps (final Δt %.2e)", res.converged, res.steps,
+                  res.dt_final)
+        return reason, res.steps
+
+    def destroy(self) -> None:
+        """Destroy the PETSc objects of the stages (collective)."""
+        self.newton.destroy()
