@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Idempotent set-up on Debian 12 (as root or with sudo): the FEniCSx stack from Debian's
 # packages, OpenBLAS (MUMPS is ~10x slower with the reference BLAS), and a virtual environment
-# .venv (with the system site packages, where dolfinx lives) holding ferrofem in editable mode.
+# .venv (with the system site packages, where dolfinx lives) holding ferrofem in editable mode
+# and the linter ruff (from PyPI, pinned).
 set -euo pipefail
 top=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-pkgs="python3-dolfinx-real python3-dolfinx-mpc python3-gmsh python3-petsc4py python3-mpi4py
+pkgs="python3-dolfinx-real python3-gmsh python3-petsc4py python3-mpi4py
       python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv
       python3-setuptools python3-dev gcc libopenblas0-serial openmpi-bin"
 missing=""
@@ -24,4 +25,8 @@ fi
 # repository root without any install)
 if [ ! -x "$top/.venv/bin/ferrofem" ]; then
   "$top/.venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$top"
+fi
+ruff_version=0.17.8
+if [ "$("$top/.venv/bin/ruff" --version 2>/dev/null)" != "ruff $ruff_version" ]; then
+  "$top/.venv/bin/python" -m pip install -q "ruff==$ruff_version"
 fi

@@ -17,9 +17,9 @@ import time
 
 from mpi4py import MPI
 
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.meshing import build_mesh
 from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
 
 
 def median_time(f, n=3):
@@ -48,15 +48,15 @@ def main():
     t_assemble = median_time(fg.assemble_K)
     t_residual = median_time(lambda: fg.residual(fg.r))
     fg.jacobian()  # creates K P and K_z; then the numeric products as `jacobian` makes them
-    t_ptap = median_time(lambda: (fg.K.matMult(fg.P, result=fg._KP),
-                                  fg.P.transposeMatMult(fg._KP, result=fg.Kz)))
+    KP = fg.K.matMult(fg.P)
+    t_ptap = median_time(lambda: (fg.K.matMult(fg.P, result=KP),
+                                  fg.P.transposeMatMult(KP, result=fg.Kz)))
+    KP.destroy()
     # one linear solve (set-up/factorisation + solve) with the reduced Jacobian at the
     # reference state, right-hand side A x for a random x
     fg.residual(fg.r)
     A = fg.jacobian()
-    if fg.snes is None:
-        fg.snes = fg._make_snes()
-    ksp = fg.snes.getKSP()
+    ksp = fg.snes.getKSP()  # (made at the first use)
     ksp.setOperators(A)
     x, rhs, dz = fg.z.duplicate(), fg.z.duplicate(), fg.z.duplicate()
     x.setRandom()

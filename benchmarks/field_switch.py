@@ -23,8 +23,8 @@ import numpy as np
 
 from ferrofem import observables, stability
 from ferrofem.ensemble import Member
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
 
 TOP = Path(__file__).resolve().parents[1]
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from ferrofem.ferrogel import Ferrogel
 from ferrofem.scene import load_scene
-from ferrofem.solver import Ferrogel
 
 TOP = Path(__file__).resolve().parents[1]
 SCENE = TOP / "scenes" / "paper_stretch.toml"

@@ -55,10 +55,11 @@ def main():
 
     parts = {
         "set_state (u, q from z; P only for the Jacobian)": lambda: fg.set_state(fg.z),
-        "residual: FE assembly": fg._assemble_b,
-        "residual: PᵀR (without P, `_restrict`)": lambda: fg._restrict(fg.b, fg.r),
-        "P at a new state (`_update_P`, once per Jacobian)": fg._update_P,
-        "residual: particle terms' gradient": lambda: fg.T_aug.T @ fg._particle_q_gradient(),
+        "residual: FE assembly": fg.assemble_b,
+        "residual: PᵀR (without P, `restrict`)": lambda: fg.restrict(fg.b, fg.r),
+        "P at a new state (`update_P`, once per Jacobian)":
+            lambda: fg.layout.update_P(fg.jacobian_basis(), fg.R_ref),
+        "residual: particle terms' gradient": lambda: fg.T_aug.T @ fg.particle_q_gradient(),
         "residual (whole)": lambda: fg.residual(fg.r),
         "energy": fg.energy,
         "Jacobian (K, PᵀKP, particle block)": fg.jacobian,

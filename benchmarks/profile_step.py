@@ -30,10 +30,10 @@ from ferrofem.scene import load_scene
 
 #: (label, predicate on a pstats function key (file, line, name)).
 PARTS = [
-    ("residual assembly + PᵀR", lambda f: f[2] == "residual" and f[0].endswith("solver.py")),
-    ("Jacobian: K assembly + PᵀKP", lambda f: f[2] == "jacobian" and f[0].endswith("solver.py")),
-    ("particle terms (magnetics)", lambda f: f[2] in ("particle_block", "_particle_q_gradient")
-     and f[0].endswith("solver.py")),
+    ("residual assembly + PᵀR", lambda f: f[2] == "residual" and f[0].endswith("model.py")),
+    ("Jacobian: K assembly + PᵀKP", lambda f: f[2] == "jacobian" and f[0].endswith("model.py")),
+    ("particle terms (magnetics)", lambda f: f[2] in ("particle_block", "particle_q_gradient")
+     and f[0].endswith("model.py")),
     ("inertia check (stability.escape)", lambda f: f[2] == "escape"
      and f[0].endswith("stability.py")),
     ("output (states, ParaView, checkpoints)", lambda f: f[2] in ("_save_state", "_checkpoint",

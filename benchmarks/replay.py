@@ -17,14 +17,14 @@ Newton and chord/L-BFGS iterations, Jacobians, escapes, failed attempts and wall
 Variants set module constants, not scene keys (a scene key would change the scene hash that
 resuming checks):
 
-- `lbfgs=N`: `ferrofem.solver.LBFGS_MAX_IT` (0: chord iterations, then Newton);
+- `lbfgs=N`: `SolverOptions.lbfgs_max_it` (0: chord iterations, then Newton);
 - `grow=N`: `ferrofem.protocol.GROW_AFTER`;
-- `refresh=N`: `ferrofem.solver.CHORD_REFRESHES` (0: L-BFGS straight after the chord
+- `refresh=N`: `SolverOptions.chord_refreshes` (0: L-BFGS straight after the chord
   iterations with the kept factorisation, positive definite at a verified minimum).
-- `extend=N`: `ferrofem.solver.LBFGS_EXTEND` (0: Newton as soon as L-BFGS reaches its limit,
+- `extend=N`: `SolverOptions.lbfgs_extend` (0: Newton as soon as L-BFGS reaches its limit,
   however close to the goal).
-- `restart=N`: `ferrofem.solver.LBFGS_RESTARTS`;
-- `newton=N`: `ferrofem.solver.STEP_NEWTON_IT` (a load step's Newton budget).
+- `restart=N`: `SolverOptions.lbfgs_restarts`;
+- `newton=N`: `SolverOptions.step_newton_it` (a load step's Newton budget).
 - `fold=N`: `ferrofem.protocol.FOLD_DESCENT_AFTER` (the failed attempt in a row at which a
   step is re-minimised by descent; 0: at the smallest step only).
 
@@ -45,13 +45,14 @@ from mpi4py import MPI
 
 from bench_common import log_to_console
 
-from ferrofem import protocol, solver
+from ferrofem import protocol
+from ferrofem.options import SolverOptions
 from ferrofem.scene import load_scene
 
-KNOBS = {"lbfgs": (solver, "LBFGS_MAX_IT"), "grow": (protocol, "GROW_AFTER"),
-         "refresh": (solver, "CHORD_REFRESHES"), "extend": (solver, "LBFGS_EXTEND"),
-         "restart": (solver, "LBFGS_RESTARTS"), "newton": (solver, "STEP_NEWTON_IT"),
-         "fold": (protocol, "FOLD_DESCENT_AFTER")}
+#: the variants' knobs: fields of `SolverOptions`
+KNOBS = {"lbfgs": "lbfgs_max_it", "grow": "grow_after", "refresh": "chord_refreshes",
+         "extend": "lbfgs_extend", "restart": "lbfgs_restarts", "newton": "step_newton_it",
+         "fold": "fold_descent_after"}
 
 
 def read(path: Path) -> list[dict]:
@@ -67,24 +68,23 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
     for item in filter(None, variant.split(",")):
         key, value = item.split("=")
         knobs[key] = int(value)
-    saved = {k: getattr(*KNOBS[k]) for k in knobs}
     scratch = Path(tempfile.mkdtemp(prefix="replay_")) if comm.rank == 0 else None
     scratch = Path(comm.bcast(str(scratch) if scratch else None, root=0))
     if comm.rank == 0:
         for name in ("checkpoint", "scene.toml", "steps.csv", "mesh"):
             if name == "mesh" and not (src / name).is_dir():
-                continue  # run copies made before 2026-12-17 23:00 have none (the cache's)
+                continue  # older run copies have none (they read the cache's)
             (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name,
                                                                         scratch / name)
     comm.barrier()
     logging.getLogger("replay").info("variant %s", variant)
     try:
-        for k, v in knobs.items():
-            setattr(*KNOBS[k], v)
         sc = load_scene(scratch / "scene.toml")
+        options = SolverOptions.from_scene(sc, **{KNOBS[k]: v for k, v in knobs.items()})
         t0 = time.perf_counter()
         meta_step, wall0 = run_progress(scratch)
-        run = _Timed(sc, scratch, comm, resume=True, stop_after=meta_step + steps)
+        run = _Timed(sc, scratch, comm, resume=True, stop_after=meta_step + steps,
+                     options=options)
         summary = run.run()
         wall = time.perf_counter() - t0
         rows = [r for r in read(scratch / "steps.csv") if int(r["step"]) > meta_step]
@@ -92,8 +92,6 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
         return {"rows": rows, "attempts": attempts, "wall": wall, "status": summary["status"],
                 "from": meta_step, "wall0": wall0}
     finally:
-        for k, v in saved.items():
-            setattr(*KNOBS[k], v)
         comm.barrier()
         if comm.rank == 0:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -146,7 +144,7 @@ def main():
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     log_to_console(comm)
-    variants = args.variant or ["lbfgs=0", f"lbfgs={solver.LBFGS_MAX_IT}"]
+    variants = args.variant or ["lbfgs=0", f"lbfgs={SolverOptions().lbfgs_max_it}"]
     original = args.original or args.run / "steps.csv"
     if original.is_dir():
         original = original / "steps.csv"
