@@ -1,4 +1,4 @@
-"""Run outputs (SCENES.md): scene.toml, particles.csv, summary.json and ParaView files.
+"""Run outputs (docs/outputs.md): scene.toml, particles.csv, summary.json and ParaView files.
 
 All writers are collective where they touch distributed data (the matrix XDMF file) and write
 small files on rank 0 only. Files are written to a temporary name and renamed, so an

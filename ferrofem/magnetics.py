@@ -1,7 +1,8 @@
 """Magnetic interactions of the particles: dipole pairs, Zeeman energy and WCA steric repulsion.
 
-Units of DESIGN.md §1 (μ0/4π = 1, lengths in R). Following Cremer, Löwen & Menzel (2016),
-Eqs. (2)–(3), the magnetic energy of N point dipoles m_i at positions x_i in a field B is
+Units of docs/theory.md, "Units" (μ0/4π = 1, lengths in R). Following Cremer, Löwen &
+Menzel (2016), Eqs. (2)–(3), the magnetic energy of N point dipoles m_i at positions x_i in a
+field B is
 
     E = Σ_{i<j} [m_i·m_j − 3(m_i·r̂)(m_j·r̂)] / r³ − Σ_i m_i·B,     r = x_i − x_j, r = |r|,
 
@@ -327,7 +328,9 @@ class _RotatingMoments:
 
 
 class CovMagnetics(_RotatingMoments):
-    """Moments fixed to the particle frames (the paper's 'cov' coupling, DESIGN.md §5).
+    """Moments fixed to the particle frames (the paper's 'cov' coupling).
+
+    docs/theory.md, "Magnetics".
 
     m_p = m R_p m̂0_p with R_p = exp([θ_p]×) R_ref,p. The unknown vector q ∈ R^{6N} holds
     q[6p:6p+3] = U_p (translation) and q[6p+3:6p+6] = θ_p (rotation increment).
@@ -388,7 +391,8 @@ class FreeMoments(_RotatingMoments):
     """Moments free to rotate relative to their particles (the paper's 'free' coupling).
 
     The moment directions are extra unknowns: n_p = exp([s_{p,1} e1_p + s_{p,2} e2_p]×) n_ref,p,
-    with e1_p, e2_p an orthonormal basis ⟂ n_ref,p (exponential-map update, DESIGN.md §5);
+    with e1_p, e2_p an orthonormal basis ⟂ n_ref,p (exponential-map update,
+    docs/theory.md, "Magnetics");
     `rebase` folds s into n_ref after each converged solve so that |s| stays small. Particle
     rotations do not enter the magnetic energy. The unknown vector is q_aug ∈ R^{6N+2N}: the 6N
     particle unknowns (U_p, θ_p) followed by s ∈ R^{2N}. The chain rule uses φ_p = E_p s_p with

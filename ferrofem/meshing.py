@@ -2,7 +2,8 @@
 
 The matrix occupies the box [0, Lx] × [0, Ly] × [0, Lz] minus one ball of radius R = 1 per
 particle. The particles themselves are not meshed: their surfaces are boundary faces of the
-matrix mesh on which the rigid-body constraints act (DESIGN.md §3, §4).
+matrix mesh on which the rigid-body constraints act (docs/theory.md, "Meshes" and "Rigid
+particles").
 
 Pipeline:
 

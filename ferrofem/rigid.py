@@ -2,7 +2,8 @@
 
 Each particle p has six physical unknowns q_p = (U_p, θ_p): translation and a rotation vector
 relative to a reference rotation R_ref,p (rebased between solves). Every displacement dof at
-reference point X on the surface of particle p is a slave of them (DESIGN.md §4):
+reference point X on the surface of particle p is a slave of them (docs/theory.md, "Rigid
+particles"):
 
     u(X) = U_p + (exp([θ_p]×) R_ref,p − I)(X − X_p).
 
@@ -73,7 +74,9 @@ class ParticleConstraints:
 
     def add_clamps(self, centers: np.ndarray, clamps: dict[str, np.ndarray],
                    x_rows: bool = True) -> dict[str, int]:
-        """Add the paper's clamp constraints (Sec. II; DESIGN.md §6).
+        """Add the paper's clamp constraints (Sec. II).
+
+        docs/theory.md, "Constraints between particles".
 
         Per clamp: all particles share one x translation; the mean y and z translations are
         zero. Over both clamps: no rigid rotation about the x axis through each clamp's yz

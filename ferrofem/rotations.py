@@ -216,8 +216,8 @@ def second_contraction(theta: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Return G_kl = Σ_i f_i · ∂²(exp([θ]×) a_i)/∂θ_k∂θ_l given only M = Σ_i a_i ⊗ f_i.
 
     This is the geometric stiffness of a rotating rigid body whose surface nodes feel the
-    forces f_i (DESIGN.md §4). Differentiating Rodrigues' formula twice (coefficients as
-    functions of s = |θ|², primes are d/ds) and contracting with M gives, with
+    forces f_i (docs/theory.md, "The reduced system"). Differentiating Rodrigues' formula twice
+    (coefficients as functions of s = |θ|², primes are d/ds) and contracting with M gives, with
     C_j = ε_jdc M_dc, S₁ = α' tr M + β' θ·C + γ' θᵀMθ, S₂ = α'' tr M + β'' θ·C + γ'' θᵀMθ
     and u = β' C + γ' (M + Mᵀ)θ,
 

@@ -1,4 +1,4 @@
-"""Drivers: run a scene and write its outputs (SCENES.md)."""
+"""Drivers: run a scene and write its outputs (docs/outputs.md)."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     The equilibrium is verified as a minimum (the inertia of the reduced Hessian), and a
     saddle is escaped along its unstable direction (`stability.escape`), as the stretch
     protocol does for each state: a converged equilibrium can be a saddle (a field ramp past a
-    fold ended in one on CI's mesh, 2026-12-15). summary.json's ``stability`` records it.
+    fold can end in one). summary.json's ``stability`` records it.
 
     Raises:
         SolveError: if the equilibrium could not be reached (summary.json says why).

@@ -4,8 +4,8 @@ A scene file has the tables ``[matrix]`` (box size, Poisson ratio, Young's modul
 boundary), either explicit particles ``[[particle]]`` (``center``, optional ``clamp``) or the
 paper's random chains ``[chains]``, and ``[magnetics]``, ``[mesh]``, ``[load]`` (with optional
 ``[[load.particle]]`` and ``[[load.face]]`` prescriptions) and ``[solver]``. Every key has a
-default except the particle centres; unknown keys are errors. The format, with all defaults,
-is described in the README; the public contract is ``SCENES.md``.
+default except the particle centres; unknown keys are errors. The format, with every key,
+default, unit and constraint, is described in docs/scenes.md.
 
 All lengths are in units of the particle radius R = 1. Every check happens here, before any
 meshing: a :class:`Scene` exists only in a valid state, and every failure raises
@@ -234,7 +234,7 @@ class Particle:
 
 @dataclass(frozen=True)
 class Chains:
-    """The paper's random chains of particles along x (Sec. II; DESIGN §3).
+    """The paper's random chains of particles along x (Sec. II; docs/theory.md, "Meshes").
 
     Attributes:
         count: Number of chains.

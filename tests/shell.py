@@ -1,8 +1,9 @@
 """Test geometry: a rigid sphere (radius 1) at the centre of a spherical shell of radius b.
 
-The concentric-shell problem has closed-form linear-elastic solutions (DESIGN.md §9), so the
-single-sphere tests need no box-size extrapolation. The outer sphere is tagged with the facet
-tag of box face "x0"; with ``matrix.outer = "fixed"`` ferrofem then clamps it (u = 0).
+The concentric-shell problem has closed-form linear-elastic solutions (docs/theory.md,
+"Analytic references"), so the single-sphere tests need no box-size extrapolation. The outer
+sphere is tagged with the facet tag of box face "x0"; with ``matrix.outer = "fixed"``
+ferrofem then clamps it (u = 0).
 """
 
 from __future__ import annotations
@@ -81,7 +82,10 @@ def shell_mesh(scene, comm=MPI.COMM_WORLD):
 
 
 def translation_factor(k, nu):
-    """F/F∞ for a rigid sphere in a rigid concentric shell, k = a/b (DESIGN.md §9)."""
+    """F/F∞ for a rigid sphere in a rigid concentric shell, k = a/b.
+
+    docs/theory.md, "Analytic references".
+    """
     s = 1 + k + k**2 + k**3 + k**4
     return 1.0 / ((1 - k) * (1 - 5 * k * (1 + k) ** 2 / (4 * (2 - 3 * nu) * (5 - 6 * nu) * s)))
 

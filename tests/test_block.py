@@ -1,4 +1,6 @@
-"""Pure matrix block under homogeneous uniaxial stretch with free lateral faces (DESIGN.md §9).
+"""Pure matrix block under homogeneous uniaxial stretch with free lateral faces.
+
+docs/theory.md, "Analytic references":
 
 F = diag(s, t, t): J = s t² = 1 + μ(s − 1)/((λ + μ)s) and the nominal stress P₁₁ = μ(s − J/s²).
 Symmetry rollers on x0, y0, z0 and ux = (s − 1)Lx on x1 admit exactly this homogeneous

@@ -37,7 +37,7 @@ def test_run_writes_outputs(tmp_path):
     header = (out / "particles.csv").read_text().splitlines()[0]
     assert header == ",".join(io.PARTICLE_COLUMNS)
     cols = io.read_particles_csv(out / "particles.csv")
-    # a sphere pushed by +U along x needs a force along +x (SCENES.md), of the size
+    # a sphere pushed by +U along x needs a force along +x (docs/outputs.md), of the size
     # 24πμa(1−ν)U/(5−6ν) stiffened by the small box (between 1 and 2 times)
     mu = 1 / (2 * 1.3)
     f_inf = 24 * np.pi * mu * 0.7 * 0.01 / (5 - 1.8)

@@ -5,7 +5,7 @@ import pytest
 
 from ferrofem import magnetics, rotations
 
-M = 10.0  # paper value of the moment (DESIGN.md §1)
+M = 10.0  # paper value of the moment (docs/theory.md, "Units")
 
 
 def _rates(f, hs):

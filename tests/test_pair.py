@@ -1,8 +1,9 @@
 """Two magnetic particles in a matrix: the linear-elastic pair result and a strong pair.
 
-Analytic reference (DESIGN.md §9; Puljiz et al., PRL 117, 238003 (2016); Puljiz & Menzel,
-PRE 95, 053002 (2017)): rigid spheres of radius a at centre distance d in an infinite matrix,
-loaded by equal and opposite forces ±f along the line of centres, change their separation by
+Analytic reference (docs/theory.md, "Analytic references"; Puljiz et al., PRL 117, 238003
+(2016); Puljiz & Menzel, PRE 95, 053002 (2017)): rigid spheres of radius a at centre distance
+d in an infinite matrix, loaded by equal and opposite forces ±f along the line of centres,
+change their separation by
 
     Δd = 2f [M₀(1 − A∥(a/d)⁴) − 1/(4πμd) + a²/(12πμ(1−ν)d³)],
     M₀ = (5 − 6ν)/(24πμa(1 − ν)),  A∥ = 3(47 − 84ν + 40ν²)/(4(4 − 5ν)(5 − 6ν)),

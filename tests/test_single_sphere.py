@@ -1,9 +1,10 @@
 """A rigid sphere translated or rotated inside a rigid concentric spherical shell.
 
-References (DESIGN.md §9): in an infinite matrix F∞ = 24πμa(1−ν)U/(5−6ν) and T∞ = 8πμa³θ;
-a rigid outer shell of radius b (k = a/b) stiffens these by the exact factors
-`shell.translation_factor(k, ν)` and 1/(1 − k³). Comparing with the shell solution removes the
-container correction exactly, so no box-size extrapolation is needed.
+References (docs/theory.md, "Analytic references"): in an infinite matrix
+F∞ = 24πμa(1−ν)U/(5−6ν) and T∞ = 8πμa³θ; a rigid outer shell of radius b (k = a/b) stiffens
+these by the exact factors `shell.translation_factor(k, ν)` and 1/(1 − k³). Comparing with
+the shell solution removes the container correction exactly, so no box-size extrapolation
+is needed.
 
 Tolerance budget (1 %), measured on these meshes:
 - linearity: U = θ = 1e-3; F(U) and T(θ) are odd in the load, so the nonlinear terms are
@@ -16,7 +17,8 @@ Tolerance budget (1 %), measured on these meshes:
   is +3.5 % / +5 % at size 0.15 and +1.7 % / +2.4 % at size 0.1 (O(h²)): a Richardson
   extrapolation of the two (order 2) leaves +0.25 % / +0.3 %.
 Forces and torques are the consistent reactions (the reduced residual on the particle's
-surface nodes), which DESIGN.md §9 measured as far more accurate than ∫σn ds.
+surface nodes), measured as far more accurate than ∫σn ds (docs/theory.md, "Analytic
+references").
 """
 
 from mpi4py import MPI
