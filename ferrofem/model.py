@@ -150,7 +150,7 @@ class DisplacementModel:
         self.K = None  # (created by the first `assemble_K`)
         self.q = np.zeros(6 * self.N)
         self.s = np.zeros(0)
-        self._JB = None  # `_jacobian_basis` of the current state
+        self._JB = None  # `jacobian_basis` of the current state
         self._P_stale = True  # P not yet at the current state
         self.layout = self.A = self.Kz = self._KP = self.z = self.r = None
         self.layout_serial = 0  # counts the layouts (a solver rebuilds its SNES on a new one)
@@ -374,7 +374,7 @@ class DisplacementModel:
         """Return the current rotation matrix of particle p."""
         return rotations.expm(self.q[6 * p + 3:6 * p + 6]) @ self.R_ref[p]
 
-    def _jacobian_basis(self) -> np.ndarray:
+    def jacobian_basis(self) -> np.ndarray:
         """∂(exp([θ_p]×) e_d)/∂θ_p at the current rotations, [p, d, c, k] (cached per state)."""
         if self._JB is None:
             self._JB = rotations.jacobian_basis_many(self.q.reshape(self.N, 6)[:, 3:])
@@ -386,13 +386,13 @@ class DisplacementModel:
         Only the Jacobian's PᵀKP needs the matrix; residuals restrict by `restrict`.
         """
         if self._P_stale:
-            self.layout.update_P(self._jacobian_basis(), self.R_ref)
+            self.layout.update_P(self.jacobian_basis(), self.R_ref)
             self._P_stale = False
         return self.layout.P
 
     def restrict(self, b: PETSc.Vec, r: PETSc.Vec) -> None:
         """Set r = Pᵀ b at the current state (`ReducedLayout.restrict`; collective)."""
-        self.layout.restrict(b, r, self._jacobian_basis(), self.R_ref)
+        self.layout.restrict(b, r, self.jacobian_basis(), self.R_ref)
 
     def max_tangent(self) -> float:
         """The largest moment tangent coordinate |s_i| in z (0 without free moments)."""
