@@ -87,7 +87,7 @@ def main():
         return
     print(f"\n{Path(args.scene).name}, {args.coupling}, B = ({args.field}) B0, seed "
           f"{args.seed}, {comm.size} rank(s)\n")
-    print("| DESCENT_REFRESH_IT | RAMP_DESCENT | set-up s | Newton its | L-BFGS its | Jacobians "
+    print("| descent_refresh_it | ramp_descent | set-up s | Newton its | L-BFGS its | Jacobians "
           "| residuals | descents | restarts | energy | − first |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

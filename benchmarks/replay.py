@@ -4,8 +4,8 @@ Usage (from the repository root):
 
     .venv/bin/python benchmarks/replay.py RUN_COPY --steps 5 --variant lbfgs=0 --variant lbfgs=40
 
-RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml`, `steps.csv` and, from
-2026-12-17 on, `mesh/` (the mesh the checkpoint was written on; a copy without it resumes on
+RUN_COPY is a directory holding a run's `checkpoint/`, `scene.toml`, `steps.csv` and, in
+newer copies, `mesh/` (the mesh the checkpoint was written on; a copy without it resumes on
 the cache's mesh, which must then be the same build; the run itself is never touched), e.g. a
 run's `hard_steps/step_NNNNN/`, which the stretch
 protocol keeps before each step that needed more than 10 Newton iterations or failed
@@ -25,7 +25,7 @@ resuming checks):
   however close to the goal).
 - `restart=N`: `SolverOptions.lbfgs_restarts`;
 - `newton=N`: `SolverOptions.step_newton_it` (a load step's Newton budget).
-- `fold=N`: `ferrofem.protocol.FOLD_DESCENT_AFTER` (the failed attempt in a row at which a
+- `fold=N`: `SolverOptions.fold_descent_after` (the failed attempt in a row at which a
   step is re-minimised by descent; 0: at the smallest step only).
 
 The equilibria the variants reach can differ after an instability (another basin); the force

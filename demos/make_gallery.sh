@@ -1,7 +1,7 @@
 #!/bin/sh
 # Run every figure demo in quick mode (the runs are shared and reused: a second call only
 # replots) and copy the figures to docs/gallery/ for the README. About 15 min on one core
-# from scratch (13.5 min on 2026-12-18); with mpirun the members of an ensemble run two at a
+# from scratch; with mpirun the members of an ensemble run two at a
 # time:
 #   MPIRUN="mpirun -n 2 --allow-run-as-root" ./demos/make_gallery.sh
 set -eu

@@ -15,6 +15,8 @@ from __future__ import annotations
 from mpi4py import MPI
 from petsc4py import PETSc
 
+import dolfinx.la
+
 import numpy as np
 
 from . import rigid
@@ -168,6 +170,40 @@ class ReducedLayout:
             rarr[self.n_free:] = 0.0
             rarr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ g
         r.assemble()
+
+    def rigid_body_modes(self, coords: np.ndarray, centers: np.ndarray
+                         ) -> tuple[PETSc.NullSpace, list[PETSc.Vec]]:
+        """The six rigid-body modes of the whole sample in z, orthonormal, as a null space.
+
+        Args:
+            coords: the owned nodes' coordinates (n_nodes, 3).
+            centers: the particle centres (N, 3).
+
+        Returns:
+            The PETSc null space (for AMG's near-nullspace) and its vectors (to destroy).
+        """
+        n_nodes = coords.shape[0]
+        modes = []
+        for k in range(6):
+            full = np.zeros((n_nodes, 3))
+            qk = np.zeros((self.N, 6))
+            if k < 3:
+                full[:, k] = 1.0
+                qk[:, k] = 1.0
+            else:
+                om = np.eye(3)[k - 3]
+                full[:] = np.cross(om, coords)
+                qk[:, :3] = np.cross(om, centers)
+                qk[:, 3:] = om
+            v = self.create_vector()
+            arr = v.getArray()
+            arr[:self.n_free] = full.ravel()[self.free]
+            if self.is_owner:
+                arr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ qk.ravel()
+            v.assemble()
+            modes.append(v)
+        dolfinx.la.orthonormalize(modes)
+        return PETSc.NullSpace().create(vectors=modes, comm=self.comm), modes
 
     def destroy(self) -> None:
         """Destroy P (collective)."""

@@ -635,27 +635,7 @@ class DisplacementModel:
     def near_nullspace(self) -> tuple[PETSc.NullSpace, list[PETSc.Vec]]:
         """The rigid-body modes in z (orthonormal) for AMG, and their vectors (to destroy)."""
         coords = self.V.tabulate_dof_coordinates()[:self.n_nodes]
-        modes = []
-        for k in range(6):
-            full = np.zeros((self.n_nodes, 3))
-            qk = np.zeros((self.N, 6))
-            if k < 3:
-                full[:, k] = 1.0
-                qk[:, k] = 1.0
-            else:
-                om = np.eye(3)[k - 3]
-                full[:] = np.cross(om, coords)
-                qk[:, :3] = np.cross(om, self.centers)
-                qk[:, 3:] = om
-            v = self.z.duplicate()
-            arr = v.getArray()
-            arr[:self.n_free] = full.ravel()[self.free]
-            if self.rank == self.owner and self.n_w:
-                arr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ qk.ravel()
-            v.assemble()
-            modes.append(v)
-        dolfinx.la.orthonormalize(modes)
-        return PETSc.NullSpace().create(vectors=modes, comm=self.comm), modes
+        return self.layout.rigid_body_modes(coords, self.centers)
 
     # ------------------------------------------------------------------ outputs of a state
     def particle_reactions(self) -> tuple[np.ndarray, np.ndarray]:

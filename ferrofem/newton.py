@@ -7,7 +7,7 @@ all options under the prefix ``ferrofem_`` (ferrofem's defaults < the scene's
 K_z + μI. Near the minimum the energy decrease of a Newton step, ΔE ≈ E (‖r‖/‖f‖)², falls
 below the round-off of E, where an energy line search can only creep: inside the quadratic
 basin (‖r‖ ≤ polish_basin ‖f‖₁) phase 2 takes full Newton steps, judged by the residual
-alone. docs/theory.md, "Nonlinear solvers".
+alone. docs/theory.md, "Nonlinear solve".
 """
 
 from __future__ import annotations

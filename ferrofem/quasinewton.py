@@ -12,7 +12,7 @@ instead of an assembly and a factorisation.
   every direction goes downhill; restarts from a fresh H₀ (K_z, or K_z + σI where that is
   indefinite) where it stops short, and the long descent that refreshes H₀ as it travels.
 
-The hand-written stages are kept beside PETSc's SNESQN: docs/theory.md, "Nonlinear solvers".
+docs/theory.md, "Nonlinear solve".
 """
 
 from __future__ import annotations

@@ -476,7 +476,7 @@ class Solver:
         lbfgs_max_it: L-BFGS iterations where the chord iterations stall, before Newton,
             with the kept factorisation as the initial inverse Hessian (only where it is
             positive definite; no chord refreshes then); each costs a triangular solve and a
-            residual. Also in the saddle escape. Unset: `ferrofem.solver.LBFGS_MAX_IT`;
+            residual. Also in the saddle escape. Unset: the default of `SolverOptions.lbfgs_max_it`;
             0: chord refreshes and Newton, as before.
     """
 

@@ -117,7 +117,7 @@ def test_gauge_removes_the_zero_modes():
     Without it (no constraints at all), even away from equilibrium the three rigid
     translations are exact null modes: K_z maps them to round-off, and MUMPS sees the
     singularity. Which pivots it reports for them varies with the mesh build: null or, by
-    round-off, negative, and on one CI mesh (2026-12-18) one of the three came out as a tiny
+    round-off, negative, and on one CI mesh one of the three came out as a tiny
     positive pivot; so the count is asserted to be at least one, and the null modes
     themselves are checked on K_z.
     """

@@ -280,9 +280,9 @@ def test_petsc_options_override_scene_tolerances():
 def test_scene_mumps_controls_reach_the_factorisation():
     """[solver.petsc] mat_mumps_icntl_K / cntl_K are MUMPS's controls at Newton's solves.
 
-    PETSc reads them only at the first factorisation; before 2026-12-18 ferrofem had removed
-    its options from the database by then, and they were silently ignored (ICNTL(14) stayed
-    20). With another linear solver they are refused by name.
+    PETSc reads them only at the first factorisation, by which time ferrofem has removed
+    its options from the database: unless set on the factor, they would be silently ignored
+    (ICNTL(14) would stay 20). With another linear solver they are refused by name.
     """
     petsc = {"mat_mumps_icntl_14": 33, "mat_mumps_cntl_1": 0.05}
     sc = two_particle_scene(displacement=[0.05, 0.0, 0.0])

@@ -303,7 +303,7 @@ def test_strong_perpendicular_field_free_saddle_escaped(tmp_path):
 def test_near_incompressible_limit_converges_stable(tmp_path):
     """ν = 0.4999 (λ/μ = 5000): each step converges to a verified minimum, never NaN.
 
-    The P1 forces there are locked (measured: ~20× those at ν = 0.495 at 10 %; the README
+    The P1 forces there are locked (measured: ~20× those at ν = 0.495 at 10 %; docs/accuracy.md
     says to use P2 near the limit). This checks that the numerics survive, not the modulus.
     Reversibility is not asserted: on one of the (not bit-reproducible) HXT meshes, unloading
     to 5 % ended in another stable P1 state (747 F0 against 512 F0 on loading). That is a
