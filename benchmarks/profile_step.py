@@ -36,9 +36,9 @@ PARTS = [
      and f[0].endswith("model.py")),
     ("inertia check (stability.escape)", lambda f: f[2] == "escape"
      and f[0].endswith("stability.py")),
-    ("output (states, ParaView, checkpoints)", lambda f: f[2] in ("_save_state", "_checkpoint",
-                                                                 "write", "_write_row")
-     and ("protocol.py" in f[0] or "io.py" in f[0])),
+    ("output (states, ParaView, checkpoints)", lambda f: f[2] in ("save_state", "write",
+                                                                 "write_step")
+     and any(m in f[0] for m in ("records.py", "checkpoints.py", "io.py"))),
 ]
 
 

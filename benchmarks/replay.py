@@ -100,8 +100,8 @@ def replay(src: Path, variant: str, steps: int, comm) -> dict:
 class _Timed(protocol.StretchRun):
     """A resumed run whose step clock starts after the set-up (mesh, forms, checkpoint)."""
 
-    def _load_checkpoint(self, fg):
-        prog = super()._load_checkpoint(fg)
+    def resumed(self, fg):
+        prog = super().resumed(fg)
         self.t0 = time.perf_counter()
         return prog
 

@@ -41,15 +41,9 @@
 
 from __future__ import annotations
 
-import csv
-import json
 import logging
-import os
 import resource
-import shutil
 import time
-from dataclasses import asdict, dataclass
-from io import StringIO
 from pathlib import Path
 
 from mpi4py import MPI
@@ -57,43 +51,18 @@ from mpi4py import MPI
 import numpy as np
 
 from . import io, observables, stability
+from .checkpoints import Checkpoints, Progress, ResumeError
 from .continuation import StepController
 from .errors import SolveError
 from .ferrogel import Ferrogel
 from .options import SolverOptions
+from .records import ATTEMPT_COLUMNS, STEP_COLUMNS, RunRecords
+
+__all__ = ["ATTEMPT_COLUMNS", "STEP_COLUMNS", "Progress", "ResumeError", "StretchRun",
+           "run_stretch"]
 
 log = logging.getLogger(__name__)
 
-STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
-                "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
-                "step_size,energy_total,negative_eigs,escaped,force_left,force_right,"
-                "residuals,jacobians,inverted_cells,chord_its").split(",")
-ATTEMPT_COLUMNS = ("step,cycle,phase,strain_from,target,step_size,wall_s_lost,residuals,"
-                   "jacobians,reason").split(",")
-CHECKPOINT_FORMAT = 1
-
-
-class ResumeError(RuntimeError):
-    """A checkpoint is missing or does not fit the scene, the rank count or the mesh."""
-
-
-@dataclass
-class Progress:
-    """Where the protocol is (saved in checkpoints)."""
-
-    step: int = 0  # accepted steps so far (row count of steps.csv, equilibration = step 0)
-    cycle: int = 1
-    phase: str = "load"  # "load" | "unload" | "done"
-    strain: float = 0.0
-    h: float = 0.0  # current step size
-    L0: float = 0.0
-    x0_left: float = 0.0
-    x0_right: float = 0.0
-    wall_s: float = 0.0  # wall time spent before this process (resumed runs)
-    stopped: str = ""
-    calm: int = 0  # easy steps in a row at the current size (`StepController`)
-    troubled: int = 0  # failed attempts since the last step accepted without one
-    early_descent: bool = False  # a descent was tried in this row of failures (`_loop`)
 
 
 class StretchRun:
@@ -128,263 +97,11 @@ class StretchRun:
         self.options = options if options is not None else SolverOptions.from_scene(scene)
         self.rank = comm.rank
         self.t0 = time.perf_counter()
+        self.records = RunRecords(self.out, comm)
 
-    # ------------------------------------------------------------------ files
-    def _path(self, *parts) -> Path:
-        return self.out.joinpath(*parts)
-
-    def _write_row(self, row: dict) -> None:
-        if self.rank != 0:
-            return
-        path = self._path("steps.csv")
-        new = not path.exists()
-        with open(path, "a") as f:
-            if new:
-                f.write(",".join(STEP_COLUMNS) + "\n")
-            vals = []
-            for k in STEP_COLUMNS:
-                v = row[k]
-                if isinstance(v, str):
-                    vals.append(v)
-                elif isinstance(v, (bool, int, np.integer)):
-                    vals.append(str(int(v)))
-                else:
-                    vals.append(repr(float(v)))
-            f.write(",".join(vals) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-    def _write_attempt(self, row: dict) -> None:
-        """Append a failed attempt to attempts.csv (rank 0; the reason quoted as CSV)."""
-        if self.rank != 0:
-            return
-        path = self._path("attempts.csv")
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.writer(f)
-            if new:
-                w.writerow(ATTEMPT_COLUMNS)
-            w.writerow([row[k] if isinstance(row[k], (str, int)) else repr(float(row[k]))
-                        for k in ATTEMPT_COLUMNS])
-            f.flush()
-            os.fsync(f.fileno())
-
-    def _attempts_total(self, name: str = "attempts.csv") -> tuple[int, float]:
-        """(failed attempts, wall seconds they cost) over the run, from attempts.csv.
-
-        With `name` = attempts_superseded.csv: of the rows resumes set aside.
-        """
-        path = self._path(name)
-        if not path.exists():
-            return 0, 0.0
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-        return len(rows), float(sum(float(r["wall_s_lost"]) for r in rows))
-
-    def _rows(self, name: str) -> int:
-        """The number of data rows of the CSV file `name` (0 if there is none)."""
-        path = self._path(name)
-        if not path.exists():
-            return 0
-        with open(path, newline="") as f:
-            return max(sum(1 for _ in csv.reader(f)) - 1, 0)
-
-    def _save_state(self, fg: Ferrogel, step: int, strain: float) -> None:
-        U, rot = fg.particle_state()
-        m = fg.moments()
-        F, T = fg.particle_reactions()
-        if self.rank == 0:
-            d = self._path("states")
-            d.mkdir(exist_ok=True)
-            tmp = d / f".step_{step:05d}.tmp.npz"
-            np.savez(tmp, strain=strain, centers=fg.centers, U=U, rot=rot, moments=m, F=F, T=T)
-            os.replace(tmp, d / f"step_{step:05d}.npz")
-            R = np.array([fg.rotation(p) for p in range(fg.N)]).reshape(-1, 3, 3)
-            ps = self._path("particles_series")
-            ps.mkdir(exist_ok=True)
-            io.write_particles_vtk(ps / f"particles_{step:05d}.vtk", fg.centers, U, R, m)
-            self._write_pvd(step)
-
-    def _write_pvd(self, last: int) -> None:
-        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">',
-                 "<Collection>"]
-        for k in range(last + 1):
-            lines.append(f'<DataSet timestep="{k}" file="particles_series/particles_{k:05d}.vtk"/>')
-        lines += ["</Collection>", "</VTKFile>"]
-        io.atomic_write_text(self._path("particles.pvd"), "\n".join(lines) + "\n")
-
-    # ------------------------------------------------------------------ checkpoints
-    def _partition_key(self, fg: Ferrogel) -> str:
-        coords = fg.V.tabulate_dof_coordinates()[:fg.n_nodes]
-        local = f"{fg.n_free}:{float(np.round(coords, 10).sum()):.10e}"
-        return "|".join(self.comm.allgather(local))
-
-    def _checkpoint(self, fg: Ferrogel, prog: Progress) -> None:
-        """Write checkpoint/ atomically: a new directory renamed over the old one."""
-        tmp = self._path(".checkpoint.tmp")
-        final = self._path("checkpoint")
-        if self.rank == 0:
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir()
-        self.comm.barrier()
-        np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
-        from .magnetics import FreeMoments
-
-        terms = []
-        for t in fg.terms:
-            terms.append({"kind": "free" if isinstance(t, FreeMoments) else "cov",
-                          "a": t.a.tolist(), "moment": t.moment, "field": t.field.tolist()})
-        saved = asdict(prog)
-        saved["wall_s"] = prog.wall_s + time.perf_counter() - self.t0
-        meta = {"format": CHECKPOINT_FORMAT, "scene_hash": self.scene.scene_hash(),
-                "ranks": self.comm.size, "partition": self._partition_key(fg),
-                "mesh": self._mesh_stats(fg),
-                "progress": saved, "terms": terms, "field": fg.field.tolist(),
-                "fix_moments_pending": fg.fix_moments_pending,
-                "constraints_rhs": list(fg.constraints.rhs)}
-        self.comm.barrier()
-        if self.rank == 0:
-            io.write_json(tmp / "meta.json", meta)
-            old = self._path(".checkpoint.old")
-            shutil.rmtree(old, ignore_errors=True)
-            if final.exists():
-                os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-            if not self._mesh_kept:
-                self._keep_mesh(fg)
-        self._mesh_kept = True
-        self.comm.barrier()
-
-    @staticmethod
-    def _mesh_stats(fg: Ferrogel) -> dict:
-        info = fg.mesh_info
-        return {"cells": int(info.cells), "vertices": int(info.vertices),
-                "quality_min": round(float(info.quality_min), 9)}
-
-    def _keep_mesh(self, fg: Ferrogel) -> None:
-        """Rank 0: link (or copy) the mesh file and its sidecar into mesh/."""
-        src = Path(fg.mesh_info.path)
-        dst = self._path("mesh")
-        dst.mkdir(exist_ok=True)
-        for f in (src, src.with_suffix(".json")):
-            if f.exists():
-                io.link_or_copy(f, dst / f.name)
-
-    def _keep_hard_step(self, prog: Progress, newton_its: int, failed: int) -> None:
-        """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/."""
-        if self.rank == 0:
-            root = self._path("hard_steps")
-            kept = sorted(root.glob("step_*")) if root.exists() else []
-            src = self._path("checkpoint")
-            meta = src / "meta.json"
-            if len(kept) >= self.options.keep_hard_max:
-                log.info("hard step %d not kept: %d kept already (keep_hard_max)",
-                         prog.step, len(kept))
-            elif meta.exists():
-                dst = root / f"step_{prog.step:05d}"
-                tmp = root / f".step_{prog.step:05d}.tmp"
-                shutil.rmtree(tmp, ignore_errors=True)
-                tmp.mkdir(parents=True)
-                shutil.copytree(src, tmp / "checkpoint")
-                if self._path("mesh").is_dir():
-                    (tmp / "mesh").mkdir()
-                    for f in self._path("mesh").iterdir():
-                        io.link_or_copy(f, tmp / "mesh" / f.name)
-                for name in ("scene.toml", "steps.csv", "attempts.csv"):
-                    if self._path(name).exists():
-                        shutil.copy(self._path(name), tmp / name)
-                from_step = json.loads(meta.read_text())["progress"]["step"]
-                io.write_json(tmp / "why.json", {
-                    "step": prog.step, "strain": prog.strain, "phase": prog.phase,
-                    "newton_its": newton_its, "failed_attempts": failed,
-                    "checkpoint_step": from_step,
-                    "replay": f"benchmarks/replay.py {dst} --steps {prog.step - from_step}"})
-                shutil.rmtree(dst, ignore_errors=True)
-                os.replace(tmp, dst)
-                log.info("hard step %d (%d Newton iterations, %d failed attempts): the "
-                         "checkpoint of step %d kept in %s", prog.step, newton_its, failed,
-                         from_step, dst)
-        self.comm.barrier()
-
-    def _load_checkpoint(self, fg: Ferrogel) -> Progress:
-        from .magnetics import CovMagnetics
-
-        final = self._path("checkpoint")
-        meta = None
-        if self.rank == 0 and (final / "meta.json").exists():
-            meta = json.loads((final / "meta.json").read_text())
-        meta = self.comm.bcast(meta, root=0)
-        if meta is None:
-            raise ResumeError(f"--resume: no checkpoint in {final}")
-        if meta["scene_hash"] != self.scene.scene_hash():
-            raise ResumeError("--resume: the checkpoint belongs to a different scene "
-                               f"(hash {meta['scene_hash']} vs {self.scene.scene_hash()})")
-        if meta["ranks"] != self.comm.size:
-            raise ResumeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
-                               f"resume with mpirun -n {meta['ranks']}")
-        if "mesh" in meta and meta["mesh"] != self._mesh_stats(fg):
-            raise ResumeError(
-                f"--resume: the checkpoint was written on another mesh ({meta['mesh']}) than "
-                f"{fg.mesh_info.path} ({self._mesh_stats(fg)}). A rebuilt mesh differs (gmsh's "
-                "HXT is not reproducible); the run keeps the checkpoint's mesh in mesh/, which "
-                "a resume reads: restore it there, or copy the original .msh and .json into "
-                "the mesh cache")
-        # the terms as they were (cov-alternating: moments already fixed), then the clamps
-        if fg.fix_moments_pending and not meta["fix_moments_pending"]:
-            t = meta["terms"][0]
-            fg.replace_terms([CovMagnetics(fg.centers, np.array(t["a"]), t["moment"])])
-        prog = Progress(**meta["progress"])
-        if prog.step > 0 or prog.L0 > 0:
-            fg.fix_clamps()
-        if self._partition_key(fg) != meta["partition"]:
-            raise ResumeError("--resume: the mesh partition differs from the checkpoint's "
-                              "(checkpoints are per rank; on more than one rank, those written "
-                              "before the coordinate-bisection partition, ferrofem commit "
-                              "b8d9e49, cannot be resumed)")
-        for t, saved in zip(fg.terms, meta["terms"], strict=True):
-            if saved["kind"] == "free":
-                t.set_reference(np.array(saved["a"]))
-        for i, v in enumerate(meta["constraints_rhs"]):
-            fg.constraints.set_rhs(i, v)
-        fg.set_field(np.array(meta["field"]))
-        arr = np.load(final / f"z_rank{self.rank}.npy")
-        fg.z.getArray()[:] = arr
-        fg.z.assemble()
-        fg.set_state(fg.z)
-        # steps.csv and states beyond the checkpoint are recomputed; their rows (and those of
-        # the failed attempts before them) are set aside in *_superseded.csv, not lost
-        if self.rank == 0:
-            for name in ("steps.csv", "attempts.csv"):
-                path = self._path(name)
-                if not path.exists():
-                    continue
-                with open(path, newline="") as f:
-                    rows = list(csv.reader(f))
-                keep = rows[:1] + [r for r in rows[1:] if int(r[0]) <= prog.step]
-                dropped = [r for r in rows[1:] if int(r[0]) > prog.step]
-                if not dropped:
-                    continue
-                self._set_aside(name, rows[0], dropped)
-                buf = StringIO()
-                # (the line ends the file's writer uses: "\n" for steps, csv's for attempts)
-                end = "\n" if name == "steps.csv" else "\r\n"
-                csv.writer(buf, lineterminator=end).writerows(keep)
-                io.atomic_write_text(path, buf.getvalue())
-        self.comm.barrier()
-        return prog
-
-    def _set_aside(self, name: str, header: list[str], rows: list[list[str]]) -> None:
-        """Append rows a resume recomputes to NAME_superseded.csv, with the resume's time."""
-        path = self._path(name.replace(".csv", "_superseded.csv"))
-        when = time.strftime("%Y-%m-%dT%H:%M:%S")
-        buf = StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        if not path.exists():
-            w.writerow([*header, "resumed_at"])
-        w.writerows([*r, when] for r in rows)
-        with open(path, "a", newline="") as f:
-            f.write(buf.getvalue())
+    def resumed(self, fg: Ferrogel) -> Progress:
+        """Restore `fg` to the run's last checkpoint and return its progress (`--resume`)."""
+        return self.checkpoints.load(fg)
 
     # ------------------------------------------------------------------ one state
     def _record(self, fg: Ferrogel, prog: Progress, phase: str, its: int, stab: dict,
@@ -425,8 +142,8 @@ class StretchRun:
                 counts: dict, chord_its: int = 0) -> None:
         """Record an accepted state; `counts` are fg.counts at the start of its step."""
         row = self._record(fg, prog, phase, its, stab, counts, chord_its)
-        self._write_row(row)
-        self._save_state(fg, prog.step, prog.strain)
+        self.records.write_step(row)
+        self.records.save_state(fg, prog.step, prog.strain)
         if prog.step % self.matrix_every == 0:
             self._matrix.write(float(prog.step))
         if self.rank == 0:
@@ -452,31 +169,30 @@ class StretchRun:
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
             if not self.resume:
-                for name in ("steps.csv", "attempts.csv", "particles.pvd"):
-                    self._path(name).unlink(missing_ok=True)
-                for name in ("states", "particles_series", "checkpoint", "mesh"):
-                    shutil.rmtree(self._path(name), ignore_errors=True)
-            io.atomic_write_text(self._path("scene.toml"), sc.to_toml())
-        own = self._path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
+                self.records.clear()
+            io.atomic_write_text(self.records.path("scene.toml"), sc.to_toml())
+        own = self.records.path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
         # (the broadcast also waits for rank 0's clean-up above)
-        self._mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
-        on_own = self.resume and self._mesh_kept  # the mesh the checkpoints were written on
+        mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
+        self.checkpoints = Checkpoints(sc, self.out, comm, self.options, self.records,
+                                       mesh_kept)
+        on_own = self.resume and mesh_kept  # the mesh the checkpoints were written on
         if on_own:
             log.info("resuming on the run's own mesh %s", own)
         fg = Ferrogel(sc, comm, mesh_path=own if on_own else None, options=self.options)
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
-                   "mesh": self._mesh_stats(fg),
+                   "mesh": Checkpoints.mesh_stats(fg),
                    "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM),
                             "reduced": fg.N_z, "particle": fg.n_w}}
         # a resumed run starts its own matrix series (XDMF files cannot be appended to)
         name = (f"matrix_series_resumed_{int(time.time())}.xdmf" if self.resume
                 else "matrix_series.xdmf")
-        self._matrix = io.MatrixWriter(self._path(name), fg.u)
+        self._matrix = io.MatrixWriter(self.records.path(name), fg.u)
         clamps = sc.clamps
         try:
             if self.resume:
-                prog = self._load_checkpoint(fg)
+                prog = self.resumed(fg)
                 log.info("resuming at step %d (%s, strain %.4f)", prog.step, prog.phase,
                             prog.strain)
                 if self.check_stability:  # as after an accepted step: the factorisation the
@@ -501,12 +217,12 @@ class StretchRun:
         summary["peak_rss_gib"] = comm.allreduce(
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX) / 2**20
         if self.rank == 0:
-            summary["failed_attempts"], summary["failed_s"] = self._attempts_total()
+            summary["failed_attempts"], summary["failed_s"] = self.records.attempts_total()
             # what resumes recomputed (their rows in *_superseded.csv)
-            summary["superseded_steps"] = self._rows("steps_superseded.csv")
-            summary["superseded_attempts"], summary["superseded_s"] = self._attempts_total(
+            summary["superseded_steps"] = self.records.rows("steps_superseded.csv")
+            summary["superseded_attempts"], summary["superseded_s"] = self.records.attempts_total(
                 "attempts_superseded.csv")
-            io.write_json(self._path("summary.json"), summary)
+            io.write_json(self.records.path("summary.json"), summary)
         fg.destroy()
         return summary
 
@@ -531,7 +247,7 @@ class StretchRun:
             log.warning("the equilibrated state could not be verified as a minimum "
                         "(stable = 0 in steps.csv)")
         self._accept(fg, prog, "equilibrate", its, stab, {"residual": 0, "jacobian": 0})
-        self._checkpoint(fg, prog)
+        self.checkpoints.write(fg, prog, self.t0)
         log.info("equilibrated: L0 = %.6g R", L0)
         return prog
 
@@ -557,9 +273,9 @@ class StretchRun:
                       t_try: float, counts: dict, err: SolveError, control, h_min: float
                       ) -> None:
         """Record a failed step; cut the step, or stop (checkpointed) below the smallest."""
-        self._write_attempt(self._attempt_row(fg, prog, target, h, t_try, counts, str(err)))
+        self.records.write_attempt(self._attempt_row(fg, prog, target, h, t_try, counts, str(err)))
         if prog.h / 2 < h_min:
-            self._checkpoint(fg, prog)
+            self.checkpoints.write(fg, prog, self.t0)
             raise SolveError(f"step size below {h_min:.3g} at strain {prog.strain:.5g} "
                              f"({prog.phase}): {err}") from err
         control.failed()
@@ -641,7 +357,7 @@ class StretchRun:
                     if rec is not None:
                         # the solve that failed is a failed attempt like any other; the
                         # accepted step's row counts the descent only
-                        self._write_attempt(fold_failed)
+                        self.records.write_attempt(fold_failed)
                         failed += 1
                         counts = counts_fold
                         prog.troubled, prog.early_descent = 0, False  # past it
@@ -657,7 +373,7 @@ class StretchRun:
             its = rec.iterations
             self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
             if self.keep_hard and (its > o.keep_hard_newton or failed):
-                self._keep_hard_step(prog, its, failed)  # before the next checkpoint
+                self.checkpoints.keep_hard_step(prog, its, failed)  # before the next checkpoint
             if not failed:
                 prog.troubled, prog.early_descent = 0, False
             failed = 0
@@ -672,7 +388,7 @@ class StretchRun:
                     prog.phase = "done"
             since_ckpt += 1
             if since_ckpt >= self.checkpoint_every or prog.phase == "done":
-                self._checkpoint(fg, prog)
+                self.checkpoints.write(fg, prog, self.t0)
                 since_ckpt = 0
         return "completed"
 

@@ -1,0 +1,221 @@
+"""Checkpoints of a stretch run and their resume; the hard steps kept for replays.
+
+`Checkpoints.write` saves the state every few accepted steps, atomically (a new directory
+renamed over the old one), with the mesh the run is on (mesh/, linked); `Checkpoints.load`
+restores a `Ferrogel` to the last one, refusing a checkpoint of another scene, rank count,
+mesh or partition. `keep_hard_step` copies the checkpoint before a hard step to hard_steps/
+for `benchmarks/replay.py` (docs/outputs.md, docs/clusters.md).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import io
+from .options import SolverOptions
+from .records import RunRecords
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = 1
+
+
+class ResumeError(RuntimeError):
+    """A checkpoint is missing or does not fit the scene, the rank count or the mesh."""
+
+
+@dataclass
+class Progress:
+    """Where the protocol is (saved in checkpoints)."""
+
+    step: int = 0  # accepted steps so far (row count of steps.csv, equilibration = step 0)
+    cycle: int = 1
+    phase: str = "load"  # "load" | "unload" | "done"
+    strain: float = 0.0
+    h: float = 0.0  # current step size
+    L0: float = 0.0
+    x0_left: float = 0.0
+    x0_right: float = 0.0
+    wall_s: float = 0.0  # wall time spent before this process (resumed runs)
+    stopped: str = ""
+    calm: int = 0  # easy steps in a row at the current size (`StepController`)
+    troubled: int = 0  # failed attempts since the last step accepted without one
+    early_descent: bool = False  # a descent was tried in this row of failures (`StretchRun`)
+
+
+class Checkpoints:
+    """The checkpoint/, mesh/ and hard_steps/ folders of one run in `out`.
+
+    Args:
+        scene: the run's scene (its hash identifies the checkpoint's scene).
+        out: the run's directory.
+        comm: MPI communicator (one z file per rank).
+        options: the solver options (``keep_hard_max``).
+        records: the run's records (a resume sets aside the rows it recomputes).
+        mesh_kept: whether mesh/ already holds the run's mesh.
+    """
+
+    def __init__(self, scene, out: Path, comm, options: SolverOptions, records: RunRecords,
+                 mesh_kept: bool):
+        self.scene, self.out, self.comm, self.rank = scene, Path(out), comm, comm.rank
+        self.options, self.records, self.mesh_kept = options, records, mesh_kept
+
+    def path(self, *parts) -> Path:
+        """A path inside the run's directory."""
+        return self.out.joinpath(*parts)
+
+    def partition_key(self, fg) -> str:
+        """The mesh partition as seen from every rank (a checkpoint is per rank)."""
+        coords = fg.V.tabulate_dof_coordinates()[:fg.n_nodes]
+        local = f"{fg.n_free}:{float(np.round(coords, 10).sum()):.10e}"
+        return "|".join(self.comm.allgather(local))
+
+    def write(self, fg, prog: Progress, t0: float) -> None:
+        """Write checkpoint/ atomically: a new directory renamed over the old one."""
+        tmp = self.path(".checkpoint.tmp")
+        final = self.path("checkpoint")
+        if self.rank == 0:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+        self.comm.barrier()
+        np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
+        from .magnetics import FreeMoments
+
+        terms = []
+        for t in fg.terms:
+            terms.append({"kind": "free" if isinstance(t, FreeMoments) else "cov",
+                          "a": t.a.tolist(), "moment": t.moment, "field": t.field.tolist()})
+        saved = asdict(prog)
+        saved["wall_s"] = prog.wall_s + time.perf_counter() - t0
+        meta = {"format": CHECKPOINT_FORMAT, "scene_hash": self.scene.scene_hash(),
+                "ranks": self.comm.size, "partition": self.partition_key(fg),
+                "mesh": self.mesh_stats(fg),
+                "progress": saved, "terms": terms, "field": fg.field.tolist(),
+                "fix_moments_pending": fg.fix_moments_pending,
+                "constraints_rhs": list(fg.constraints.rhs)}
+        self.comm.barrier()
+        if self.rank == 0:
+            io.write_json(tmp / "meta.json", meta)
+            old = self.path(".checkpoint.old")
+            shutil.rmtree(old, ignore_errors=True)
+            if final.exists():
+                os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+            if not self.mesh_kept:
+                self.keep_mesh(fg)
+        self.mesh_kept = True
+        self.comm.barrier()
+
+    @staticmethod
+    def mesh_stats(fg) -> dict:
+        """The mesh's cells, vertices and quality: what identifies a build."""
+        info = fg.mesh_info
+        return {"cells": int(info.cells), "vertices": int(info.vertices),
+                "quality_min": round(float(info.quality_min), 9)}
+
+    def keep_mesh(self, fg) -> None:
+        """Rank 0: link (or copy) the mesh file and its sidecar into mesh/."""
+        src = Path(fg.mesh_info.path)
+        dst = self.path("mesh")
+        dst.mkdir(exist_ok=True)
+        for f in (src, src.with_suffix(".json")):
+            if f.exists():
+                io.link_or_copy(f, dst / f.name)
+
+    def keep_hard_step(self, prog: Progress, newton_its: int, failed: int) -> None:
+        """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/."""
+        if self.rank == 0:
+            root = self.path("hard_steps")
+            kept = sorted(root.glob("step_*")) if root.exists() else []
+            src = self.path("checkpoint")
+            meta = src / "meta.json"
+            if len(kept) >= self.options.keep_hard_max:
+                log.info("hard step %d not kept: %d kept already (keep_hard_max)",
+                         prog.step, len(kept))
+            elif meta.exists():
+                dst = root / f"step_{prog.step:05d}"
+                tmp = root / f".step_{prog.step:05d}.tmp"
+                shutil.rmtree(tmp, ignore_errors=True)
+                tmp.mkdir(parents=True)
+                shutil.copytree(src, tmp / "checkpoint")
+                if self.path("mesh").is_dir():
+                    (tmp / "mesh").mkdir()
+                    for f in self.path("mesh").iterdir():
+                        io.link_or_copy(f, tmp / "mesh" / f.name)
+                for name in ("scene.toml", "steps.csv", "attempts.csv"):
+                    if self.path(name).exists():
+                        shutil.copy(self.path(name), tmp / name)
+                from_step = json.loads(meta.read_text())["progress"]["step"]
+                io.write_json(tmp / "why.json", {
+                    "step": prog.step, "strain": prog.strain, "phase": prog.phase,
+                    "newton_its": newton_its, "failed_attempts": failed,
+                    "checkpoint_step": from_step,
+                    "replay": f"benchmarks/replay.py {dst} --steps {prog.step - from_step}"})
+                shutil.rmtree(dst, ignore_errors=True)
+                os.replace(tmp, dst)
+                log.info("hard step %d (%d Newton iterations, %d failed attempts): the "
+                         "checkpoint of step %d kept in %s", prog.step, newton_its, failed,
+                         from_step, dst)
+        self.comm.barrier()
+
+    def load(self, fg) -> Progress:
+        """Restore `fg` to the checkpoint; its progress. Refuses one that does not fit."""
+        from .magnetics import CovMagnetics
+
+        final = self.path("checkpoint")
+        meta = None
+        if self.rank == 0 and (final / "meta.json").exists():
+            meta = json.loads((final / "meta.json").read_text())
+        meta = self.comm.bcast(meta, root=0)
+        if meta is None:
+            raise ResumeError(f"--resume: no checkpoint in {final}")
+        if meta["scene_hash"] != self.scene.scene_hash():
+            raise ResumeError("--resume: the checkpoint belongs to a different scene "
+                               f"(hash {meta['scene_hash']} vs {self.scene.scene_hash()})")
+        if meta["ranks"] != self.comm.size:
+            raise ResumeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
+                               f"resume with mpirun -n {meta['ranks']}")
+        if "mesh" in meta and meta["mesh"] != self.mesh_stats(fg):
+            raise ResumeError(
+                f"--resume: the checkpoint was written on another mesh ({meta['mesh']}) than "
+                f"{fg.mesh_info.path} ({self.mesh_stats(fg)}). A rebuilt mesh differs (gmsh's "
+                "HXT is not reproducible); the run keeps the checkpoint's mesh in mesh/, which "
+                "a resume reads: restore it there, or copy the original .msh and .json into "
+                "the mesh cache")
+        # the terms as they were (cov-alternating: moments already fixed), then the clamps
+        if fg.fix_moments_pending and not meta["fix_moments_pending"]:
+            t = meta["terms"][0]
+            fg.replace_terms([CovMagnetics(fg.centers, np.array(t["a"]), t["moment"])])
+        prog = Progress(**meta["progress"])
+        if prog.step > 0 or prog.L0 > 0:
+            fg.fix_clamps()
+        if self.partition_key(fg) != meta["partition"]:
+            raise ResumeError("--resume: the mesh partition differs from the checkpoint's "
+                              "(checkpoints are per rank; on more than one rank, those written "
+                              "before the coordinate-bisection partition, ferrofem commit "
+                              "b8d9e49, cannot be resumed)")
+        for t, saved in zip(fg.terms, meta["terms"], strict=True):
+            if saved["kind"] == "free":
+                t.set_reference(np.array(saved["a"]))
+        for i, v in enumerate(meta["constraints_rhs"]):
+            fg.constraints.set_rhs(i, v)
+        fg.set_field(np.array(meta["field"]))
+        arr = np.load(final / f"z_rank{self.rank}.npy")
+        fg.z.getArray()[:] = arr
+        fg.z.assemble()
+        fg.set_state(fg.z)
+        # steps.csv and states beyond the checkpoint are recomputed; their rows (and those of
+        # the failed attempts before them) are set aside in *_superseded.csv, not lost
+        if self.rank == 0:
+            self.records.drop_beyond(prog.step)
+        self.comm.barrier()
+        return prog
