@@ -20,17 +20,9 @@
 import sys
 
 import numpy as np
-from figures_common import (
-    COLOURS,
-    LABELS,
-    Demo,
-    hysteresis_area,
-    mean_slope,
-    parser,
-    plot_branches,
-    pyplot,
-)
+from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
 
+from ferrofem.curves import hysteresis_area, mean_slope
 from ferrofem.ensemble import branch_difference
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")

@@ -17,7 +17,9 @@
 import sys
 
 import numpy as np
-from figures_common import COLOURS, LABELS, Demo, minimum_at, parser, plot_branches, pyplot
+from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
+
+from ferrofem.curves import minimum_at
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 

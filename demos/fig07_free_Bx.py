@@ -25,15 +25,9 @@
 import sys
 
 import numpy as np
-from figures_common import (
-    FIELDS_FREE,
-    curve_distance,
-    drawdown,
-    field_figure,
-    hysteresis_area,
-    order_drop,
-    plateau_ratio,
-)
+from figures_common import FIELDS_FREE, field_figure
+
+from ferrofem.curves import curve_distance, drawdown, hysteresis_area, order_drop, plateau_ratio
 
 
 def checks(demo, table, fields):

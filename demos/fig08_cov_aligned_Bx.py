@@ -19,7 +19,9 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure, plateau_ratio
+from figures_common import FIELDS_COV, by_field, field_figure
+
+from ferrofem.curves import plateau_ratio
 
 
 def checks(demo, table, fields):

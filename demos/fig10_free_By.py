@@ -23,14 +23,9 @@
 import sys
 
 import numpy as np
-from figures_common import (
-    FIELDS_FREE,
-    field_figure,
-    mean_slope,
-    minimum_at,
-    order_drop,
-    plateau_ratio,
-)
+from figures_common import FIELDS_FREE, field_figure
+
+from ferrofem.curves import mean_slope, minimum_at, order_drop, plateau_ratio
 
 
 def checks(demo, table, fields):

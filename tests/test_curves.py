@@ -1,0 +1,80 @@
+"""The curve measures of the figure checks, on curves whose answers are known exactly."""
+
+import numpy as np
+import pytest
+
+from ferrofem import curves
+from ferrofem.ensemble import Averaged
+
+
+def branch(strain, values, count=1):
+    strain = np.asarray(strain, dtype=float)
+    values = np.asarray(values, dtype=float)
+    n = np.where(np.isfinite(values), count, 0)
+    return Averaged(strain, values, np.zeros_like(values), n)
+
+
+GRID = np.linspace(0.0, 0.6, 31)  # 2 % steps
+
+
+def piecewise(e, knots, slopes):
+    """A continuous piecewise-linear curve through 0 with `slopes` between `knots`."""
+    F = np.zeros_like(e)
+    for (a, b), k in zip(zip(knots[:-1], knots[1:], strict=True), slopes, strict=True):
+        F += k * (np.clip(e, a, b) - a)
+    return F
+
+
+def test_mean_slope_is_the_secant_and_nan_beyond_the_data():
+    F = 3.0 * GRID + 2.0 * GRID**2  # secant over [a, b]: 3 + 2 (a + b)
+    lo = branch(GRID, F)
+    assert curves.mean_slope(lo, 0.1, 0.3) == pytest.approx(3.0 + 2.0 * 0.4, rel=1e-12)
+    assert np.isnan(curves.mean_slope(lo, 0.1, 0.7))  # the curve ends at 0.6
+
+
+def test_plateau_ratio_of_a_curve_with_a_plateau_and_without():
+    # slope 100 up to 2 %, 10 between 2 and 60 %: the plateau is a tenth of the start
+    lo = branch(GRID, piecewise(GRID, [0.0, 0.02, 0.6], [100.0, 10.0]))
+    assert curves.plateau_ratio(lo) == pytest.approx(0.1, rel=1e-12)
+    straight = branch(GRID, 50.0 * GRID)
+    assert curves.plateau_ratio(straight) == pytest.approx(1.0, rel=1e-12)
+    short = branch(GRID, np.where(GRID <= 0.2, 50.0 * GRID, np.nan))
+    assert np.isnan(curves.plateau_ratio(short))  # below 30 % the window says nothing
+
+
+def test_hysteresis_area_between_two_branches_and_nan_when_incomplete():
+    lo = branch(GRID, 10.0 * GRID + 1.0)
+    un = branch(GRID, 10.0 * GRID)  # one F0 lower everywhere: the area is 1 × 0.6
+    assert curves.hysteresis_area(lo, un) == pytest.approx(0.6, rel=1e-12)
+    partial = branch(GRID, np.where(GRID >= 0.3, 10.0 * GRID, np.nan))
+    assert np.isnan(curves.hysteresis_area(lo, partial))  # unloading still under way
+    other = branch(GRID, 10.0 * GRID, count=2)
+    assert np.isnan(curves.hysteresis_area(lo, other))  # other members than loading's
+
+
+def test_drawdown_is_the_deepest_fall_below_the_running_maximum():
+    F = np.concatenate([np.linspace(0, 20, 6), np.linspace(20, 13, 8), np.linspace(13, 25, 17)])
+    lo = branch(GRID, F)
+    assert curves.drawdown(lo) == pytest.approx(7.0, rel=1e-12)
+    assert curves.drawdown(branch(GRID, 5.0 * GRID)) == 0.0
+    assert np.isnan(curves.drawdown(branch(GRID, np.full_like(GRID, np.nan))))
+
+
+def test_curve_distance_is_the_relative_rms_over_the_window():
+    b = branch(GRID, 10.0 + GRID)
+    a = branch(GRID, 1.1 * (10.0 + GRID))
+    assert curves.curve_distance(a, b) == pytest.approx(0.1, rel=1e-12)
+    # outside the window the curves may differ at will
+    c = branch(GRID, np.where(GRID > 0.5 + 1e-9, 99.0, 10.0 + GRID))
+    assert curves.curve_distance(c, b) == 0.0
+    few = branch(GRID, np.where(GRID < 0.13, 10.0, np.nan))
+    assert np.isnan(curves.curve_distance(few, b))  # two shared points only
+
+
+def test_minimum_at_and_order_drop():
+    S = 0.8 - 0.5 * np.sin(np.pi * GRID / 0.72)  # minimum 0.3 at 36 %
+    lo = branch(GRID, S)
+    assert curves.minimum_at(lo) == pytest.approx(0.36, abs=1e-12)
+    assert curves.order_drop(lo) == pytest.approx(0.5, rel=1e-12)
+    assert np.isnan(curves.minimum_at(branch(GRID, np.full_like(GRID, np.nan))))
+    assert np.isnan(curves.order_drop(branch(GRID[:1], [0.5])))
