@@ -12,8 +12,8 @@ Pipeline:
    by its centre of mass and area), names physical groups with the fixed tags below, meshes
    with a size field graded away from the particle surfaces and writes a ``.msh`` file
    atomically into the cache, plus a small JSON sidecar with statistics.
-2. :func:`load_mesh` (collective) makes sure the file exists, reads it on rank 0 and lets
-   dolfinx distribute it.
+2. :func:`ferrofem.distribute.load_mesh` (collective) makes sure the file exists, reads it on
+   rank 0 and lets dolfinx distribute it.
 
 Tag convention (gmsh physical tag == dolfinx meshtags value; tags are per dimension):
 
@@ -37,8 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mpi4py import MPI
-
 import numpy as np
 
 try:  # track gmsh's state from the start (see _track_gmsh)
@@ -53,7 +51,6 @@ __all__ = [
     "MeshInfo",
     "build_mesh",
     "cache_dir",
-    "load_mesh",
     "mesh_file",
     "mesh_summary",
     "PARTICLE_RADIUS",
@@ -84,7 +81,7 @@ _REL_TOL = 1e-6
 _DISTANCE_SAMPLES = 40
 
 #: gmsh element types (MSH numbering) of linear and quadratic tetrahedra.
-_TET_TYPES = {1: 4, 2: 11}
+TET_TYPES = {1: 4, 2: 11}
 
 
 def particle_tag(i: int) -> int:
@@ -218,7 +215,7 @@ def _gmsh_is_initialized() -> bool:
 
 
 @contextlib.contextmanager
-def _gmsh_session(model_name: str) -> Iterator[Any]:
+def gmsh_session(model_name: str) -> Iterator[Any]:
     """Initialize gmsh if needed, add a fresh model, clean up afterwards.
 
     If gmsh was already initialized by the caller it is not finalized; instead the model is
@@ -479,7 +476,7 @@ def _model_statistics() -> dict[str, Any]:
     import gmsh
 
     types = [t for t in gmsh.model.mesh.getElementTypes(3)]
-    if len(types) != 1 or types[0] not in _TET_TYPES.values():
+    if len(types) != 1 or types[0] not in TET_TYPES.values():
         raise ValueError(f"expected one tetrahedron element type, got gmsh types {types}")
     etype = types[0]
     num_nodes = gmsh.model.mesh.getElementProperties(etype)[3]
@@ -555,7 +552,7 @@ _SUGGESTIONS = {
 }
 
 
-def _mesh_error(step: str, scene_hash: str, exc: BaseException | str) -> MeshError:
+def mesh_error(step: str, scene_hash: str, exc: BaseException | str) -> MeshError:
     """Build a :class:`MeshError` naming the step, the scene and a suggestion."""
     details = _gmsh_messages()
     return MeshError(f"meshing step '{step}' failed for scene {scene_hash}: {exc}"
@@ -604,19 +601,20 @@ def _stats_from_file(path: Path, scene_hash: str) -> dict[str, Any]:
     """Read a ``.msh`` file with gmsh and compute its statistics."""
     import gmsh
 
-    with _gmsh_session(f"read-{scene_hash}"):
+    with gmsh_session(f"read-{scene_hash}"):
         try:
             gmsh.open(str(path))
             return _model_statistics()
         except Exception as exc:
-            raise _mesh_error("read", scene_hash, f"{path}: {exc}") from exc
+            raise mesh_error("read", scene_hash, f"{path}: {exc}") from exc
 
 
 def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
                force: bool = False) -> MeshInfo:
     """Build the matrix mesh of ``scene`` with gmsh, or reuse the cached file.
 
-    Rank-0-only: this function does no MPI; call it on one process (:func:`load_mesh` does).
+    Rank-0-only: this function does no MPI; call it on one process
+    (`ferrofem.distribute.load_mesh` does).
     Two processes building the same file at once are safe: each writes a temporary file and
     renames it atomically, the last one wins.
 
@@ -654,11 +652,11 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
     size, centers = _scene_arrays(scene)
     options = scene.mesh
     order = int(options.geometry_order)
-    if order not in _TET_TYPES:
+    if order not in TET_TYPES:
         raise MeshError(f"geometry_order must be 1 or 2, got {order} (scene {scene_hash})")
     step = "geometry"
     t0 = time.perf_counter()
-    with _gmsh_session(f"ferrogel-{scene_hash}") as set_option:
+    with gmsh_session(f"ferrogel-{scene_hash}") as set_option:
         try:
             volume, faces, spheres = _build_geometry(size, centers)
             step = "physical groups"
@@ -697,7 +695,7 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
         except MeshError:
             raise
         except Exception as exc:
-            raise _mesh_error(step, scene_hash, exc) from exc
+            raise mesh_error(step, scene_hash, exc) from exc
     logger.info("built mesh %s: %d cells, %d vertices, quality min %.3f mean %.3f, %.1f s "
                 "(order %d, surface node deviation %.1e, min detJ ratio %.2f)",
                 path.name, stats["cells"], stats["vertices"], stats["quality_min"],
@@ -723,175 +721,11 @@ def _write_sidecar(path: Path, scene_hash: str, stats: dict[str, Any], msh_bytes
         logger.warning("could not write mesh sidecar %s: %s", _sidecar(path), exc)
 
 
-# ---------------------------------------------------------------------------------------------
-# Loading into dolfinx
-# ---------------------------------------------------------------------------------------------
-
-
-def bisect_cells(mid: np.ndarray, nparts: int) -> np.ndarray:
-    """Recursive coordinate bisection: the part (0 … nparts−1) of each cell from its midpoint.
-
-    The cells are split across the longest extent of their midpoints' bounding box, in
-    proportion to the parts on either side (⌊n/2⌋ : ⌈n/2⌉), and each side again, so that the
-    parts differ by at most one cell per level. Deterministic (a stable sort): the same mesh
-    is partitioned the same way on every launch, which checkpoints written on N ranks rely on.
-    For the box stretched along x, two ranks meet on a cross-section of the sample.
-    """
-    part = np.zeros(len(mid), dtype=np.int32)
-
-    def split(idx: np.ndarray, first: int, n: int) -> None:
-        if n == 1 or len(idx) == 0:
-            part[idx] = first
-            return
-        pts = mid[idx]
-        axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
-        order = idx[np.argsort(pts[:, axis], kind="stable")]
-        n_left = n // 2
-        cut = (len(idx) * n_left) // n
-        split(order[:cut], first, n_left)
-        split(order[cut:], first + n_left, n - n_left)
-
-    split(np.arange(len(mid)), 0, nparts)
-    return part
-
-
-def _graph_partitioner(mid: np.ndarray):
-    """A dolfinx graph partitioner that places cells by `bisect_cells` of their midpoints.
-
-    For a mesh whose cells all start on one rank (gmshio.model_to_mesh: the gmsh model lives on
-    rank 0), called with the dual graph of the cells (facet neighbours) in the order of `mid`.
-    With ghosting, each cell also goes to the ranks of its facet neighbours (shared-facet
-    ghosts), as dolfinx's own partitioners do.
-    """
-    from dolfinx.cpp.graph import AdjacencyList_int32
-
-    def partition(comm, nparts: int, graph, ghosting: bool):
-        n = graph.num_nodes
-        if n == 0:
-            return AdjacencyList_int32(np.zeros(0, dtype=np.int32))
-        if n != len(mid):
-            raise MeshError(f"partitioner: {n} cells in the dual graph, {len(mid)} midpoints")
-        owner = bisect_cells(mid, nparts)
-        if not ghosting or nparts == 1:
-            return AdjacencyList_int32(owner)
-        offsets = np.asarray(graph.offsets, dtype=np.int64)
-        nbr = np.asarray(graph.array, dtype=np.int64)
-        cell = np.repeat(np.arange(n), np.diff(offsets))
-        other = owner[nbr]
-        keep = other != owner[cell]
-        pairs = np.unique(np.stack([cell[keep], other[keep]], axis=1), axis=0)
-        count = np.bincount(pairs[:, 0], minlength=n) if len(pairs) else np.zeros(n, int)
-        out_off = np.zeros(n + 1, dtype=np.int32)
-        out_off[1:] = np.cumsum(count + 1)
-        data = np.empty(out_off[-1], dtype=np.int32)
-        data[out_off[:-1]] = owner  # the owner first, then the ghost ranks
-        if len(pairs):
-            start = np.zeros(n, dtype=np.int64)
-            start[1:] = np.cumsum(count)[:-1]
-            rank_in_cell = np.arange(len(pairs)) - start[pairs[:, 0]]
-            data[out_off[pairs[:, 0]] + 1 + rank_in_cell] = pairs[:, 1]
-        return AdjacencyList_int32(data, out_off)
-
-    return partition
-
-
-@contextlib.contextmanager
-def _bisection_partitioning(gmshio) -> Iterator[None]:
-    """Make gmshio.model_to_mesh partition by coordinate bisection instead of SCOTCH.
-
-    dolfinx 0.5.2's model_to_mesh takes no partitioner, and its default (PT-SCOTCH here) gives
-    a different partition from one launch of the same mesh on the same ranks to the next
-    (measured: 3 launches, 3 partitions), so per-rank checkpoints could not be resumed.
-    The mesh creation it calls is wrapped for the duration to pass `_graph_partitioner`.
-    """
-    from dolfinx.mesh import create_cell_partitioner
-
-    create = gmshio.create_mesh
-
-    def create_mesh(comm, cells, x, domain, **kwargs):
-        cells = np.asarray(cells)
-        mid = (x[cells[:, :4]].mean(axis=1) if len(cells) else np.zeros((0, x.shape[1])))
-        return create(comm, cells, x, domain,
-                      partitioner=create_cell_partitioner(_graph_partitioner(mid)), **kwargs)
-
-    gmshio.create_mesh = create_mesh
-    try:
-        yield
-    finally:
-        gmshio.create_mesh = create
-
-
-def load_mesh(scene: Any, comm: MPI.Comm, path: str | os.PathLike | None = None
-              ) -> tuple[Any, Any, Any, MeshInfo]:
-    """Build (if needed) the mesh of ``scene`` on rank 0 and distribute it with dolfinx.
-
-    Collective on ``comm``. Errors on rank 0 are broadcast, so every rank raises
-    :class:`MeshError` instead of hanging.
-
-    Args:
-        scene: A :class:`ferrofem.scene.Scene`.
-        comm: Communicator of the mesh.
-        path: The ``.msh`` file to read (built there if missing); default the cache's
-            :func:`mesh_file` ``(scene)``. A resumed run passes its own copy (protocol).
-
-    Returns:
-        ``(mesh, cell_tags, facet_tags, info)``: the dolfinx mesh, its cell tags (all
-        :data:`MATRIX_TAG`), facet tags (:data:`FACE_TAGS` and :func:`particle_tag`) and the
-        :class:`MeshInfo` of rank 0 (the same object content on all ranks).
-
-    Raises:
-        MeshError: On all ranks, if building or reading fails or a tag is missing.
-    """
-    import gmsh
-    from dolfinx.io import gmshio
-
-    root = 0
-    scene_hash = scene.geometry_hash()
-    with contextlib.ExitStack() as stack:
-        error: str | None = None
-        info: MeshInfo | None = None
-        if comm.rank == root:
-            try:
-                info = build_mesh(scene, path)
-                stack.enter_context(_gmsh_session(f"load-{scene_hash}"))
-                try:
-                    gmsh.open(str(info.path))
-                    types = gmsh.model.mesh.getElementTypes(3)
-                    if len(types) != 1 or types[0] not in _TET_TYPES.values():
-                        raise ValueError(f"unexpected 3D element types {list(types)}")
-                except Exception as exc:
-                    raise _mesh_error("read", scene_hash, f"{info.path}: {exc}") from exc
-            except MeshError as exc:
-                error = str(exc)
-            except Exception as exc:  # anything unexpected must not leave other ranks waiting
-                error = f"loading the mesh of scene {scene_hash} failed: {exc!r}"
-        error, info = comm.bcast((error, info), root=root)
-        if error is not None:
-            raise MeshError(error)
-        t0 = time.perf_counter()
-        with _bisection_partitioning(gmshio):
-            mesh, cell_tags, facet_tags = gmshio.model_to_mesh(gmsh.model, comm, root, gdim=3)
-    mesh.name = "matrix"
-    logger.debug("distributed mesh in %.2f s", time.perf_counter() - t0)
-
-    n = len(np.asarray(scene.centers).reshape(-1, 3))
-    wanted = np.array(sorted(FACE_TAGS.values()) + [particle_tag(i) for i in range(n)])
-    local = np.isin(wanted, facet_tags.values).astype(np.int32)
-    present = np.zeros_like(local)
-    comm.Allreduce(local, present, op=MPI.MAX)
-    missing = wanted[present == 0]
-    if len(missing):
-        raise MeshError(f"facet tags {missing.tolist()} missing from the distributed mesh of "
-                        f"scene {scene_hash} ({info.path}). Suggestion: delete the file and "
-                        "rebuild (build_mesh(..., force=True)).")
-    return mesh, cell_tags, facet_tags, info
-
-
 def mesh_summary(info: MeshInfo) -> str:
     """Return a one- or two-line human summary of a mesh.
 
     Args:
-        info: Statistics from :func:`build_mesh` or :func:`load_mesh`.
+        info: Statistics from :func:`build_mesh` or `ferrofem.distribute.load_mesh`.
 
     Returns:
         Two lines, e.g. ``mesh: 9876 cells, 2406 vertices, quality min 0.421 mean 0.805`` and

@@ -35,8 +35,9 @@ import dolfinx.fem.petsc
 import numpy as np
 
 from . import elasticity, linalg, loads, rigid, rotations
+from .distribute import load_mesh
 from .layout import ReducedLayout
-from .meshing import load_mesh, particle_tag
+from .meshing import particle_tag
 
 log = logging.getLogger(__name__)
 

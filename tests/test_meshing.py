@@ -29,12 +29,12 @@ import numpy as np
 import pytest
 
 from ferrofem import meshing
+from ferrofem.distribute import load_mesh
 from ferrofem.meshing import (
     FACE_TAGS,
     MATRIX_TAG,
     MeshError,
     build_mesh,
-    load_mesh,
     mesh_file,
     mesh_summary,
     particle_tag,
@@ -308,7 +308,8 @@ faulthandler.dump_traceback_later(60, exit=True)  # a hang shows where it is
 from mpi4py import MPI
 import ufl
 from dolfinx import fem
-from ferrofem.meshing import load_mesh, particle_tag
+from ferrofem.distribute import load_mesh
+from ferrofem.meshing import particle_tag
 from ferrofem.scene import scene_from_dict
 scene = scene_from_dict(json.loads(sys.argv[1]))
 mesh, ct, ft, info = load_mesh(scene, MPI.COMM_WORLD)
@@ -333,7 +334,7 @@ if comm.rank == 0:
 def test_load_mesh_two_ranks(sphere_meshes, mesh_dir):
     """Under mpirun -n 2 the distributed mesh has the serial volume and sphere area.
 
-    Its partition is the coordinate bisection of `meshing.bisect_cells`, the same on every
+    Its partition is the coordinate bisection of `distribute.bisect_cells`, the same on every
     launch.
     """
     mpirun = shutil.which("mpirun")
@@ -403,7 +404,7 @@ def test_bisect_cells_balanced_and_planar():
     Parts differ by at most one cell per level and are cut across the longest extent (x for
     2 parts of a 4 × 2 × 1 block).
     """
-    from ferrofem.meshing import bisect_cells
+    from ferrofem.distribute import bisect_cells
 
     rng = np.random.default_rng(3)
     mid = rng.random((1001, 3)) * [4.0, 2.0, 1.0]
