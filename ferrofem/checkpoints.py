@@ -79,7 +79,14 @@ class Checkpoints:
         return "|".join(self.comm.allgather(local))
 
     def write(self, fg, prog: Progress, t0: float) -> None:
-        """Write checkpoint/ atomically: a new directory renamed over the old one."""
+        """Write checkpoint/ atomically: a new directory renamed over the old one.
+
+        Args:
+            fg: the `Ferrogel` whose state (z, terms, field, constraint values) is saved.
+            prog: where the protocol is.
+            t0: ``time.perf_counter()`` when the run started in this process; the wall time
+                since then is added to ``prog.wall_s`` in the saved progress.
+        """
         tmp = self.path(".checkpoint.tmp")
         final = self.path("checkpoint")
         if self.rank == 0:
@@ -132,7 +139,15 @@ class Checkpoints:
                 io.link_or_copy(f, dst / f.name)
 
     def keep_hard_step(self, prog: Progress, newton_its: int, failed: int) -> None:
-        """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/."""
+        """Copy the last checkpoint (before accepted step `prog.step`) to hard_steps/.
+
+        Nothing is kept once ``keep_hard_max`` steps are kept already.
+
+        Args:
+            prog: where the protocol is (the hard step is ``prog.step``).
+            newton_its: Newton iterations the hard step took (written to why.json).
+            failed: failed attempts before the step was accepted (written to why.json).
+        """
         if self.rank == 0:
             root = self.path("hard_steps")
             kept = sorted(root.glob("step_*")) if root.exists() else []

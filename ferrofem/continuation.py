@@ -109,6 +109,19 @@ class Continuation:
         they are made here (direct Newton with chord iterations), or SNES's own solver does
         the predictor. On failure the previous state is restored and `SolveError` propagates
         (the caller cuts the step).
+
+        Args:
+            dir_values: the new values of the prescribed face dofs (``dir_dofs``), in R.
+            d: the new right-hand sides of the particle constraints C q = d, one per row.
+            solve: whether the nonlinear solve follows the predictor.
+
+        Returns:
+            The nonlinear solve's record, or None when `solve` is False.
+
+        Raises:
+            SolveError: the predictor's linear solve or the nonlinear solve failed.
+            rigid.ConstraintError: the new constraint values are inconsistent (the previous
+                loads are restored).
         """
         m = self.model
         kept = m.kept_ksp()  # a factorisation of K_z at this state (stability check)
@@ -221,6 +234,13 @@ class Continuation:
         residual is at most ``predictor_tolerance`` times it is taken; α = 0 if none. Sets
         the model's z (and state) and returns α. Costs two residual assemblies per step when
         the tangent step is good (α = 1, the usual case).
+
+        Args:
+            z_old: the state before the predictor (the new loads already applied).
+            dz: the tangent predictor's step.
+
+        Returns:
+            The fraction α of `dz` kept (0 if none is).
         """
         m = self.model
 
@@ -292,6 +312,17 @@ class Continuation:
         ramp_descent a stage starts with Newton and, if it is not the first, whole jump, is
         re-minimised by descent (`descend_past_fold`) before it halves. On a stall the last
         converged t stays applied and `SolveError` says where.
+
+        Args:
+            apply: callable setting the parameter at fraction t ∈ [0, 1].
+            what: the parameter's name, for the log and the error messages.
+            min_fraction: the smallest step in t before the ramp stalls.
+
+        Returns:
+            The records of the accepted stages' solves.
+
+        Raises:
+            SolveError: the step fell below `min_fraction`.
         """
         o = self.opts
         t, step, recs = 0.0, StepState(1.0), []
@@ -335,6 +366,11 @@ class Continuation:
         saddle escape does), only goes downhill: it finds the minimum past the fold at the
         same t. Returns its record, or None (the caller halves the stage) if that fails too,
         or the failure was a linear solve or NaN.
+
+        Args:
+            what: the ramped parameter's name, for the log.
+            tn: the stage's fraction t, for the log.
+            err: the failure of the stage's Newton solve.
         """
         if err.reason in (PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE,
                           PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN):

@@ -11,7 +11,16 @@ import numpy as np
 
 
 def mean_slope(loading, a: float, b: float) -> float:
-    """Mean slope dF/dε of an averaged loading curve over [a, b] (secant)."""
+    """Mean slope dF/dε of an averaged loading curve over [a, b] (secant).
+
+    Args:
+        loading: the averaged loading branch.
+        a: the strain where the secant starts.
+        b: the strain where it ends.
+
+    Returns:
+        The slope in F0 per unit strain; NaN without data or if the curve does not reach `b`.
+    """
     e, F = loading.strain, loading.mean
     ok = np.isfinite(F)
     if not ok.any() or e[ok].max() < b - 1e-12:
@@ -20,7 +29,17 @@ def mean_slope(loading, a: float, b: float) -> float:
 
 
 def plateau_ratio(loading, window=(0.1, 0.5), initial=(0.0, 0.02)) -> float:
-    """Mean slope over `window` divided by the initial slope (< 1/3: a plateau)."""
+    """Mean slope over `window` divided by the initial slope (< 1/3: a plateau).
+
+    Args:
+        loading: the averaged loading branch.
+        window: (start, end) strains of the plateau's secant; the end is cut to the largest
+            strain the curve has.
+        initial: (start, end) strains of the initial secant.
+
+    Returns:
+        The ratio; NaN without data or if the curve ends below strain 0.3.
+    """
     ok = np.isfinite(loading.mean)
     if not ok.any():
         return float("nan")
@@ -37,6 +56,13 @@ def hysteresis_area(loading, unloading) -> float:
     loading branch has, with the same members: an unloading still under way would give the
     area of a part only, or (another member complete) loading and unloading means over
     different members.
+
+    Args:
+        loading: the averaged loading branch.
+        unloading: the averaged unloading branch, on the same grid.
+
+    Returns:
+        The area, in F0 (times unit strain).
     """
     ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
     loaded = np.isfinite(loading.mean)
@@ -61,8 +87,14 @@ def drawdown(loading) -> float:
 def curve_distance(a, b, window=(0.1, 0.5)) -> float:
     """RMS of a − b over the strains in `window` both curves have, relative to b's RMS there.
 
-    `a`, `b`: averaged branches on the same grid. The default window is the plateau's
-    (`plateau_ratio`). NaN if they share fewer than 3 such points.
+    Args:
+        a: an averaged branch.
+        b: the averaged branch it is compared with, on the same grid.
+        window: (start, end) strains compared; the default is the plateau's
+            (`plateau_ratio`).
+
+    Returns:
+        The relative RMS distance; NaN if the curves share fewer than 3 such points.
     """
     ok = (np.isfinite(a.mean) & np.isfinite(b.mean) & (a.strain >= window[0] - 1e-12)
           & (a.strain <= window[1] + 1e-12))

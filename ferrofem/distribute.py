@@ -41,6 +41,13 @@ def bisect_cells(mid: np.ndarray, nparts: int) -> np.ndarray:
     parts differ by at most one cell per level. Deterministic (a stable sort): the same mesh
     is partitioned the same way on every launch, which checkpoints written on N ranks rely on.
     For the box stretched along x, two ranks meet on a cross-section of the sample.
+
+    Args:
+        mid: (n_cells, dim) cell midpoints.
+        nparts: the number of parts (ranks).
+
+    Returns:
+        (n_cells,) the part of each cell.
     """
     part = np.zeros(len(mid), dtype=np.int32)
 

@@ -31,6 +31,14 @@ def lanczos_negative(A: PETSc.Mat, solve, x0: PETSc.Vec, max_dim: int = 40,
     soon as the smallest Ritz value θ is negative with its residual ‖Ax − θx‖ ≤ tol |θ|, or
     at ``max_dim`` vectors. The basis is held as local arrays (one reduction per product).
 
+    Args:
+        A: the symmetric matrix.
+        solve: ``solve(b, x)`` sets x = (A − σI)⁻¹b for the factorisation's shift σ.
+        x0: the start vector (any norm).
+        max_dim: the largest dimension of the Krylov space.
+        tol: the relative residual ‖Ax − θx‖ / |θ| at which a negative Ritz value is
+            accepted.
+
     Returns:
         (x, θ, dimension): the Ritz vector (unit norm; xᵀAx = θ < 0) of the smallest Ritz
         value, or None if no Ritz value was negative (then θ is the smallest one).
@@ -95,7 +103,20 @@ def negative_curvature(A: PETSc.Mat, solve, x0: PETSc.Vec, max_dim: int = 40,
     search repeated around each σ. Once σ lies below λ_min (the inertia of A − σI counts no
     eigenvalue below σ), λ_min is the eigenvalue nearest σ and the search converges to it.
     One factorisation per shift, instead of a bisection of λ_min by inertia counts.
-    Raises RuntimeError if no direction of negative curvature is found.
+
+    Args:
+        A: the symmetric matrix.
+        solve: ``solve(b, x)`` sets x = A⁻¹b.
+        x0: the start vector of every Lanczos search.
+        max_dim: the largest Krylov dimension of each search.
+        max_shifts: the most shifted factorisations tried.
+
+    Returns:
+        (v, θ, shifts): the unit direction, its Rayleigh quotient θ = vᵀAv < 0 and the
+        number of shifted factorisations made.
+
+    Raises:
+        RuntimeError: no direction of negative curvature is found.
     """
     v, theta, dim = lanczos_negative(A, solve, x0, max_dim)
     log.debug("Lanczos with A^-1: %d vectors, smallest Ritz value %.3e", dim, theta)
@@ -125,7 +146,17 @@ def unstable_direction(model, seed: int = 0) -> tuple[PETSc.Vec, float]:
 
     `negative_curvature` of the reduced Hessian K of `model` at its state, starting from the
     LDLᵀ factorisation the stability check kept (`model.factorise`), so the common case costs
-    triangular solves only. Raises RuntimeError if no such direction is found.
+    triangular solves only.
+
+    Args:
+        model: the `DisplacementModel`, at the state to examine.
+        seed: seed of the random start vector (offset by the rank).
+
+    Returns:
+        (v, θ): the unit direction and its Rayleigh quotient θ = vᵀKv < 0.
+
+    Raises:
+        RuntimeError: no such direction is found.
     """
     ksp = model.kept_ksp()
     if ksp is None or not model.jacobian_current():

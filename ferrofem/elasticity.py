@@ -38,6 +38,14 @@ def psi(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
 
     Written naively, ψ ~ |H|² is the difference of O(|H|) terms, so at small strains the
     energy carries round-off of relative size 1e-16/|H| and an energy line search stalls.
+
+    Args:
+        F: the deformation gradient.
+        mu: the shear modulus μ, in E.
+        lam: the Lamé constant λ, in E.
+
+    Returns:
+        ψ, in E (energy per reference volume R³).
     """
     d = F.ufl_shape[0]
     H = F - ufl.Identity(d)
@@ -47,7 +55,13 @@ def psi(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
 
 
 def first_piola(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
-    """Return P = ∂ψ/∂F = μ F − μ J F⁻ᵀ + (λ+μ)(J−1) J F⁻ᵀ."""
+    """Return P = ∂ψ/∂F = μ F − μ J F⁻ᵀ + (λ+μ)(J−1) J F⁻ᵀ.
+
+    Args:
+        F: the deformation gradient.
+        mu: the shear modulus μ, in E.
+        lam: the Lamé constant λ, in E.
+    """
     J = ufl.det(F)
     FinvT = ufl.inv(F).T
     return mu * F - mu * J * FinvT + (lam + mu) * (J - 1) * J * FinvT
@@ -79,6 +93,10 @@ def quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
     (6 and more) over-integrates; degree 4 changes the energy in the 6th digit only, at 40 %
     less residual time than 6, and the analytic single-sphere tests pass with it. On curved
     (order-2) cells the integrand is rational anyway; degree 2 (P1) and 4 (P2) are used.
+
+    Args:
+        degree: the polynomial degree of the displacement.
+        geometry_degree: the degree of the mesh geometry (1: affine cells, 2: curved).
     """
     if degree == 1:
         return 1 if geometry_degree == 1 else 2
@@ -87,7 +105,16 @@ def quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
 
 def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int | None = None,
                jit_params: dict | None = None) -> ElasticForms:
-    """Build energy, residual and Jacobian forms of Π_e on the displacement space V."""
+    """Build energy, residual and Jacobian forms of Π_e on the displacement space V.
+
+    Args:
+        V: the displacement function space.
+        E: Young's modulus of the matrix (1 in the paper's units).
+        nu: Poisson's ratio of the matrix.
+        qdegree: the quadrature degree; None: `quadrature_degree` of V's degree and the
+            mesh geometry's.
+        jit_params: options for the form compiler (dolfinx ``jit_params``).
+    """
     mesh = V.mesh
     u = dolfinx.fem.Function(V, name="displacement")
     v = ufl.TestFunction(V)
@@ -138,6 +165,10 @@ class DetF:
 
     def inverted(self, limit: float = 0.0, show: int = 5) -> tuple[int, np.ndarray]:
         """Return the number of cells with det F ≤ limit (or non-finite) and where they are.
+
+        Args:
+            limit: cells whose smallest sampled det F is at most this count as inverted.
+            show: the most midpoints returned.
 
         Returns:
             The global count and the reference midpoints of up to `show` of them (every rank).

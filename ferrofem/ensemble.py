@@ -74,13 +74,24 @@ class Member:
 
 
 def members(systems, fields=((0.0, 0.0, 0.0),), seeds=(1,)) -> list[Member]:
-    """All combinations, seeds innermost (so a partial ensemble has whole systems first)."""
+    """All combinations, seeds innermost (so a partial ensemble has whole systems first).
+
+    Args:
+        systems: the systems (names in `SYSTEMS`).
+        fields: the external fields, each (Bx, By, Bz) in B0.
+        seeds: the chain seeds.
+    """
     return [Member(s, tuple(float(x) for x in f), int(k)) for s in systems for f in fields
             for k in seeds]
 
 
 def is_done(out: Path, scene: Scene) -> bool:
-    """Whether `out` holds a completed run of exactly this scene."""
+    """Whether `out` holds a completed run of exactly this scene.
+
+    Args:
+        out: a member's run directory.
+        scene: the member's scene (its hash must match the summary's).
+    """
     p = out / "summary.json"
     if not p.exists():
         return False
@@ -179,6 +190,10 @@ def locate(name: str, dirs) -> Path:
 
     The first that holds it completed, else the first that holds any steps of it (a run in
     progress), else ``dirs[0] / name``.
+
+    Args:
+        name: the member's name (`Member.name`).
+        dirs: the ensemble directories to look in, in order of preference.
     """
     cands = [Path(d) / name for d in dirs]
     for want in ("completed", None):
@@ -220,8 +235,12 @@ def progress(m: Member, base: Scene, dirs) -> MemberProgress:
     scene's hash says completed, stopped, failed or interrupted (a resumable one says so);
     one of another scene's hash means the member will run again; ``steps.csv`` without a
     summary, or newer than it, is a run in progress or killed (a job on another node cannot
-    be told from a dead one); no directory is "not started". `dirs`: the ensemble directory
-    first, then archives, as for `locate`.
+    be told from a dead one); no directory is "not started".
+
+    Args:
+        m: the member.
+        base: the ensemble's base scene (its load protocol gives the strain path).
+        dirs: the ensemble directory first, then archives, as for `locate`.
     """
     dirs = [Path(d) for d in dirs]
     d = locate(m.name, dirs)
@@ -285,6 +304,14 @@ def archive_member(run: Path, dest: Path, every: float = ARCHIVE_EVERY) -> int:
     about 1 MB instead of its run directory's matrix series and checkpoints. The copy is
     written next to `dest` and renamed into place, so an interrupted archive leaves no half
     member that would count as completed.
+
+    Args:
+        run: the member's run directory.
+        dest: the member's directory in the archive (replaced if it exists).
+        every: the strain interval of the particle states kept.
+
+    Raises:
+        ValueError: `run` is not a completed run.
     """
     run, dest = Path(run), Path(dest)
     s = run / "summary.json"
@@ -313,8 +340,15 @@ def archive_member(run: Path, dest: Path, every: float = ARCHIVE_EVERY) -> int:
 def archive(runs: Path, dest: Path, every: float = ARCHIVE_EVERY) -> dict[str, int]:
     """Archive every completed member of the ensemble directory `runs` into `dest`.
 
-    Members already archived with the same scene hash are left as they are. Returns
-    {member name: bytes} of the members archived now.
+    Members already archived with the same scene hash are left as they are.
+
+    Args:
+        runs: the ensemble directory.
+        dest: the archive directory.
+        every: the strain interval of the particle states kept (`archive_member`).
+
+    Returns:
+        {member name: bytes} of the members archived now.
     """
     done = {}
     for run in sorted(Path(runs).iterdir()):
@@ -347,6 +381,14 @@ def branches(rows: list[dict], column: str = "force"):
     """Loading (ε, y) and unloading (ε, y) of the first cycle, by increasing ε; complete.
 
     The turning point belongs to both branches; unloading is complete when it reaches 0.
+
+    Args:
+        rows: the rows of a run's ``steps.csv`` (`read_steps`).
+        column: the column taken as y (e.g. ``force``, in F0).
+
+    Returns:
+        (ε_load, y_load, ε_unload, y_unload, complete): arrays of the two branches and
+        whether unloading reached strain 0.
     """
     first = [r for r in rows if int(r["cycle"]) == 1]
     load = [r for r in first if r["phase"] in ("equilibrate", "load")]
@@ -387,8 +429,13 @@ def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = N
             ) -> tuple[Averaged, Averaged]:
     """Average `column` over the members in `dirs`: (loading, unloading).
 
-    Each member's branch is interpolated linearly onto `grid` (default: 0 to the largest
-    strain reached, 101 points); strains a member did not reach do not count for it.
+    Each member's branch is interpolated linearly onto `grid`; strains a member did not
+    reach do not count for it.
+
+    Args:
+        dirs: the members' run directories.
+        column: the ``steps.csv`` column averaged (e.g. ``force``, in F0).
+        grid: the common strains; default 0 to the largest strain reached, 101 points.
     """
     curves = [branches(read_steps(d), column) for d in dirs]
     if grid is None:
@@ -407,7 +454,14 @@ def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = N
 
 
 def write_average(path: Path, loading: Averaged, unloading: Averaged, column: str) -> None:
-    """One CSV: strain, then mean/std/count of `column` on loading and on unloading."""
+    """One CSV: strain, then mean/std/count of `column` on loading and on unloading.
+
+    Args:
+        path: the CSV file written.
+        loading: the averaged loading branch (`average`).
+        unloading: the averaged unloading branch, on the same grid.
+        column: the averaged column's name (for the header).
+    """
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["strain", f"{column}_load_mean", f"{column}_load_std", "load_count",
@@ -457,8 +511,14 @@ class BranchDifference:
 def branch_difference(out: Path, threshold: float = 1.0) -> BranchDifference | None:
     """Compare the saved particle states of a run's loading and unloading branches.
 
-    None when the run has no unloading state at a strain that loading also visited (not
-    unloaded yet, or no states saved).
+    Args:
+        out: the run directory (``steps.csv`` and ``states/``).
+        threshold: the relative rotation, in degrees, above which a particle counts as
+            turned apart.
+
+    Returns:
+        Where the branches differ most; None when the run has no unloading state at a strain
+        that loading also visited (not unloaded yet, or no states saved).
     """
     from .rotations import expm_many
 

@@ -65,7 +65,16 @@ class Ferrogel:
         self.solver.set_line_search(kind)
 
     def step_load(self, dir_values, d, solve: bool = True) -> SolveRecord | None:
-        """Move the prescriptions and re-equilibrate (`Continuation.step_load`)."""
+        """Move the prescriptions and re-equilibrate (`Continuation.step_load`).
+
+        Args:
+            dir_values: the new values of the prescribed face dofs, in R.
+            d: the new right-hand sides of the particle constraints, one per row.
+            solve: whether the nonlinear solve follows the tangent predictor.
+
+        Returns:
+            The nonlinear solve's record, or None when `solve` is False.
+        """
         return self.continuation.step_load(dir_values, d, solve)
 
     def relax(self, min_fraction: float = 1.0 / 256) -> list[SolveRecord]:

@@ -24,7 +24,12 @@ PARTICLE_COLUMNS = ("index,x,y,z,ux,uy,uz,rx,ry,rz,mx,my,mz,fx,fy,fz,tx,ty,tz").
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write text to path via a temporary file and an atomic rename."""
+    """Write text to path via a temporary file and an atomic rename.
+
+    Args:
+        path: the file written (replaced if it exists).
+        text: its content.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text)
@@ -36,6 +41,10 @@ def link_or_copy(src: Path, dst: Path) -> None:
 
     Atomic (a temporary name renamed over dst). A hard link costs no space and keeps the
     content even if src is later replaced by a rename (a rebuilt mesh in the cache).
+
+    Args:
+        src: the existing file.
+        dst: the new name (replaced if it exists).
     """
     dst = Path(dst)
     tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
@@ -48,14 +57,28 @@ def link_or_copy(src: Path, dst: Path) -> None:
 
 
 def particle_table(centers, U, rot, moments, forces, torques) -> np.ndarray:
-    """Stack the per-particle columns of particles.csv into an (N, 19) array."""
+    """Stack the per-particle columns of particles.csv into an (N, 19) array.
+
+    Args:
+        centers: (N, 3) reference centres, in R.
+        U: (N, 3) translations, in R.
+        rot: (N, 3) total rotation vectors (radians).
+        moments: (N, 3) magnetic moments, in m0.
+        forces: (N, 3) reaction forces of the matrix on the particles, in F0.
+        torques: (N, 3) reaction torques about the centres, in F0 R.
+    """
     n = len(centers)
     cols = [np.arange(n)[:, None], centers, U, rot, moments, forces, torques]
     return np.hstack([np.asarray(c, dtype=float).reshape(n, -1) for c in cols])
 
 
 def write_particles_csv(path: Path, table: np.ndarray) -> None:
-    """Write particles.csv (rank 0 only: call from rank 0)."""
+    """Write particles.csv (rank 0 only: call from rank 0).
+
+    Args:
+        path: the CSV file written.
+        table: the (N, 19) rows of `particle_table`.
+    """
     lines = [",".join(PARTICLE_COLUMNS)]
     for row in table:
         lines.append(",".join([str(int(row[0]))] + [repr(float(v)) for v in row[1:]]))
@@ -69,7 +92,12 @@ def read_particles_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def write_json(path: Path, obj: dict) -> None:
-    """Write a JSON file atomically (rank 0 only)."""
+    """Write a JSON file atomically (rank 0 only).
+
+    Args:
+        path: the file written.
+        obj: the content; NumPy scalars and arrays and paths are converted.
+    """
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
 
 
@@ -90,6 +118,13 @@ def write_particles_vtk(path: Path, centers, U, R, moments) -> None:
 
     Point data: displacement, moment, and the particle frame axes axis_x, axis_y, axis_z
     (columns of the rotation matrix), for ParaView's Glyph filter; radius 1.
+
+    Args:
+        path: the VTK file written.
+        centers: (N, 3) reference centres, in R.
+        U: (N, 3) translations, in R (the points are centres + U).
+        R: (N, 3, 3) rotation matrices of the particle frames.
+        moments: (N, 3) magnetic moments, in m0.
     """
     x = np.asarray(centers) + np.asarray(U)
     n = len(x)

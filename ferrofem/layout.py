@@ -74,7 +74,13 @@ class ReducedLayout:
         return z
 
     def fill(self, z: PETSc.Vec, u_full: np.ndarray, q_aug: np.ndarray) -> None:
-        """Set z to the reduced coordinates of the full state (u_full, q_aug)."""
+        """Set z to the reduced coordinates of the full state (u_full, q_aug).
+
+        Args:
+            z: the vector set (of this layout).
+            u_full: this rank's owned scalar displacement dofs, in R.
+            q_aug: the particle unknowns q (6N) followed by the terms' own unknowns s.
+        """
         arr = z.getArray()
         arr[:self.n_free] = u_full[self.free]
         if self.is_owner:
@@ -153,6 +159,12 @@ class ReducedLayout:
         particle instead of a sparse product over P's rows. The 6N sums are reduced onto
         the rank that owns the particle unknowns. r's entries of the terms' own unknowns
         (moments) are zero, as P has no columns for them.
+
+        Args:
+            b: a full-space vector (e.g. the residual of the matrix energy).
+            r: the vector of this layout set to Pᵀ b.
+            jb: ∂(exp([θ_p]×) e_d)/∂θ_p per particle, [p, d, c, k] (as for `update_P`).
+            R_ref: the particles' reference rotations (N, 3, 3).
         """
         barr = b.getArray(readonly=True)
         g = np.zeros((self.N, 6))

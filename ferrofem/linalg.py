@@ -40,10 +40,16 @@ def factor(A: PETSc.Mat, comm, cholesky: bool, sequential_root: bool = True,
            icntl: dict | None = None, cntl: dict | None = None) -> PETSc.KSP:
     """Return a KSP with A factorised by MUMPS (analysis and numerical factorisation done).
 
-    cholesky: LDLᵀ with null pivots detected; else LU. sequential_root (LDLᵀ only): the root
-    front is not given to ScaLAPACK (ICNTL(13) = 1), so that the inertia is exact in parallel;
-    it costs nothing measurable on the paper's sample (benchmarks/mumps_root.py). icntl, cntl:
-    further MUMPS controls {index: value}, set before the analysis (benchmarks/mumps_blr.py).
+    Args:
+        A: the matrix factorised.
+        comm: the communicator of the KSP.
+        cholesky: LDLᵀ with null pivots detected; else LU.
+        sequential_root: (LDLᵀ only) the root front is not given to ScaLAPACK
+            (ICNTL(13) = 1), so that the inertia is exact in parallel; it costs nothing
+            measurable on the paper's sample (benchmarks/mumps_root.py).
+        icntl: further MUMPS integer controls {index: value}, set before the analysis
+            (benchmarks/mumps_blr.py).
+        cntl: further MUMPS real controls {index: value}, set before the analysis.
     """
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)
@@ -69,6 +75,11 @@ def set_controls(ksp: PETSc.KSP, icntl: dict | None = None, cntl: dict | None = 
 
     They are remembered on the KSP, so that `retry_with_workspace`, which has to make a
     fresh factor matrix, gives them to that one too.
+
+    Args:
+        ksp: the KSP whose PC is a MUMPS factorisation.
+        icntl: MUMPS integer controls ICNTL {index: value}.
+        cntl: MUMPS real controls CNTL {index: value}.
     """
     pc = ksp.getPC()
     pc.setFactorSetUpSolverType()
@@ -147,6 +158,11 @@ def retry_with_workspace(ksp: PETSc.KSP, A: PETSc.Mat, tries: int = 4) -> bool:
     and analyses A again. The fresh factor gets the controls set by `set_controls` (a
     scene's [solver.petsc] MUMPS controls, `factor`'s) and those in `_KEPT_ICNTL`, with the
     values the failed one had; options from the command line it reads itself.
+
+    Args:
+        ksp: the KSP whose MUMPS factorisation of A failed.
+        A: the matrix factorised again.
+        tries: the most factorisations tried.
     """
     for _ in range(tries):
         info = mumps_infog(ksp)
@@ -222,7 +238,17 @@ class Shifted:
 
 
 def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) -> dict[str, str]:
-    """Return ferrofem's default PETSc options (without prefix) for a linear solver choice."""
+    """Return ferrofem's default PETSc options (without prefix) for a linear solver choice.
+
+    Args:
+        linear: "direct" (LDLᵀ with MUMPS) or "iterative" (CG with GAMG).
+        rtol: SNES relative tolerance on the residual norm.
+        atol: SNES absolute tolerance on the residual norm.
+        max_it: the most Newton iterations.
+
+    Raises:
+        ValueError: `linear` is neither.
+    """
     opts = {
         "snes_type": "newtonls",
         # backtracking on the objective (the total energy), not on the residual norm
@@ -256,6 +282,14 @@ def set_mumps_controls(ksp: PETSc.KSP, A: PETSc.Mat, opts: dict[str, str]) -> No
     ferrofem removes the options it set there once the solver is configured (so that the
     next solver is not given this one's), so they are set on the factor matrix here instead.
     Options given on the command line stay in the database, and MUMPS reads those itself.
+
+    Args:
+        ksp: the solver's KSP.
+        A: the matrix the KSP factorises.
+        opts: the solver's PETSc options (without prefix); other keys are ignored.
+
+    Raises:
+        ValueError: MUMPS controls are given but the KSP is not a MUMPS factorisation.
     """
     controls = []
     for k, v in opts.items():
@@ -295,7 +329,14 @@ class KeptFactorisation:
         self.serial: int | None = None
 
     def factorise(self, A: PETSc.Mat, z: PETSc.Vec, key: tuple, serial: int) -> PETSc.KSP:
-        """Factorise A (K_z at z) and keep it; return the KSP (its factor holds the inertia)."""
+        """Factorise A (K_z at z) and keep it; return the KSP (its factor holds the inertia).
+
+        Args:
+            A: the reduced Hessian K_z at z.
+            z: the state (copied).
+            key: the loads, field and moment references of the state.
+            serial: the model's Jacobian count at the factorisation.
+        """
         self.drop()
         if self.ksp is None:
             self.ksp = factor(A, self.comm, cholesky=True)
@@ -312,7 +353,13 @@ class KeptFactorisation:
         return self.ksp
 
     def matches(self, z: PETSc.Vec, key: tuple, scratch: PETSc.Vec) -> bool:
-        """Whether a factorisation is kept for exactly this state (collective)."""
+        """Whether a factorisation is kept for exactly this state (collective).
+
+        Args:
+            z: the state.
+            key: its loads, field and moment references.
+            scratch: a work vector of z's layout (overwritten).
+        """
         same = False
         if self.z is not None:
             z.copy(scratch)
@@ -338,9 +385,16 @@ def positive_shift(A: PETSc.Mat, sigma: float, tries: int, growth: float = 4.0
                    ) -> Shifted | None:
     """A positive definite factorisation of A + σI, σ grown ×`growth` up to `tries` times.
 
-    Returns the `Shifted` holding it (its ``ksp`` applies (A + σI)⁻¹), or None if no tried
-    shift made A + σI positive definite or MUMPS could not factorise it even with a larger
-    workspace (`inertia_of` raises).
+    Args:
+        A: the symmetric matrix.
+        sigma: the first shift σ tried.
+        tries: the most shifts tried.
+        growth: the factor σ grows by after each indefinite A + σI.
+
+    Returns:
+        The `Shifted` holding it (its ``ksp`` applies (A + σI)⁻¹), or None if no tried
+        shift made A + σI positive definite or MUMPS could not factorise it even with a
+        larger workspace (`inertia_of` raises).
     """
     shifted = Shifted(A)
     for _ in range(tries):

@@ -21,7 +21,13 @@ log = logging.getLogger(__name__)
 
 
 def face_nodes(V, facet_tags, n_nodes: int) -> dict[str, np.ndarray]:
-    """Return the owned nodes of each box face {face: nodes}."""
+    """Return the owned nodes of each box face {face: nodes}.
+
+    Args:
+        V: the displacement function space.
+        facet_tags: the mesh's facet tags (box faces tagged by `FACE_TAGS`).
+        n_nodes: the number of owned nodes (nodes at or above it are ghosts, dropped).
+    """
     tdim = V.mesh.topology.dim
     out = {}
     for face, tag in FACE_TAGS.items():
@@ -36,6 +42,14 @@ def face_dirichlet(scene, nodes_of_face: dict[str, np.ndarray]) -> tuple[np.ndar
 
     ``matrix.outer = "fixed"`` holds every face at zero; each ``[[load.face]]`` prescribes
     the components it names (a later prescription of a dof wins).
+
+    Args:
+        scene: the scene.
+        nodes_of_face: the owned nodes of each box face (`face_nodes`).
+
+    Returns:
+        (dofs, values): the owned scalar dofs, sorted, and their prescribed displacements,
+        in R.
     """
     values: dict[int, float] = {}
     specs = []
@@ -55,7 +69,12 @@ def face_dirichlet(scene, nodes_of_face: dict[str, np.ndarray]) -> tuple[np.ndar
 
 
 def applied_loads(scene, n: int) -> np.ndarray:
-    """Return the applied particle forces and torques f_ext (6N: F_p, T_p per particle)."""
+    """Return the applied particle forces and torques f_ext (6N: F_p, T_p per particle).
+
+    Args:
+        scene: the scene (its ``[[load.particle]]`` forces, in F0, and torques, in F0 R).
+        n: the number of particles N.
+    """
     f_ext = np.zeros(6 * n)
     for pl in scene.load.particle:
         if pl.force is not None:
@@ -72,6 +91,15 @@ def scene_constraints(scene, centers: np.ndarray, comm
     Prescribed particles; for a stretch (or ``load.clamped``) the clamps, with their x rows
     where the scene prescribes the clamp displacement; on a floating sample the gauge rows
     that remove its rigid-body modes.
+
+    Args:
+        scene: the scene.
+        centers: (N, 3) reference centres, in R.
+        comm: the communicator (rank 0 warns of a gauge particle in a field).
+
+    Returns:
+        The constraints and the clamps' x rows {"left": row, "right": row} (or {"sum": row};
+        empty without clamps).
     """
     cons = rigid.ParticleConstraints(len(centers))
     for pl in scene.load.particle:
@@ -102,8 +130,16 @@ def stretch_constraints(scene, centers: np.ndarray, U: np.ndarray,
     """Constraints of the stretch's loaded phase: each clamp's x held at its value in U.
 
     Replaces the equilibration's x_left + x_right = 0 (clamps free to translate relative to
-    each other) by one row per clamp; prescriptions keep their current values from
-    `current`. Returns the constraints and the clamps' x rows.
+    each other) by one row per clamp.
+
+    Args:
+        scene: the scene.
+        centers: (N, 3) reference centres, in R.
+        U: (N, 3) current particle translations, in R.
+        current: the constraints so far; prescriptions keep their current values from them.
+
+    Returns:
+        The constraints and the clamps' x rows {"left": row, "right": row}.
     """
     cons = rigid.ParticleConstraints(len(centers))
     for pl in scene.load.particle:
@@ -129,6 +165,11 @@ def magnetic_terms(mag, centers: np.ndarray, comm) -> tuple[list, bool]:
     cov-alternating: as free until the moments are fixed to the frames after the free
     equilibration (paper Sec. III): the second value is then True. Every term starts
     without field.
+
+    Args:
+        mag: the scene's ``magnetics`` section.
+        centers: (N, 3) reference centres, in R.
+        comm: the communicator (the direction search runs on rank 0).
     """
     n = len(centers)
     if mag.coupling == "unmag" or n == 0:

@@ -230,7 +230,11 @@ def wca_energy(x: np.ndarray, eps: float, sigma: float = 2.0) -> float:
 def wca_derivatives(x: np.ndarray, eps: float, sigma: float = 2.0, hessian: bool = True):
     """Return the gradient (N, 3) and Hessian (3N, 3N) of `wca_energy` with respect to x.
 
-    hessian False: the Hessian is skipped (None).
+    Args:
+        x: positions (N, 3).
+        eps: energy scale ε (ε = m²/32 in ferrofem).
+        sigma: diameter σ (2R).
+        hessian: whether the Hessian is computed; if False it is None.
     """
     x = np.asarray(x, dtype=float)
     n = len(x)
@@ -467,6 +471,18 @@ def search_directions(x, moment: float, field=None, starts: int = 8, seed: int =
     generator seeded with `seed`) is minimised over the directions alone with L-BFGS in the
     scale-free parametrisation n = v/|v| (∂E/∂v = (I − n⊗n) ∂E/∂n / |v|); the lowest-energy
     result is returned. Positions do not change, so WCA is irrelevant and off by default.
+
+    Args:
+        x: the fixed positions (N, 3), in R.
+        moment: the moment magnitude m, in m0.
+        field: external field (3,) in B0, or None (no Zeeman term).
+        starts: the number of random starts after the all-+x one.
+        seed: seed of the random starts.
+        wca: unused: at fixed positions the WCA energy does not depend on the directions.
+
+    Returns:
+        (directions, energies): the unit moment directions (N, 3) of the lowest energy, and
+        the dipole and Zeeman energy reached from each start, in E R³.
     """
     from scipy.optimize import minimize
 

@@ -553,7 +553,15 @@ _SUGGESTIONS = {
 
 
 def mesh_error(step: str, scene_hash: str, exc: BaseException | str) -> MeshError:
-    """Build a :class:`MeshError` naming the step, the scene and a suggestion."""
+    """Build a :class:`MeshError` naming the step, the scene and a suggestion.
+
+    The last gmsh errors and warnings are added to the message.
+
+    Args:
+        step: the meshing step that failed (a key of the suggestions, e.g. "geometry").
+        scene_hash: the scene's geometry hash.
+        exc: the failure (its message is included).
+    """
     details = _gmsh_messages()
     return MeshError(f"meshing step '{step}' failed for scene {scene_hash}: {exc}"
                      + (f" [gmsh: {details}]" if details else "")

@@ -215,7 +215,13 @@ class DisplacementModel:
         return self.layout.P
 
     def replace_terms(self, terms: list, fix_moments_pending: bool = False) -> None:
-        """Replace the particle terms and rebuild the layout, keeping the displacement state."""
+        """Replace the particle terms and rebuild the layout, keeping the displacement state.
+
+        Args:
+            terms: the new particle terms (magnetics).
+            fix_moments_pending: whether the moments are still to be fixed to the particle
+                frames (cov-alternating before its free equilibration).
+        """
         u_full = self.u.x.array[:self.n_own].copy()
         q = self.q.copy()
         self.terms = list(terms)
@@ -392,7 +398,12 @@ class DisplacementModel:
         return self.layout.P
 
     def restrict(self, b: PETSc.Vec, r: PETSc.Vec) -> None:
-        """Set r = Pᵀ b at the current state (`ReducedLayout.restrict`; collective)."""
+        """Set r = Pᵀ b at the current state (`ReducedLayout.restrict`; collective).
+
+        Args:
+            b: a full-space vector (e.g. the residual of the matrix energy).
+            r: a reduced vector (the layout of z), set to Pᵀ b.
+        """
         self.layout.restrict(b, r, self.jacobian_basis(), self.R_ref)
 
     def max_tangent(self) -> float:
@@ -472,7 +483,12 @@ class DisplacementModel:
         return self.dir_values.copy(), np.array(self.constraints.rhs, dtype=float)
 
     def set_load(self, dir_values: np.ndarray, d: np.ndarray) -> None:
-        """Apply the prescribed face values and constraint values (the state is not moved)."""
+        """Apply the prescribed face values and constraint values (the state is not moved).
+
+        Args:
+            dir_values: the values of the prescribed face dofs (``dir_dofs``), in R.
+            d: the right-hand sides of the particle constraints C q = d, one per row.
+        """
         self.dir_values = np.asarray(dir_values, dtype=float).copy()
         for i, v in enumerate(d):
             self.constraints.set_rhs(i, v)
@@ -579,8 +595,13 @@ class DisplacementModel:
     def jacobian(self, A: PETSc.Mat | None = None, shift: float = 0.0) -> PETSc.Mat:
         """Assemble the reduced Jacobian K_z (+ shift·I) at the current state into A.
 
-        Default A: the model's `A`, created at the first call with the pattern of K_z plus the
-        dense particle block.
+        Args:
+            A: the matrix assembled into; default the model's `A`, created at the first call
+                with the pattern of K_z plus the dense particle block.
+            shift: μ of the modified Newton matrix K_z + μI (only a positive shift is added).
+
+        Returns:
+            The assembled matrix.
         """
         self.counts["jacobian"] += 1
         self.jacobian_serial += 1

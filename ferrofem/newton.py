@@ -152,6 +152,14 @@ class Newton:
         runs out of its polish_steps, unless it already was at round-off (`roundoff_floor`):
         then it has converged (benchmarks/RESULTS.md, "The paper's sample through a whole
         cycle, and the cheaper escape").
+
+        Args:
+            snes: the SNES (its tolerances are read).
+            it: the SNES iteration number.
+            norms: (‖x‖, ‖step‖, ‖r‖) as PETSc passes them; only ‖r‖ is used.
+
+        Returns:
+            The SNES converged reason (ITERATING to go on).
         """
         fnorm = norms[2]
         if self.r_first is None:

@@ -31,6 +31,11 @@ def norms_summary(norms, head: int = 3, tail: int = 5) -> str:
 
     All of up to head + tail + 2 norms, else the first `head`, "…" and the last `tail`, with
     the count (a failed solve's record can hold hundreds: chord and L-BFGS iterations first).
+
+    Args:
+        norms: the residual norms.
+        head: the first norms shown when the list is shortened.
+        tail: the last norms shown when the list is shortened.
     """
     shown = [f"{n:.3e}" for n in norms]
     if len(shown) <= head + tail + 2:

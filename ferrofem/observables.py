@@ -41,7 +41,15 @@ def nematic_order(n: np.ndarray) -> float:
 
 
 def projected_tensor(n: np.ndarray, axis=(1.0, 0.0, 0.0)) -> np.ndarray:
-    """Return the 2-D tensor Q̃ of paper Eq. 5 for directions n (N, 3) and the stretching axis."""
+    """Return the 2-D tensor Q̃ of paper Eq. 5 for directions n (N, 3) and the stretching axis.
+
+    Args:
+        n: the directions (N, 3), any length but zero.
+        axis: the stretching axis (normalised here).
+
+    Raises:
+        ValueError: a direction or the axis is a zero vector.
+    """
     u = _unit(n)
     a = _unit(axis)[0]
     par = u @ a
@@ -51,7 +59,12 @@ def projected_tensor(n: np.ndarray, axis=(1.0, 0.0, 0.0)) -> np.ndarray:
 
 
 def projected_order(n: np.ndarray, axis=(1.0, 0.0, 0.0)) -> float:
-    """Return S̃, the largest eigenvalue of `projected_tensor` (paper Eq. 5)."""
+    """Return S̃, the largest eigenvalue of `projected_tensor` (paper Eq. 5).
+
+    Args:
+        n: the directions (N, 3), any length but zero.
+        axis: the stretching axis (normalised here).
+    """
     return float(np.linalg.eigvalsh(projected_tensor(n, axis))[-1])
 
 
@@ -65,7 +78,14 @@ def nearest_neighbour_vectors(x: np.ndarray) -> np.ndarray:
 
 
 def order_parameters(x: np.ndarray, m: np.ndarray) -> dict[str, float]:
-    """Return S_m, S_r, S_m_tilde, S_r_tilde for positions x (N, 3) and moment directions m."""
+    """Return S_m, S_r, S_m_tilde, S_r_tilde for positions x (N, 3) and moment directions m.
+
+    The projected parameters take x as the stretching axis.
+
+    Args:
+        x: the particle positions (N, 3), in R (at least two particles).
+        m: the moments or moment directions (N, 3), any length but zero.
+    """
     r = nearest_neighbour_vectors(x)
     return {"S_m": nematic_order(m), "S_r": nematic_order(r),
             "S_m_tilde": projected_order(m), "S_r_tilde": projected_order(r)}

@@ -252,7 +252,17 @@ class StretchRun:
         return prog
 
     def clamp_values(self, fg: Ferrogel, prog: Progress, strain: float) -> np.ndarray:
-        """The constraint values with the clamps moved apart symmetrically to `strain`."""
+        """The constraint values with the clamps moved apart symmetrically to `strain`.
+
+        Args:
+            fg: the `Ferrogel` (its current constraint values and clamp rows).
+            prog: the progress (the clamp gap L0 and the clamps' x at zero strain, in R).
+            strain: the target strain (a fraction of L0).
+
+        Returns:
+            The right-hand sides d of every constraint row, the clamps' x rows at
+            x0 ∓ strain · L0 / 2.
+        """
         d = np.array(fg.constraints.rhs, dtype=float)
         half = 0.5 * strain * prog.L0
         d[fg.clamp_rows["left"]] = prog.x0_left - half
@@ -394,5 +404,15 @@ class StretchRun:
 
 
 def run_stretch(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, **options) -> dict:
-    """Run the stretch protocol of `scene` into `out` (see `StretchRun` for the options)."""
+    """Run the stretch protocol of `scene` into `out` (see `StretchRun` for the options).
+
+    Args:
+        scene: a validated scene with ``load.kind = "stretch"``.
+        out: the output directory.
+        comm: the MPI communicator of the run.
+        **options: further keyword arguments of `StretchRun`.
+
+    Returns:
+        The summary (also in summary.json).
+    """
     return StretchRun(scene, out, comm, **options).run()

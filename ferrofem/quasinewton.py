@@ -45,7 +45,13 @@ class StageResult:
 
 
 def converged_reason(fnorm: float, atol: float) -> int:
-    """The PETSc reason of a residual that met the goal: absolute or relative."""
+    """The PETSc reason of a residual that met the goal: absolute or relative.
+
+    Args:
+        fnorm: the residual norm reached.
+        atol: the absolute tolerance; at or below it the reason is CONVERGED_FNORM_ABS,
+            else CONVERGED_FNORM_RELATIVE.
+    """
     return _R.CONVERGED_FNORM_ABS if fnorm <= atol else _R.CONVERGED_FNORM_RELATIVE
 
 
@@ -57,6 +63,13 @@ def shifted_h0(model, options: SolverOptions, rho: float, tries: int | None = No
     ×4 until the inertia shows K_z + σI positive definite, at most `tries` factorisations
     (default escape_shift_tries). None if L-BFGS is off, the solver is not direct, or no
     tried shift succeeded: the callers then go on without H₀.
+
+    Args:
+        model: the `DisplacementModel`, at the state.
+        options: the solver options (lbfgs_max_it, linear, escape_shift_*).
+        rho: the scale ρ of the first shift (an unstable direction's Rayleigh quotient, or
+            another estimate of |λ_min|).
+        tries: the most factorisations; default escape_shift_tries.
     """
     if options.lbfgs_max_it == 0 or options.linear != "direct":
         return None
@@ -78,7 +91,14 @@ class Chord:
         Each iteration must cut the residual by chord_rate; from the third on it must also
         reach the goal within the remaining iterations at the rate seen. Otherwise K_z is
         refactorised at the best iterate (`model.factorise`, at most `refreshes_max` times),
-        or the stage hands over with z at the best iterate. `norms` starts anew here.
+        or the stage hands over with z at the best iterate.
+
+        Args:
+            ksp: the kept factorisation K₀.
+            norms: the solve's residual norms; it starts anew here, and each iteration's
+                ‖r‖ is appended.
+            tolerances: (rtol, atol); the goal is max(atol, rtol ‖r_first‖).
+            refreshes_max: the most refactorisations of K_z.
         """
         m, o = self.model, self.opts
         max_it = o.chord_max_it
@@ -154,7 +174,17 @@ class Lbfgs:
     # ------------------------------------------------------------------ compositions
     def restarted(self, ksp: PETSc.KSP, norms: list[float], tolerances: tuple[float, float],
                   r_first: float) -> StageResult:
-        """L-BFGS with H₀ = `ksp`, then up to lbfgs_restarts restarts from a fresh H₀."""
+        """L-BFGS with H₀ = `ksp`, then up to lbfgs_restarts restarts from a fresh H₀.
+
+        Restarts only for the direct solver, after a stop where a fresh H₀ can help
+        (`RESTARTABLE`).
+
+        Args:
+            ksp: the factorisation applied as H₀ first.
+            norms: the solve's residual norms (each iteration's ‖r‖ is appended).
+            tolerances: (rtol, atol); the goal is max(atol, rtol · r_first).
+            r_first: the residual norm at the start of the solve.
+        """
         res = self.run(ksp, norms, tolerances, r_first)
         its = res.iterations
         for _ in range(self.opts.lbfgs_restarts):
@@ -173,6 +203,12 @@ class Lbfgs:
         `restart` does); each further stretch starts from H₀ factorised at the state reached
         (`restart`), also after a stop where a fresh H₀ can help. Every H₀ is positive
         definite, so every iteration goes downhill. No extension at the limit.
+
+        Args:
+            qn: the factorisation applied as the first H₀, or None.
+            norms: the solve's residual norms (each iteration's ‖r‖ is appended).
+            tolerances: (rtol, atol); the goal is max(atol, rtol · r_first).
+            r_first: the residual norm at the start of the solve.
         """
         o = self.opts
         total = o.descent_lbfgs_it
@@ -200,7 +236,18 @@ class Lbfgs:
         Rayleigh quotient of an unstable direction, as the saddle escape's (`shifted_h0`);
         where those shifts leave K_z + σI indefinite, σ grows from the larger of
         2e-3 × mean |diag K_z| and 4× the last shift, fallback_shift_tries more times.
-        `limit`, `extend`: as `run`'s; `what`: for the log.
+
+        Args:
+            norms: the solve's residual norms (each iteration's ‖r‖ is appended).
+            tolerances: (rtol, atol); the goal is max(atol, rtol · r_first).
+            r_first: the residual norm at the start of the solve.
+            limit: as `run`'s.
+            what: what the run is, for the log.
+            extend: as `run`'s.
+
+        Returns:
+            The run's result; reason None with "no positive definite H0" if no shift made
+            K_z + σI positive definite.
         """
         m, o = self.model, self.opts
         ksp = m.factorise()
@@ -233,10 +280,13 @@ class Lbfgs:
     def extension(self, hist: list[float], goal: float) -> int:
         """Iterations to add at L-BFGS's limit (0 or lbfgs_extend).
 
-        `hist`: ‖r‖ before the first iteration and after each. The mean rate over the last
-        w = lbfgs_rate_window iterations (all of them, if fewer; at least 2),
-        ρ = (‖r_n‖ / ‖r_{n−w}‖)^{1/w}, projects ln(goal / ‖r_n‖) / ln ρ more iterations;
-        within lbfgs_extend they are granted.
+        The mean rate over the last w = lbfgs_rate_window iterations (all of them, if fewer;
+        at least 2), ρ = (‖r_n‖ / ‖r_{n−w}‖)^{1/w}, projects ln(goal / ‖r_n‖) / ln ρ more
+        iterations; within lbfgs_extend they are granted.
+
+        Args:
+            hist: ‖r‖ before the first iteration and after each.
+            goal: the residual norm to reach.
         """
         o = self.opts
         w = min(o.lbfgs_rate_window, len(hist) - 1)
@@ -263,6 +313,14 @@ class Lbfgs:
         once extended by `extension`) or without an acceptable step; with a moment
         coordinate beyond lbfgs_max_tangent the coordinates are rebased and the memory
         cleared. z is then the last accepted iterate, the lowest energy reached.
+
+        Args:
+            ksp: the factorisation applied as H₀ (skipped if its inertia is indefinite).
+            norms: the solve's residual norms (each iteration's ‖r‖ is appended).
+            tolerances: (rtol, atol); the goal is max(atol, rtol · r_first).
+            r_first: the residual norm at the start of the solve.
+            limit: the iteration limit; default lbfgs_max_it.
+            extend: whether the limit may be extended once (`extension`).
         """
         m, o = self.model, self.opts
         if linalg.inertia_of(ksp).negative > 0:

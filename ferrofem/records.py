@@ -101,7 +101,15 @@ class RunRecords:
             return max(sum(1 for _ in csv.reader(f)) - 1, 0)
 
     def save_state(self, fg, step: int, strain: float) -> None:
-        """Write states/step_NNNNN.npz and the particles' ParaView frame of a state."""
+        """Write states/step_NNNNN.npz and the particles' ParaView frame of a state.
+
+        Collective (the particle reactions); rank 0 writes.
+
+        Args:
+            fg: the `Ferrogel`, at the state.
+            step: the accepted step's number (NNNNN).
+            strain: the state's strain (saved in the .npz).
+        """
         U, rot = fg.particle_state()
         m = fg.moments()
         F, T = fg.particle_reactions()
@@ -128,7 +136,13 @@ class RunRecords:
 
     # ------------------------------------------------------------------ checkpoints
     def set_aside(self, name: str, header: list[str], rows: list[list[str]]) -> None:
-        """Append rows a resume recomputes to NAME_superseded.csv, with the resume's time."""
+        """Append rows a resume recomputes to NAME_superseded.csv, with the resume's time.
+
+        Args:
+            name: the CSV file the rows come from (e.g. ``steps.csv``).
+            header: its header (written, with ``resumed_at``, if the file is new).
+            rows: the rows set aside.
+        """
         path = self.path(name.replace(".csv", "_superseded.csv"))
         when = time.strftime("%Y-%m-%dT%H:%M:%S")
         buf = StringIO()

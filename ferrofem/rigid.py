@@ -46,7 +46,13 @@ class ParticleConstraints:
     labels: list[str] = field(default_factory=list)
 
     def add(self, coeffs: dict[int, float], value: float = 0.0, label: str = "") -> int:
-        """Add the row Σ coeffs[k] q_k = value; return its index."""
+        """Add the row Σ coeffs[k] q_k = value; return its index.
+
+        Args:
+            coeffs: {component 6p + j: coefficient}; zero coefficients are dropped.
+            value: the right-hand side d of the row.
+            label: what the row is, for messages.
+        """
         self.rows.append({int(k): float(c) for k, c in coeffs.items() if c != 0.0})
         self.rhs.append(float(value))
         self.labels.append(label)
@@ -61,11 +67,24 @@ class ParticleConstraints:
         return C
 
     def set_rhs(self, row: int, value: float) -> None:
-        """Change the right-hand side of one row (e.g. the clamp position)."""
+        """Change the right-hand side of one row (e.g. the clamp position).
+
+        Args:
+            row: the row's index (from `add`).
+            value: its new right-hand side d.
+        """
         self.rhs[row] = float(value)
 
     def prescribe(self, p: int, translation=None, rotation=None) -> None:
-        """Prescribe the translation and/or rotation vector of particle p."""
+        """Prescribe the translation and/or rotation vector of particle p.
+
+        One row per component given.
+
+        Args:
+            p: the particle's index.
+            translation: its translation (3,), in R, or None (not prescribed).
+            rotation: its rotation vector (3,), radians, or None (not prescribed).
+        """
         for j0, vals, name in ((0, translation, "displacement"), (3, rotation, "rotation")):
             if vals is None:
                 continue
@@ -284,17 +303,39 @@ class SurfaceNodes:
 
 def slave_displacement(U: np.ndarray, theta: np.ndarray, R_ref: np.ndarray,
                        arms: np.ndarray) -> np.ndarray:
-    """Return u = U + (exp([θ]×) R_ref − I) X̃ for the reference arms X̃ (n, 3)."""
+    """Return u = U + (exp([θ]×) R_ref − I) X̃ for the reference arms X̃ (n, 3).
+
+    Args:
+        U: the particle's translation (3,), in R.
+        theta: its rotation vector θ (3,) relative to R_ref.
+        R_ref: its reference rotation (3, 3).
+        arms: the reference arms X̃ = X − X_p (n, 3) of its surface nodes, in R.
+
+    Returns:
+        The displacements (n, 3) of the surface nodes, in R.
+    """
     return rigid_displacement(U, rotations.expm(theta) @ R_ref, arms)
 
 
 def rigid_displacement(U: np.ndarray, R: np.ndarray, arms: np.ndarray) -> np.ndarray:
-    """Return u = U + (R − I) X̃ for the reference arms X̃ (n, 3) and a rotation R."""
+    """Return u = U + (R − I) X̃ for the reference arms X̃ (n, 3) and a rotation R.
+
+    Args:
+        U: the particle's translation (3,), in R.
+        R: its total rotation (3, 3).
+        arms: the reference arms X̃ = X − X_p (n, 3) of its surface nodes, in R.
+    """
     return U[None, :] + arms @ (R - np.eye(3)).T
 
 
 def slave_jacobian(theta: np.ndarray, R_ref: np.ndarray, arms: np.ndarray) -> np.ndarray:
-    """Return B (n, 3, 6) with δu_i = B_i δq_p: [I | ∂(exp([θ]×) R_ref X̃_i)/∂θ]."""
+    """Return B (n, 3, 6) with δu_i = B_i δq_p: [I | ∂(exp([θ]×) R_ref X̃_i)/∂θ].
+
+    Args:
+        theta: the particle's rotation vector θ (3,) relative to R_ref.
+        R_ref: its reference rotation (3, 3).
+        arms: the reference arms X̃ = X − X_p (n, 3) of its surface nodes, in R.
+    """
     a = arms @ R_ref.T
     B = np.zeros((arms.shape[0], 3, 6))
     B[:, :, :3] = np.eye(3)[None]

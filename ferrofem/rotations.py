@@ -150,7 +150,12 @@ def jacobian_basis_many(theta: np.ndarray) -> np.ndarray:
 
 
 def jacobian_many(theta: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """∂(exp([θ_p]×) a_p)/∂θ_p for one vector a_p per rotation: (N, 3, 3), [p, c, k]."""
+    """∂(exp([θ_p]×) a_p)/∂θ_p for one vector a_p per rotation: (N, 3, 3), [p, c, k].
+
+    Args:
+        theta: rotation vectors θ_p (N, 3).
+        a: one vector a_p per rotation (N, 3).
+    """
     return np.einsum("pd,pdck->pck", np.asarray(a, dtype=float).reshape(-1, 3),
                      jacobian_basis_many(theta))
 
@@ -207,6 +212,13 @@ def first_contraction(theta: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Return g_k = Σ_i f_i · ∂(exp([θ]×) a_i)/∂θ_k given only M = Σ_i a_i ⊗ f_i.
 
     The map a ↦ ∂(exp([θ]×) a)/∂θ_k is linear, so g_k = Σ_cd M[d, c] ∂_k(exp a)_c|_{a=e_d}.
+
+    Args:
+        theta: rotation vector θ (3,).
+        M: the moment Σ_i a_i ⊗ f_i (3, 3) of the vectors a_i and the forces f_i on them.
+
+    Returns:
+        g (3,).
     """
     J = jacobian(theta, np.eye(3))  # J[d, c, k] for a = e_d
     return np.einsum("dc,dck->k", M, J)
@@ -224,6 +236,13 @@ def second_contraction(theta: np.ndarray, M: np.ndarray) -> np.ndarray:
         G = 2 S₁ I + 4 S₂ θθᵀ + 2 (θuᵀ + uθᵀ) + γ (M + Mᵀ).
 
     At θ = 0 it reduces to ½(M + Mᵀ) − tr(M) I.
+
+    Args:
+        theta: rotation vector θ (3,).
+        M: the moment Σ_i a_i ⊗ f_i (3, 3) of the vectors a_i and the forces f_i on them.
+
+    Returns:
+        G (3, 3).
     """
     theta = np.asarray(theta, dtype=float)
     M = np.asarray(M, dtype=float)

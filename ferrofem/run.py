@@ -21,6 +21,12 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
                 ) -> dict:
     """Write particles.csv, particles.vtk and (optionally) matrix.xdmf of the current state.
 
+    Args:
+        fg: the `Ferrogel`, at the state written.
+        out: the run directory.
+        extra: further entries added to the returned dict.
+        matrix_file: whether matrix.xdmf is written.
+
     Returns:
         A dict of per-state figures for summary.json.
     """
@@ -53,8 +59,17 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     protocol does for each state: a converged equilibrium can be a saddle (a field ramp past a
     fold can end in one). summary.json's ``stability`` records it.
 
+    Args:
+        scene: the scene to solve.
+        out: the run directory (made if missing).
+        comm: the communicator of the run.
+
+    Returns:
+        The content of summary.json.
+
     Raises:
-        SolveError: if the equilibrium could not be reached (summary.json says why).
+        SolveError: if the equilibrium could not be reached, or is not a verified minimum
+            (summary.json says why).
     """
     t0 = time.perf_counter()
     out = Path(out)

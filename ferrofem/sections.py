@@ -132,7 +132,17 @@ def _petsc(value: Any, key: str) -> tuple[tuple[str, str], ...]:
 
 
 def check(ok: bool, key: str, value: Any, requirement: str) -> None:
-    """Raise `SceneError` ``key = value: requirement`` unless `ok`."""
+    """Raise `SceneError` ``key = value: requirement`` unless `ok`.
+
+    Args:
+        ok: whether the requirement is met.
+        key: the scene key checked (e.g. ``matrix.size``).
+        value: its value, shown in the message.
+        requirement: what the value must satisfy, in words.
+
+    Raises:
+        SceneError: `ok` is false.
+    """
     if not ok:
         raise SceneError(f"{key} = {fmt(value)}: {requirement}")
 
@@ -530,7 +540,17 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
 
 
 def build_section(cls: type, table: Any, prefix: str) -> Any:
-    """Builds a section dataclass from a TOML table, naming ``prefix.key`` in every error."""
+    """Builds a section dataclass from a TOML table, naming ``prefix.key`` in every error.
+
+    Args:
+        cls: the section dataclass (a key of the schemas).
+        table: the TOML table; an instance of `cls` is returned as it is.
+        prefix: the section's key in the scene (e.g. ``load.face[0]``).
+
+    Raises:
+        SceneError: the table is not a table, has an unknown key, lacks a required one, or a
+            value fails its conversion or check.
+    """
     if isinstance(table, cls):
         return table
     if not isinstance(table, Mapping):

@@ -91,12 +91,20 @@ def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_size
              atols=(), steps=()) -> tuple[list[Variant], list[tuple[str, str]]]:
     """The grid (sizes × degrees) and the one-factor variations around the scene's mesh.
 
+    Args:
+        base: the stretch scene studied.
+        sizes: the element sizes at the particles of the grid, in R.
+        degrees: the element degrees of the grid (the geometry order follows the degree).
+        far_sizes: far sizes varied alone, in R.
+        atols: Newton absolute tolerances varied alone, in F0.
+        steps: load steps varied alone (strain).
+
     Returns:
         The valid variants and the skipped ones as (name, why): a variant that is no valid
         scene (e.g. a size larger than the particle gaps) is skipped before any run.
 
     Raises:
-        SceneError: when no variant is valid.
+        SceneError: when `base` is not a stretch scene, or no variant is valid.
     """
     m, sv, ld = base.mesh, base.solver, base.load
     if ld.kind != "stretch":
@@ -154,8 +162,13 @@ def qois(rows: list[dict]) -> dict[str, float]:
 def richardson(h: np.ndarray, q: np.ndarray) -> tuple[float, float] | None:
     """Extrapolate Q(h) = Q* + C h^p from three sizes h (any ratios); (Q*, p) or None.
 
-    None when the differences are not monotone (no asymptotic range) or p falls outside
-    `RICHARDSON_ORDERS`.
+    Args:
+        h: three element sizes.
+        q: the QoI at each size.
+
+    Returns:
+        (Q*, p); None when the differences are not monotone (no asymptotic range) or p falls
+        outside `RICHARDSON_ORDERS`.
     """
     order = np.argsort(h)[::-1]
     (h1, h2, h3), (q1, q2, q3) = h[order], q[order]
@@ -210,7 +223,15 @@ def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
 
 
 def add_errors(results: list[dict], ref: dict[str, dict[str, Any]]) -> None:
-    """Add ``err_<qoi>`` and the summary ``error`` to every result."""
+    """Add ``err_<qoi>`` and the summary ``error`` to every result.
+
+    ``err_<qoi>`` is |Q − Q_ref| / |Q_ref| (NaN where either is missing or Q_ref = 0);
+    ``error`` is the largest over `FORCE_QOIS`.
+
+    Args:
+        results: the variants' results (`run_variant`), changed in place.
+        ref: the reference per QoI (`reference`).
+    """
     for r in results:
         errs = []
         for k in QOIS:
@@ -225,7 +246,21 @@ def add_errors(results: list[dict], ref: dict[str, dict[str, Any]]) -> None:
 # ------------------------------------------------------------------ running
 def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
                 extra_args: tuple[str, ...] = ()) -> dict:
-    """Run one variant in its own process (skipped when already completed); its result."""
+    """Run one variant in its own process (skipped when already completed); its result.
+
+    A variant whose summary.json has its scene hash and a status is reused, whatever the
+    status.
+
+    Args:
+        v: the variant.
+        base: the stretch scene studied.
+        out: the study directory; the variant runs in ``out / v.name``.
+        timeout: the run's wall-time limit in seconds (None: none).
+        extra_args: further arguments of ``ferrofem run``.
+
+    Returns:
+        The result row: the variant, its status, cost and QoIs.
+    """
     d = out / v.name
     d.mkdir(parents=True, exist_ok=True)
     sc = v.scene(base)
@@ -283,7 +318,19 @@ def _per_step(rows: list[dict], key: str) -> float:
 
 def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = None,
           extra_args: tuple[str, ...] = (), skipped: list[tuple[str, str]] = ()) -> list[dict]:
-    """Run (or reuse) every variant, then write study.csv, study.md and pareto.png."""
+    """Run (or reuse) every variant, then write study.csv, study.md and pareto.png.
+
+    Args:
+        base: the stretch scene studied.
+        out: the study directory.
+        vs: the variants to run (`variants`).
+        timeout: each run's wall-time limit in seconds (None: none).
+        extra_args: further arguments of ``ferrofem run``.
+        skipped: the variants skipped as (name, why), listed in study.md.
+
+    Returns:
+        The result rows, with their errors.
+    """
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for i, v in enumerate(vs):
@@ -313,7 +360,15 @@ def _fmt(v: Any) -> str:
 
 def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
                  skipped: list[tuple[str, str]] = ()) -> None:
-    """study.csv (every column) and study.md (the table readers want, and the reference)."""
+    """study.csv (every column) and study.md (the table readers want, and the reference).
+
+    Args:
+        results: the result rows with their errors.
+        ref: the reference per QoI (`reference`).
+        out: the study directory.
+        base: the stretch scene studied (named in study.md).
+        skipped: the variants skipped as (name, why).
+    """
     with open(out / "study.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
@@ -348,7 +403,13 @@ def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
 
 
 def plot_pareto(results: list[dict], path: Path) -> None:
-    """Summary error against wall time, one marker per degree, labelled by size."""
+    """Summary error against wall time, one marker per degree, labelled by size.
+
+    Args:
+        results: the result rows with their errors; those without a positive error are
+            left out.
+        path: the image file written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
