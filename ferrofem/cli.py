@@ -45,8 +45,81 @@ def _petsc_args(rest: list[str]) -> None:
         PETSc.Options().insertString(" ".join(rest))
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, not {value}")
+    return value
+
+
+def _output_problem(out: Path, resume: bool, log_file: str | None) -> str | None:
+    """What is wrong with the output paths, or None: checked on rank 0 before any work.
+
+    `out` must be a directory (made if missing, unless resuming) that can be written; with
+    `resume` it must hold a checkpoint; the log file must be writable. Nothing is created
+    where a problem is found.
+    """
+    import os
+
+    for parent in [out, *out.parents]:
+        if parent.exists() and not parent.is_dir():
+            return (f"--out {out}: {parent} is a file, not a directory" if parent != out
+                    else f"--out {out}: is a file, not a directory")
+    if resume and not (out / "checkpoint" / "meta.json").is_file():
+        return (f"--resume: no checkpoint in {out / 'checkpoint'} (start without --resume, "
+                "or give the directory of the run to continue)")
+    existing = next(p for p in [out, *out.parents] if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"--out {out}: {existing} is not writable"
+    if log_file is not None:
+        log_path = Path(log_file)
+        target = log_path if log_path.exists() else log_path.parent
+        if log_path.is_dir() or not target.is_dir() or not os.access(target, os.W_OK):
+            return f"--log {log_file}: cannot be written"
+    return None
+
+
+def _collective_problem(problem: str | None, comm: MPI.Comm) -> str | None:
+    """Rank 0's finding, on every rank (so that every rank stops, none waits)."""
+    return comm.bcast(problem if comm.rank == 0 else None, root=0)
+
+
+def run_command() -> None:
+    """The ``ferrofem`` console script: `main`, and on 2+ ranks no rank left waiting.
+
+    An exception that escapes `main` on one rank (a bug, not a user error) would leave the
+    other ranks blocked in a collective call until the job's wall-clock limit. On more than
+    one rank it is logged with its traceback and the whole job is aborted instead
+    (``MPI_Abort``), as ``python -m mpi4py`` does.
+    """
+    comm = MPI.COMM_WORLD
+    try:
+        code = main()
+    except (SystemExit, KeyboardInterrupt):
+        raise
+    except BaseException:
+        if comm.size == 1:
+            raise
+        import traceback
+
+        traceback.print_exc()
+        print(f"ferrofem: rank {comm.rank} failed; aborting all {comm.size} ranks",
+              file=sys.stderr, flush=True)
+        comm.Abort(1)
+        raise
+    sys.exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ferrofem`` console script."""
+    """Entry point of the command line; returns the exit code.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        0 on success, 1 when a simulation did not succeed (its outputs say how far it got),
+        2 for a user error (scene, options, output paths), 3 when a mesh cannot be built.
+    """
     ap = argparse.ArgumentParser(prog="ferrofem", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -55,9 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument("--out", type=Path, required=True, help="output directory")
     p_run.add_argument("--resume", action="store_true",
                        help="stretch: continue from the last checkpoint in --out")
-    p_run.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
+    p_run.add_argument("--checkpoint-every", type=_positive, default=5, metavar="N",
                        help="stretch: accepted steps between checkpoints (default 5)")
-    p_run.add_argument("--matrix-every", type=int, default=10, metavar="N",
+    p_run.add_argument("--matrix-every", type=_positive, default=10, metavar="N",
                        help="stretch: accepted steps between matrix snapshots (default 10)")
     p_run.add_argument("--no-keep-hard", action="store_true",
                        help="stretch: do not keep the checkpoint before each hard step in "
@@ -85,6 +158,14 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--quiet", action="store_true", help="warnings and errors only")
         p.add_argument("--log", metavar="FILE", help="also log (debug level) to FILE")
     args, rest = ap.parse_known_args(argv)
+    comm = MPI.COMM_WORLD
+    if args.cmd == "run":  # before any work, and the same answer on every rank
+        problem = _collective_problem(
+            _output_problem(args.out, args.resume, args.log) if comm.rank == 0 else None, comm)
+        if problem is not None:
+            if comm.rank == 0:
+                print(f"ferrofem: {problem}", file=sys.stderr)
+            return 2
     _configure_logging(args.quiet, args.log)
     _petsc_args(rest)
 
@@ -96,7 +177,6 @@ def main(argv: list[str] | None = None) -> int:
         if MPI.COMM_WORLD.rank == 0:
             print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
         return 2
-    comm = MPI.COMM_WORLD
     if args.cmd == "study":
         return _study(scene, args)
     if args.cmd == "check":

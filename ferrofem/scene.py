@@ -206,7 +206,11 @@ class Scene:
                     pl.index,
                     "is a clamp particle: its translation is set by the clamps",
                 )
-
+        if n == 0 and not self.load.face:
+            raise SceneError(
+                "scene: nothing to simulate: no particles ([[particle]] or [chains]) and no "
+                "prescribed face ([[load.face]])"
+            )
         if self.floating:
             self._check_floating_balance()
 

@@ -2,8 +2,13 @@
 
 import json
 import os
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
+
+from mpi4py import MPI
 
 import numpy as np
 import pytest
@@ -173,3 +178,80 @@ def test_relax_verifies_the_minimum_and_escapes_a_saddle(tmp_path, capsys):
         assert s["energy_total"] < abs(B) - 1e-3
         assert m[0] < 0.99  # turned away from the antiparallel state
         assert np.allclose(T, np.cross(m, [B, 0.0, 0.0]), atol=1e-6 * abs(B))
+
+
+@pytest.mark.parametrize("case", ["out is a file", "out below a file", "resume without checkpoint",
+                                  "log not writable"])
+def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
+    """An unusable --out or --log, or --resume without a checkpoint: exit 2, one line, nothing made.
+
+    The check runs before the scene is meshed: no mesh appears in the (empty) mesh cache, and
+    a --resume into a missing directory does not create it.
+    """
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    out, extra = tmp_path / "out", []
+    if case == "out is a file":
+        out.write_text("not a directory")
+    elif case == "out below a file":
+        (tmp_path / "file").write_text("x")
+        out = tmp_path / "file" / "out"
+    elif case == "resume without checkpoint":
+        extra = ["--resume"]
+    else:
+        extra = ["--log", str(tmp_path / "missing" / "run.log")]
+    cache = Path(os.environ["FERROFEM_MESH_DIR"])
+    before = sorted(cache.glob("*.msh")) if cache.exists() else []
+    assert main(["run", str(scene), "--out", str(out), "--quiet", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ferrofem: "), err
+    word = {"out is a file": "is a file", "out below a file": "is a file",
+            "resume without checkpoint": "no checkpoint", "log not writable": "--log"}[case]
+    assert word in err[0], err
+    assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before
+    if case == "resume without checkpoint":
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("option", ["--checkpoint-every", "--matrix-every"])
+def test_step_counts_below_one_are_refused(tmp_path, capsys, option):
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(scene), "--out", str(tmp_path / "out"), option, "0"])
+    assert exc.value.code == 2
+    assert "must be >= 1" in capsys.readouterr().err
+
+
+def test_an_empty_scene_is_refused_by_check(tmp_path, capsys):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    assert main(["check", str(empty)]) == 2
+    assert "nothing to simulate" in capsys.readouterr().err
+
+
+@pytest.mark.mpi
+def test_a_bad_output_path_ends_every_rank(tmp_path):
+    """`mpirun -n 2 ferrofem run SCENE --out FILE` exits 2 at once instead of hanging.
+
+    Rank 0 finds the problem; every rank learns it before any collective work and stops.
+    A timeout of 120 s (a start takes a few seconds) turns a hang into a failure.
+    """
+    mpirun = shutil.which("mpirun")
+    if mpirun is None or MPI.COMM_WORLD.size > 1:
+        pytest.skip("needs mpirun and a serial pytest")
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    out = tmp_path / "out"
+    out.write_text("not a directory")
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-m",
+           "ferrofem", "run", str(scene), "--out", str(out)]
+    t0 = time.perf_counter()
+    run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 2, run.stderr[-3000:]
+    assert run.stderr.count("is a file, not a directory") == 1, run.stderr[-3000:]
+    assert time.perf_counter() - t0 < 60

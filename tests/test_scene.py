@@ -32,20 +32,29 @@ def chain_toml(n, x0=2.0, y=5.2, z=5.2, spacing=2.5):
 
 
 def test_defaults():
-    """An empty file gives the documented defaults, with far_size and min_axis_distance resolved."""
-    scene = load_scene_string("")
-    assert scene == Scene()
-    assert scene.particles == () and scene.chains is None
+    """One particle and the documented defaults, with far_size and min_axis_distance resolved."""
+    scene = load_scene_string("[[particle]]\ncenter = [5.0, 5.2, 5.2]")
+    assert scene == Scene(particles=(Particle((5.0, 5.2, 5.2)),))
+    assert scene.chains is None
     assert scene.matrix == Matrix((22.5, 10.4, 10.4), 0.495, 1.0, "free")
     assert scene.magnetics == Magnetics("unmag", 10.0, (0.0, 0.0, 0.0))
     assert scene.mesh == MeshOptions(0.35, 0.35, 1, 1, 4.0, 10)
     assert scene.mesh.far_size == 0.35  # None resolves to size
     assert scene.load == Load("relax", (), (), 1.5, 0.01, 1)
     assert scene.solver == Solver((), "direct", 50, 1e-9, 1e-10)
-    assert scene.centers.shape == (0, 3) and scene.centers.dtype == np.float64
-    assert scene.clamps["left"].size == 0 and scene.clamps["right"].size == 0
+    assert scene.centers.shape == (1, 3) and scene.centers.dtype == np.float64
     assert Chains().min_axis_distance == 2.5
     assert Chains(gap=1.0).min_axis_distance == 3.0
+
+
+@pytest.mark.parametrize("text", ["", "[matrix]\nsize = [5.0, 5.0, 5.0]\nouter = \"fixed\""])
+def test_a_scene_without_particles_or_face_loads_is_refused(text):
+    """An empty file, or a box with nothing in it and nothing prescribed, has nothing to do."""
+    with pytest.raises(SceneError, match="nothing to simulate"):
+        load_scene_string(text)
+    # a particle-less box with a prescribed face is a scene (the homogeneous block)
+    block = load_scene_string(text + '\n[[load.face]]\nface = "x1"\nux = 0.01\n')
+    assert block.particles == ()
 
 
 def test_lame_parameters():
@@ -57,21 +66,24 @@ def test_lame_parameters():
     assert Matrix(poisson_ratio=0.25, youngs_modulus=2.5).lam == pytest.approx(1.0)
 
 
+ONE = "[[particle]]\ncenter = [5.0, 5.2, 5.2]\n"  # the least a scene needs
+
+
 def test_ints_accepted_for_floats_and_vectors_become_tuples():
     """Ints pass as floats, vectors are stored as float tuples, floats do not pass as ints."""
-    scene = load_scene_string("[matrix]\nsize = [22, 10, 10]\nyoungs_modulus = 2\n")
+    scene = load_scene_string(ONE + "[matrix]\nsize = [22, 10, 10]\nyoungs_modulus = 2\n")
     assert scene.matrix.size == (22.0, 10.0, 10.0)
     assert all(type(v) is float for v in scene.matrix.size)
     assert type(scene.matrix.youngs_modulus) is float
     assert Particle(center=np.array([5, 5.2, 5.2])).center == (5.0, 5.2, 5.2)
     with pytest.raises(SceneError, match="mesh.degree"):
-        load_scene_string("[mesh]\ndegree = 2.0\n")
+        load_scene_string(ONE + "[mesh]\ndegree = 2.0\n")
 
 
 def test_petsc_options_inline_table():
     """PETSc options become sorted string pairs; a leading '-' is an error."""
     scene = load_scene_string(
-        '[solver]\npetsc = { snes_rtol = 1e-10, snes_monitor = true, pc_type = "lu", '
+        ONE + '[solver]\npetsc = { snes_rtol = 1e-10, snes_monitor = true, pc_type = "lu", '
         "ksp_max_it = 5 }\n"
     )
     assert scene.solver.petsc == (
@@ -105,7 +117,8 @@ def full_explicit_scene():
     return load_scene_string(text)
 
 
-@pytest.mark.parametrize("make", [full_explicit_scene, lambda: PAPER, Scene])
+@pytest.mark.parametrize("make", [full_explicit_scene, lambda: PAPER,
+                                  lambda: Scene(particles=(Particle((5.0, 5.2, 5.2)),))])
 def test_toml_round_trip(make):
     """to_toml then load_scene_string gives an equal scene."""
     scene = make()
