@@ -12,7 +12,10 @@ instead of an assembly and a factorisation.
   every direction goes downhill; restarts from a fresh H₀ (K_z, or K_z + σI where that is
   indefinite) where it stops short, and the long descent that refreshes H₀ as it travels.
 
-docs/theory.md, "Nonlinear solve".
+They are kept instead of PETSc's lagged-Jacobian Newton and SNESQN, which cannot reuse the
+kept factorisation (SNES factorises its own matrix): on the quick sample those took 3× the
+factorisations, or failed (benchmarks/RESULTS.md, "PETSc's stages against the hand-written
+ones"). docs/theory.md, "Nonlinear solve".
 """
 
 from __future__ import annotations
