@@ -1,9 +1,9 @@
 """What a scene prescribes, turned into the model's pieces.
 
 Prescribed displacements on box faces (`face_dirichlet`), particle constraints with clamps and
-the floating sample's gauge (`scene_constraints`, `stretch_constraints`), applied particle
-forces and torques (`applied_loads`), and the particle terms of the magnetic coupling
-(`magnetic_terms`): only what the scene requires is built.
+the floating sample's gauge (`scene_constraints`, `stretch_constraints`), and the particle
+terms of the magnetic coupling (`magnetic_terms`): only what the scene requires is built. The
+applied particle forces and torques come from `Scene.applied_loads`.
 """
 
 from __future__ import annotations
@@ -66,22 +66,6 @@ def face_dirichlet(scene, nodes_of_face: dict[str, np.ndarray]) -> tuple[np.ndar
                 values[int(dof)] = float(val)
     dofs = np.array(sorted(values), dtype=np.int64)
     return dofs, np.array([values[d] for d in dofs], dtype=float)
-
-
-def applied_loads(scene, n: int) -> np.ndarray:
-    """Return the applied particle forces and torques f_ext (6N: F_p, T_p per particle).
-
-    Args:
-        scene: the scene (its ``[[load.particle]]`` forces, in F0, and torques, in F0 R).
-        n: the number of particles N.
-    """
-    f_ext = np.zeros(6 * n)
-    for pl in scene.load.particle:
-        if pl.force is not None:
-            f_ext[6 * pl.index:6 * pl.index + 3] = pl.force
-        if pl.torque is not None:
-            f_ext[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
-    return f_ext
 
 
 def scene_constraints(scene, centers: np.ndarray, comm

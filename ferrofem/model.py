@@ -134,7 +134,7 @@ class DisplacementModel:
         self.d_target = np.array(self.constraints.rhs, dtype=float)
         for i in range(len(self.constraints.rhs)):
             self.constraints.set_rhs(i, 0.0)
-        self.f_ext = loads.applied_loads(scene, self.N)
+        self.f_ext = scene.applied_loads()
         self.R_ref = np.tile(np.eye(3), (self.N, 1, 1))
         self.field_target = np.asarray(scene.magnetics.field, dtype=float)
         self.field = np.zeros(3)  # field currently applied (switched on by `equilibrate`)

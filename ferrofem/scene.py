@@ -214,6 +214,16 @@ class Scene:
         if self.floating:
             self._check_floating_balance()
 
+    def applied_loads(self) -> np.ndarray:
+        """The applied particle forces and torques f (6N: F_p in F0, T_p in F0 R per particle)."""
+        f = np.zeros(6 * len(self.particles))
+        for pl in self.load.particle:
+            if pl.force is not None:
+                f[6 * pl.index:6 * pl.index + 3] = pl.force
+            if pl.torque is not None:
+                f[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
+        return f
+
     def _check_floating_balance(self) -> None:
         """A floating sample needs applied particle forces and torques free of net load.
 
@@ -224,12 +234,7 @@ class Scene:
         from .rigid import ParticleConstraints, rigid_modes
 
         n = len(self.particles)
-        f = np.zeros(6 * n)
-        for pl in self.load.particle:
-            if pl.force is not None:
-                f[6 * pl.index:6 * pl.index + 3] = pl.force
-            if pl.torque is not None:
-                f[6 * pl.index + 3:6 * pl.index + 6] = pl.torque
+        f = self.applied_loads()
         if n == 0 or not np.any(f):
             return
         cons = ParticleConstraints(n)
