@@ -183,6 +183,30 @@ class ReducedLayout:
             rarr[self.n_free:self.n_free + self.par.n_w] = self.par.T.T @ g
         r.assemble()
 
+    def create_A(self, Kz: PETSc.Mat) -> PETSc.Mat:
+        """A matrix with the pattern of K_z plus the dense particle block: K_z + D (D zeros).
+
+        Preallocated by MatAXPY (inserting the block into a copy of K_z instead reallocates
+        row by row: minutes for the paper's sample in serial).
+        """
+        n_loc = self.n_local
+        d_nnz = np.zeros(n_loc, dtype=np.int32)
+        owner = self.is_owner
+        if owner:
+            d_nnz[self.n_free:self.n_free + self.n_w] = self.n_w
+        D = PETSc.Mat().createAIJ(((n_loc, self.N_z), (n_loc, self.N_z)),
+                                  nnz=(d_nnz, np.zeros(n_loc, dtype=np.int32)), comm=self.comm)
+        if owner:
+            idx = np.arange(self.w_start, self.w_start + self.n_w, dtype=np.int32)
+            D.setValues(idx, idx, np.zeros((self.n_w, self.n_w)))
+        D.assemble()
+        A = Kz.duplicate(copy=True)
+        A.axpy(1.0, D, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        D.destroy()
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        return A
+
     def rigid_body_modes(self, coords: np.ndarray, centers: np.ndarray
                          ) -> tuple[PETSc.NullSpace, list[PETSc.Vec]]:
         """The six rigid-body modes of the whole sample in z, orthonormal, as a null space.

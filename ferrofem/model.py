@@ -38,6 +38,7 @@ from . import elasticity, linalg, loads, rigid, rotations
 from .distribute import load_mesh
 from .layout import ReducedLayout
 from .meshing import particle_tag
+from .outputs import StateOutputs
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +62,7 @@ class ParticleTerm(Protocol):
         """Return ∂²E/∂q_aug² (6N + n_extra, 6N + n_extra), symmetric."""
 
 
-class DisplacementModel:
+class DisplacementModel(StateOutputs):
     """The displacement formulation: Lagrange elements of ``mesh.degree`` for u.
 
     Args:
@@ -90,7 +91,7 @@ class DisplacementModel:
         self.forms = elasticity.make_forms(self.V, scene.matrix.youngs_modulus,
                                            scene.matrix.poisson_ratio)
         self.u = self.forms.u
-        self._detF = elasticity.DetF(self.u)
+        self.detF = elasticity.DetF(self.u)
         im = self.V.dofmap.index_map
         self.n_nodes = im.size_local
         self.n_own = 3 * self.n_nodes
@@ -264,22 +265,6 @@ class DisplacementModel:
         self.par = rigid.parametrise(cons)
         self.d_target = np.array(cons.rhs, dtype=float)
         self._setup_reduced(u_full, q_aug)
-
-    def clamp_x(self) -> dict[str, float]:
-        """Return the current x translation of each clamp."""
-        U = self.q.reshape(-1, 6)[:, :3]
-        return {side: float(U[int(idx[0]), 0]) for side, idx in self.scene.clamps.items()}
-
-    def clamp_forces(self) -> dict[str, float]:
-        """Return the x force each clamp applies to hold the state (matrix + magnetic), F0.
-
-        The consistent reaction: Σ over the clamp's particles of the matrix reaction
-        (`particle_reactions`) plus the magnetic force gradient ∂E_mag/∂U_x.
-        """
-        F, _ = self.particle_reactions()
-        gU = self.term_gradient()[:6 * self.N].reshape(-1, 6)[:, 0]
-        return {side: float(np.sum(F[idx, 0] + gU[idx]))
-                for side, idx in self.scene.clamps.items()}
 
     def set_field(self, B) -> None:
         """Apply the external field B (B0) to every magnetic term."""
@@ -523,22 +508,6 @@ class DisplacementModel:
         g[:6 * self.N] -= self.f_ext
         return g
 
-    def moments(self) -> np.ndarray:
-        """Return the magnetic moments (N, 3); zeros for unmag."""
-        for t in self.terms:
-            if hasattr(t, "moments"):
-                return t.moments(self.q_aug())
-        return np.zeros((self.N, 3))
-
-    def energy_parts(self) -> dict[str, float]:
-        """Return the energies: elastic, dipole, Zeeman, WCA (zeros without magnetics)."""
-        parts = {"elastic": self.forms.assemble_energy(), "dipole": 0.0, "zeeman": 0.0,
-                 "wca": 0.0}
-        for t in self.terms:
-            for k, v in t.energy_parts(self.q_aug()).items():
-                parts[k] += v
-        return parts
-
     def residual(self, r: PETSc.Vec) -> None:
         """Assemble the reduced residual r_z = ∂Π/∂z at the current state into r."""
         self.counts["residual"] += 1
@@ -616,7 +585,7 @@ class DisplacementModel:
             self.K.matMult(self.current_P(), result=self._KP)
             self.P.transposeMatMult(self._KP, result=self.Kz)
         if self.A is None:
-            self.A = self._create_A()
+            self.A = self.layout.create_A(self.Kz)
         A = self.A if A is None else A
         A.zeroEntries()
         A.axpy(1.0, self.Kz, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
@@ -630,83 +599,10 @@ class DisplacementModel:
             A.shift(shift)
         return A
 
-    def _create_A(self) -> PETSc.Mat:
-        """The pattern of K_z plus the dense particle block: K_z + D, D that block of zeros.
-
-        Preallocated by MatAXPY (inserting the block into a copy of K_z instead reallocates
-        row by row: minutes for the paper's sample in serial).
-        """
-        n_loc = self.z.getLocalSize()
-        d_nnz = np.zeros(n_loc, dtype=np.int32)
-        owner = self.rank == self.owner and self.n_w
-        if owner:
-            d_nnz[self.n_free:self.n_free + self.n_w] = self.n_w
-        D = PETSc.Mat().createAIJ(((n_loc, self.N_z), (n_loc, self.N_z)),
-                                  nnz=(d_nnz, np.zeros(n_loc, dtype=np.int32)), comm=self.comm)
-        if owner:
-            idx = np.arange(self.layout.w_start, self.layout.w_start + self.n_w, dtype=np.int32)
-            D.setValues(idx, idx, np.zeros((self.n_w, self.n_w)))
-        D.assemble()
-        A = self.Kz.duplicate(copy=True)
-        A.axpy(1.0, D, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        D.destroy()
-        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
-        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        return A
-
     def near_nullspace(self) -> tuple[PETSc.NullSpace, list[PETSc.Vec]]:
         """The rigid-body modes in z (orthonormal) for AMG, and their vectors (to destroy)."""
         coords = self.V.tabulate_dof_coordinates()[:self.n_nodes]
         return self.layout.rigid_body_modes(coords, self.centers)
-
-    # ------------------------------------------------------------------ outputs of a state
-    def particle_reactions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return the force (N, 3) and torque about the centre (N, 3) the matrix exerts back.
-
-        These are the external force and torque that hold each particle in equilibrium:
-        f_p = Σ_i r_e,i and τ_p = Σ_i (R_p X̃_i) × r_e,i over its surface nodes, i.e. the
-        consistent reaction of the assembled residual (more accurate than ∫σn ds).
-        """
-        self.assemble_b()
-        barr = self.b.getArray(readonly=True)
-        F = np.zeros((self.N, 3))
-        Tq = np.zeros((self.N, 3))
-        for s in self.surfaces:
-            p = s.particle
-            f = barr[(3 * s.nodes[:, None] + np.arange(3)).ravel()].reshape(-1, 3)
-            arm = s.arms @ self.rotation(p).T
-            F[p] = f.sum(axis=0)
-            Tq[p] = np.cross(arm, f).sum(axis=0)
-        return self.comm.allreduce(F, op=MPI.SUM), self.comm.allreduce(Tq, op=MPI.SUM)
-
-    def face_reactions(self) -> dict[str, np.ndarray]:
-        """Return the total nodal force r_e summed over the nodes of each box face (global).
-
-        On a face with prescribed displacement this is the reaction force the support exerts
-        on the matrix (the nominal traction integrated over the face, consistently).
-        """
-        self.assemble_b()
-        barr = self.b.getArray(readonly=True).reshape(-1, 3)
-        return {face: self.comm.allreduce(barr[nodes].sum(axis=0), op=MPI.SUM)
-                for face, nodes in self.face_nodes.items()}
-
-    def particle_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return translations (N, 3) and total rotation vectors (N, 3)."""
-        U = self.q.reshape(-1, 6)[:, :3].copy() if self.N else np.zeros((0, 3))
-        rot = np.array([rotations.logm(self.rotation(p)) for p in range(self.N)]).reshape(-1, 3)
-        return U, rot
-
-    def min_det_F(self) -> float:
-        """Return the smallest det F in the matrix at the current state."""
-        return self._detF.min()
-
-    def inverted_cells(self) -> int:
-        """Return the number of cells with det F ≤ 0 somewhere (global)."""
-        return self._detF.inverted()[0]
-
-    def inverted_where(self) -> tuple[int, list]:
-        """Return the number of inverted cells and reference points of some of them."""
-        return self._detF.inverted()
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
