@@ -47,13 +47,16 @@ SPHERE_AREA = 4.0 * math.pi
 
 def scene_dict(size, centers, h, far=None, grading=2.0, order=1, algorithm=10):
     """Return the dict of a Scene with a fixed outer boundary and the given mesh options."""
-    return {
+    d = {
         "matrix": {"size": [float(x) for x in size], "outer": "fixed"},
         "particle": [{"center": [float(x) for x in c]} for c in centers],
         "mesh": {"size": h, "far_size": far if far is not None else h,
                  "grading_distance": grading, "geometry_order": order,
                  "algorithm": algorithm},
     }
+    if not centers:  # a box alone has nothing to simulate unless a face is prescribed
+        d["load"] = {"face": [{"face": "x1", "ux": 0.0}]}
+    return d
 
 
 def make_scene(*args, **kwargs):
