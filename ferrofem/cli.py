@@ -79,11 +79,6 @@ def _output_problem(out: Path, resume: bool, log_file: str | None) -> str | None
     return None
 
 
-def _collective_problem(problem: str | None, comm: MPI.Comm) -> str | None:
-    """Rank 0's finding, on every rank (so that every rank stops, none waits)."""
-    return comm.bcast(problem if comm.rank == 0 else None, root=0)
-
-
 def run_command() -> None:
     """The ``ferrofem`` console script: `main`, and on 2+ ranks no rank left waiting.
 
@@ -160,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     args, rest = ap.parse_known_args(argv)
     comm = MPI.COMM_WORLD
     if args.cmd == "run":  # before any work, and the same answer on every rank
-        problem = _collective_problem(
-            _output_problem(args.out, args.resume, args.log) if comm.rank == 0 else None, comm)
+        # rank 0's finding on every rank, so that every rank stops and none waits
+        problem = comm.bcast(
+            _output_problem(args.out, args.resume, args.log) if comm.rank == 0 else None, root=0)
         if problem is not None:
             if comm.rank == 0:
                 print(f"ferrofem: {problem}", file=sys.stderr)

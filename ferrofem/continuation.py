@@ -80,10 +80,6 @@ class StepController:
             s.calm = 0
 
 
-#: a relax or ramp step with at most this many Newton iterations doubles the next one
-RAMP_EASY_ITS = 4
-
-
 class Continuation:
     """Load steps, ramps and the set-up of one model with its nonlinear solver.
 
@@ -278,7 +274,7 @@ class Continuation:
         start = m.load_state()
         target = (m.dir_target, m.d_target)
         t, step = 0.0, StepState(1.0)
-        control = StepController(step, 1.0, RAMP_EASY_ITS)
+        control = StepController(step, 1.0, self.opts.ramp_easy_its)
         recs = []
         while t < 1.0 - 1e-14:
             step.h = min(step.h, 1.0 - t)
@@ -326,7 +322,7 @@ class Continuation:
         """
         o = self.opts
         t, step, recs = 0.0, StepState(1.0), []
-        control = StepController(step, 1.0, RAMP_EASY_ITS)
+        control = StepController(step, 1.0, self.opts.ramp_easy_its)
         while t < 1.0 - 1e-14:
             step.h = min(step.h, 1.0 - t)
             tn = t + step.h

@@ -85,8 +85,10 @@ class SolverOptions:
     descent_refresh_it: int = 100
 
     # --- continuation (`ferrofem.continuation`)
-    #: Newton iterations of a ramp stage before it is halved
+    #: Newton iterations of a ramp stage before it is halved, and at most this many make a
+    #: relax or ramp step easy: the next one doubles
     ramp_stage_it: int = 15
+    ramp_easy_its: int = 4
     #: ramp stages start with the descent (else Newton first, descent only after it failed)
     #: (benchmarks/RESULTS.md, "Ramp stages by descent first")
     ramp_descent: bool = True

@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import logging
 import math
 import re
 import tomllib
@@ -59,8 +58,6 @@ from .sections import (
 __all__ = ["COUPLINGS", "FACES", "GMSH_ALGORITHMS_3D", "MUMPS_CONTROL", "RADIUS", "Chains",
            "FaceLoad", "Load", "Magnetics", "Matrix", "MeshOptions", "Particle", "ParticleLoad",
            "Scene", "SceneError", "Solver", "load_scene", "load_scene_string", "scene_from_dict"]
-
-logger = logging.getLogger(__name__)
 
 #: Version of the geometry description hashed by :meth:`Scene.geometry_hash`; bump it when the
 #: mesh generator changes in a way that invalidates cached meshes.

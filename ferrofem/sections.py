@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -18,8 +17,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-logger = logging.getLogger(__name__)
 
 #: Particle radius; lengths are measured in R.
 RADIUS = 1.0
