@@ -1,30 +1,126 @@
-"""The matrix: the nearly incompressible neo-Hookean energy of the paper's Eq. (1) in UFL.
+"""The matrix energies in UFL: the paper's Eq. (1) and an inversion-safe variant.
 
-Hartmann & Neff (2003), as used by Cremer, Löwen & Menzel (2016), Eq. (1) with the typo in the
-first bracket corrected (docs/theory.md, "Matrix energy") so that the reference state is
-stress free:
+``energy = "paper"`` (default): Hartmann & Neff (2003), as used by Cremer, Löwen & Menzel
+(2016), Eq. (1) with the typo in the first bracket corrected (docs/theory.md, "Matrix
+energy") so that the reference state is stress free:
 
     ψ(F) = μ/2 (tr FᵀF − 3) − μ (J − 1) + (λ + μ)/2 (J − 1)²,     J = det F,
 
-with μ = E/(2(1+ν)) and λ = Eν/((1+ν)(1−2ν)). To second order in the displacement gradient
-ψ equals the linear elastic energy with Lamé constants λ and μ (tested). ψ stays finite at
-J → 0, so inverted cells are possible; `min_det_F` measures them.
+with μ = E/(2(1+ν)) and λ = Eν/((1+ν)(1−2ν)). ψ stays finite at J → 0, so inverted cells are
+possible; `min_det_F` measures them.
+
+``energy = "log"``: the compressible neo-Hookean energy with a logarithmic volume term
+(e.g. Bonet & Wood, *Nonlinear continuum mechanics for finite element analysis*, Eq. 6.28),
+
+    ψ(F) = μ/2 (tr FᵀF − 3) − μ ln J + λ/2 (ln J)²,
+
+infinite as J → 0⁺ and undefined (treated as +∞) for J ≤ 0, so no state with an inverted
+cell can be a minimum. Both energies equal the linear elastic energy with Lamé constants λ, μ
+to second order in the displacement gradient (tested).
+
+Each energy is split as ψ = ψ₀(F) + U(J − 1), with U(δ) the term carrying λ (the only
+coefficient that grows without bound as ν → ½) and ψ₀ of order μ: the displacement
+formulation integrates ψ₀ + U pointwise, the mixed one (`ferrofem.formulations`) evaluates U
+at the cell mean of J − 1.
 
 The residual and the Jacobian are derived by UFL (`ufl.derivative`), never by hand.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import dolfinx
 import dolfinx.fem
 import ufl
 
 import numpy as np
+
+ENERGIES = ("paper", "log")
+
+#: Below this |δ| = |J − 1| the logarithms are evaluated by their Taylor series (to δ⁵ and
+#: δ⁶): ln(1 + δ) from the rounded 1 + δ carries an absolute error of 1e-16, which at small
+#: strain is a relative error 1e-16/δ of an energy of order δ² (an energy line search stalls
+#: on it). The series' truncation error at the switch is below 3e-16 relative.
+_SERIES_BELOW = 1e-3
+
+
+def _kinematics(F):
+    """Return (H, j₂, δ) with H = F − I, δ = J − 1 = tr H + j₂ evaluated without cancellation.
+
+    (Near J = 0 it is J = det F that is accurate, not 1 + δ: the logarithms take det F there.)
+    """
+    d = F.ufl_shape[0]
+    H = F - ufl.Identity(d)
+    trH = ufl.tr(H)
+    j2 = 0.5 * (trH**2 - ufl.tr(H * H)) + ufl.det(H)
+    return H, j2, trH + j2
+
+
+def log1p(delta, J=None):
+    """ln(1 + δ) in UFL, accurate for small δ (`_SERIES_BELOW`) and, given J = 1 + δ, near 0."""
+    series = delta - delta**2 / 2 + delta**3 / 3 - delta**4 / 4 + delta**5 / 5
+    return ufl.conditional(ufl.lt(abs(delta), _SERIES_BELOW), series,
+                           ufl.ln(1 + delta if J is None else J))
+
+
+def _delta_minus_log1p(delta, J):
+    """δ − ln J ≥ 0 (J = 1 + δ) in UFL, accurate for small δ (`_SERIES_BELOW`)."""
+    series = delta**2 / 2 - delta**3 / 3 + delta**4 / 4 - delta**5 / 5 + delta**6 / 6
+    return ufl.conditional(ufl.lt(abs(delta), _SERIES_BELOW), series, delta - ufl.ln(J))
+
+
+def split_energy(F, mu, lam, energy: str = "paper"):
+    """Return (ψ₀(F), δ) with ψ = ψ₀ + U(δ), δ = J − 1, and U = `volume_energy`.
+
+    paper: ψ₀ = μ/2 H:H − μ j₂ + μ/2 δ²,      U = λ/2 δ²;
+    log:   ψ₀ = μ/2 H:H − μ j₂ + μ (δ − ln(1+δ)),  U = λ/2 ln²(1+δ);
+    with H = F − I and j₂ = ½[(tr H)² − tr H²] + det H, so that tr FᵀF − 3 = 2 tr H + H:H
+    and J − 1 = tr H + j₂ exactly: the linear terms cancel symbolically.
+
+    Args:
+        F: the deformation gradient (UFL).
+        mu: the shear modulus μ, in E.
+        lam: the Lamé constant λ, in E (not used by ψ₀; kept for a uniform signature).
+        energy: "paper" or "log".
+    """
+    del lam
+    H, j2, delta = _kinematics(F)
+    if energy == "paper":
+        return mu / 2 * ufl.inner(H, H) - mu * j2 + mu / 2 * delta**2, delta
+    if energy == "log":
+        J = ufl.det(F)
+        return mu / 2 * ufl.inner(H, H) - mu * j2 + mu * _delta_minus_log1p(delta, J), delta
+    raise ValueError(f"unknown matrix energy {energy!r} (known: {', '.join(ENERGIES)})")
+
+
+def volume_energy(delta, lam, energy: str = "paper", J=None):
+    """U(δ) of `split_energy` in UFL: λ/2 δ² (paper) or λ/2 ln²(1 + δ) (log; J = 1 + δ)."""
+    if energy == "paper":
+        return lam / 2 * delta**2
+    return lam / 2 * log1p(delta, J) ** 2
+
+
+def volume_energy_np(delta: np.ndarray, lam: float, energy: str = "paper",
+                     J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """U, U′ and U″ of `volume_energy` at the values δ (numpy); non-finite where J ≤ 0 (log).
+
+    For "log", J (the same values as 1 + δ, computed directly) is used where |δ| is not small.
+    """
+    delta = np.asarray(delta, dtype=float)
+    if energy == "paper":
+        return lam / 2 * delta**2, lam * delta, np.full_like(delta, lam)
+    J = 1.0 + delta if J is None else np.asarray(J, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ell = np.where(np.abs(delta) < _SERIES_BELOW, np.log1p(delta),
+                       np.where(J > 0, np.log(np.maximum(J, 0.0)), np.nan))
+        return lam / 2 * ell**2, lam * ell / J, lam * (1.0 - ell) / J**2
+
+
+def psi_energy(F, mu, lam, energy: str = "paper"):
+    """Return ψ(F) of the named energy (`split_energy` recombined)."""
+    psi0, delta = split_energy(F, mu, lam, energy)
+    return psi0 + volume_energy(delta, lam, energy, ufl.det(F))
 
 
 def psi(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
@@ -67,24 +163,6 @@ def first_piola(F: ufl.core.expr.Expr, mu, lam) -> ufl.core.expr.Expr:
     return mu * F - mu * J * FinvT + (lam + mu) * (J - 1) * J * FinvT
 
 
-@dataclass
-class ElasticForms:
-    """Compiled forms of the matrix energy for one displacement function."""
-
-    u: dolfinx.fem.Function
-    mu: dolfinx.fem.Constant
-    lam: dolfinx.fem.Constant
-    energy: dolfinx.fem.Form
-    residual: dolfinx.fem.Form
-    jacobian: dolfinx.fem.Form
-    volume: float
-
-    def assemble_energy(self) -> float:
-        """Return the global elastic energy Π_e = ∫ψ dX (reduced over ranks)."""
-        comm = self.u.function_space.mesh.comm
-        return comm.allreduce(dolfinx.fem.assemble_scalar(self.energy), op=MPI.SUM)
-
-
 def quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
     """Quadrature degree for the energy with displacement degree `degree`.
 
@@ -101,39 +179,6 @@ def quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
     if degree == 1:
         return 1 if geometry_degree == 1 else 2
     return 4
-
-
-def make_forms(V: dolfinx.fem.FunctionSpace, E: float, nu: float, qdegree: int | None = None,
-               jit_params: dict | None = None) -> ElasticForms:
-    """Build energy, residual and Jacobian forms of Π_e on the displacement space V.
-
-    Args:
-        V: the displacement function space.
-        E: Young's modulus of the matrix (1 in the paper's units).
-        nu: Poisson's ratio of the matrix.
-        qdegree: the quadrature degree; None: `quadrature_degree` of V's degree and the
-            mesh geometry's.
-        jit_params: options for the form compiler (dolfinx ``jit_params``).
-    """
-    mesh = V.mesh
-    u = dolfinx.fem.Function(V, name="displacement")
-    v = ufl.TestFunction(V)
-    du = ufl.TrialFunction(V)
-    mu = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E / (2 * (1 + nu))))
-    lam = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E * nu / ((1 + nu) * (1 - 2 * nu))))
-    deg = V.ufl_element().degree()
-    q = qdegree if qdegree is not None else quadrature_degree(deg, mesh.geometry.cmap.degree)
-    dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
-    F = ufl.Identity(3) + ufl.grad(u)
-    Pi = psi(F, mu, lam) * dx
-    R = ufl.derivative(Pi, u, v)
-    K = ufl.derivative(R, u, du)
-    kw = {"jit_params": jit_params or {}}
-    vol = mesh.comm.allreduce(
-        dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * ufl.dx(domain=mesh))), op=MPI.SUM)
-    return ElasticForms(u=u, mu=mu, lam=lam, energy=dolfinx.fem.form(Pi, **kw),
-                        residual=dolfinx.fem.form(R, **kw), jacobian=dolfinx.fem.form(K, **kw),
-                        volume=vol)
 
 
 class DetF:

@@ -80,6 +80,17 @@ _REL_TOL = 1e-6
 #: within ≈ 0.08 R of the true one, well below any sensible surface element size.
 _DISTANCE_SAMPLES = 40
 
+#: Neighbouring particles whose surfaces are closer than this (in R) get ``mesh.gap_size``
+#: in the gap between them.
+GAP_REGION = 1.0
+
+#: The gap refinement is a ball of this radius (in R) about the midpoint between the two
+#: centres, with a transition layer of ``_GAP_BALL_LAYER`` R to the surrounding size. At the
+#: paper's gap of 0.5 R the ball reaches the two surfaces out to 0.66 R from the line of
+#: centres, where the local surface distance is twice the gap (0.5 + 2(1 − √(1 − ρ²)) R).
+GAP_BALL_RADIUS = 0.8
+_GAP_BALL_LAYER = 0.5
+
 #: gmsh element types (MSH numbering) of linear and quadratic tetrahedra.
 TET_TYPES = {1: 4, 2: 11}
 
@@ -408,11 +419,25 @@ def _num_threads(algorithm: int, graded: bool) -> int:
     return 1
 
 
-def _set_sizes(options: Any, set_option: Any, spheres: list[int]) -> bool:
-    """Set the element size: graded by a Distance + Threshold field, or constant.
+def gap_pairs(centers: np.ndarray, region: float = GAP_REGION) -> np.ndarray:
+    """Return the pairs (i, j), i < j, of particles whose surface gap is below `region` (R)."""
+    c = np.asarray(centers, dtype=float).reshape(-1, 3)
+    if len(c) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    dist = np.linalg.norm(c[:, None, :] - c[None, :, :], axis=2)
+    i, j = np.triu_indices(len(c), k=1)
+    near = dist[i, j] - 2 * PARTICLE_RADIUS < region
+    return np.stack([i[near], j[near]], axis=1)
+
+
+def _set_sizes(options: Any, set_option: Any, spheres: list[int],
+               centers: np.ndarray | None = None) -> bool:
+    """Set the element size: graded by a Distance + Threshold field, or constant; gaps refined.
 
     With no particles the Threshold field would be ``far_size`` everywhere (every point is
-    infinitely far from a particle), so the block is meshed uniformly at ``far_size``.
+    infinitely far from a particle), so the block is meshed uniformly at ``far_size``. With
+    ``gap_size`` set, a Ball field (`GAP_BALL_RADIUS`) at the midpoint of every pair of
+    `gap_pairs` asks for ``gap_size`` there, and the Min of all fields is the background size.
 
     Returns:
         True if a size field is used.
@@ -421,28 +446,50 @@ def _set_sizes(options: Any, set_option: Any, spheres: list[int]) -> bool:
 
     size = float(options.size)
     far = float(options.far_size)
+    gap = getattr(options, "gap_size", None)
+    pairs = gap_pairs(centers) if (gap is not None and centers is not None and spheres) \
+        else np.zeros((0, 2), dtype=np.int64)
     graded = far > size * (1.0 + 1e-12) and bool(spheres)
     for name in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
                  "Mesh.MeshSizeExtendFromBoundary"):
         set_option(name, 0)
-    if not graded:
+    if not graded and not len(pairs):
         uniform = size if spheres else far
         set_option("Mesh.MeshSizeMin", uniform)
         set_option("Mesh.MeshSizeMax", uniform)
         return False
     field = gmsh.model.mesh.field
-    dist = field.add("Distance")
-    field.setNumbers(dist, "SurfacesList", spheres)
-    field.setNumber(dist, "NumPointsPerCurve", _DISTANCE_SAMPLES)
-    thr = field.add("Threshold")
-    field.setNumber(thr, "InField", dist)
-    field.setNumber(thr, "SizeMin", size)
-    field.setNumber(thr, "SizeMax", far)
-    field.setNumber(thr, "DistMin", 0.0)
-    field.setNumber(thr, "DistMax", float(options.grading_distance))
-    field.setAsBackgroundMesh(thr)
-    set_option("Mesh.MeshSizeMin", size)
-    set_option("Mesh.MeshSizeMax", far)
+    fields = []
+    if graded:
+        dist = field.add("Distance")
+        field.setNumbers(dist, "SurfacesList", spheres)
+        field.setNumber(dist, "NumPointsPerCurve", _DISTANCE_SAMPLES)
+        thr = field.add("Threshold")
+        field.setNumber(thr, "InField", dist)
+        field.setNumber(thr, "SizeMin", size)
+        field.setNumber(thr, "SizeMax", far)
+        field.setNumber(thr, "DistMin", 0.0)
+        field.setNumber(thr, "DistMax", float(options.grading_distance))
+        fields.append(thr)
+    else:
+        const = field.add("MathEval")
+        field.setString(const, "F", repr(size))
+        fields.append(const)
+    for i, j in pairs:
+        mid = 0.5 * (centers[i] + centers[j])
+        ball = field.add("Ball")
+        for name, value in (("XCenter", mid[0]), ("YCenter", mid[1]), ("ZCenter", mid[2]),
+                            ("Radius", GAP_BALL_RADIUS), ("Thickness", _GAP_BALL_LAYER),
+                            ("VIn", float(gap)), ("VOut", far)):
+            field.setNumber(ball, name, float(value))
+        fields.append(ball)
+    if len(fields) > 1:
+        low = field.add("Min")
+        field.setNumbers(low, "FieldsList", fields)
+        fields = [low]
+    field.setAsBackgroundMesh(fields[0])
+    set_option("Mesh.MeshSizeMin", min(size, float(gap)) if gap is not None else size)
+    set_option("Mesh.MeshSizeMax", max(far, size))
     return True
 
 
@@ -670,7 +717,7 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
             step = "physical groups"
             _add_physical_groups(volume, faces, spheres)
             step = "size field"
-            graded = _set_sizes(options, set_option, spheres)
+            graded = _set_sizes(options, set_option, spheres, centers)
             algorithm = int(options.algorithm)
             set_option("Mesh.Algorithm3D", algorithm)
             set_option("General.NumThreads", _num_threads(algorithm, graded))

@@ -34,7 +34,7 @@ import dolfinx.fem.petsc
 
 import numpy as np
 
-from . import elasticity, linalg, loads, rigid, rotations
+from . import elasticity, formulations, linalg, loads, rigid, rotations
 from .distribute import load_mesh
 from .layout import ReducedLayout
 from .meshing import particle_tag
@@ -88,8 +88,9 @@ class DisplacementModel(StateOutputs):
         tdim = msh.topology.dim
         msh.topology.create_connectivity(tdim - 1, tdim)
         self.V = dolfinx.fem.VectorFunctionSpace(msh, ("Lagrange", scene.mesh.degree))
-        self.forms = elasticity.make_forms(self.V, scene.matrix.youngs_modulus,
-                                           scene.matrix.poisson_ratio)
+        self.forms = formulations.make_forms(
+            self.V, scene.matrix.youngs_modulus, scene.matrix.poisson_ratio,
+            formulation=scene.mesh.formulation, energy=scene.matrix.energy)
         self.u = self.forms.u
         self.detF = elasticity.DetF(self.u)
         im = self.V.dofmap.index_map
@@ -489,10 +490,7 @@ class DisplacementModel(StateOutputs):
 
     def assemble_b(self) -> None:
         """Assemble the full-space residual r_e of the matrix energy into `b`."""
-        with self.b.localForm() as bl:
-            bl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(self.b, self.forms.residual)
-        self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self.forms.assemble_residual(self.b)
 
     def term_gradient(self) -> np.ndarray:
         """Return ∂/∂q_aug of the particle terms (magnetics) alone (6N + n_extra)."""
@@ -556,10 +554,12 @@ class DisplacementModel(StateOutputs):
 
     def assemble_K(self) -> None:
         """Assemble the full-space elastic Hessian K at the current u (into BAIJ, then AIJ)."""
+        self.forms.prepare_jacobian()
         self._Kb.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(self._Kb, self.forms.jacobian)
         self._Kb.assemble()
         self.K = self._Kb.convert("aij", out=self.K if self.K is not None else PETSc.Mat())
+        self.forms.add_condensed(self.K)
 
     def jacobian(self, A: PETSc.Mat | None = None, shift: float = 0.0) -> PETSc.Mat:
         """Assemble the reduced Jacobian K_z (+ shift·I) at the current state into A.
@@ -611,6 +611,7 @@ class DisplacementModel(StateOutputs):
                     self.r, self.z, self._scratch):
             if obj is not None:
                 obj.destroy()
+        self.forms.destroy()
         self.A = self.Kz = self._KP = None
         # PETSc 3.18 defers the destruction of objects freed by Python's garbage collector and
         # cleans them up in PetscFinalize with an allreduce that ranks can enter unevenly

@@ -162,12 +162,15 @@ class Matrix:
         poisson_ratio: Poisson ratio ν, -1 < ν < 0.5.
         youngs_modulus: Young's modulus E, the unit of stress.
         outer: Boundary condition on the box faces, "free" (traction free) or "fixed".
+        energy: The stored energy: "paper" (the paper's Eq. 1, finite at J → 0) or "log"
+            (μ/2 (I₁ − 3) − μ ln J + λ/2 ln² J, infinite at J → 0: no cell can invert).
     """
 
     size: tuple[float, float, float] = (22.5, 10.4, 10.4)
     poisson_ratio: float = 0.495
     youngs_modulus: float = 1.0
     outer: str = "free"
+    energy: str = "paper"
 
     def __post_init__(self) -> None:
         _coerce(self, "matrix")
@@ -296,6 +299,10 @@ class MeshOptions:
         grading_distance: Distance from the particle surfaces over which the element size grows
             from ``size`` to ``far_size``.
         algorithm: gmsh ``Mesh.Algorithm3D`` (1 Delaunay, 4 Frontal, 7 MMG3D, 9 R-tree, 10 HXT).
+        formulation: "displacement" (Π integrated pointwise; locks as ν → 0.5) or "mixed" (P2
+            displacement with a cell-wise constant pressure, condensed; needs degree 2).
+        gap_size: Element size in the gaps between neighbouring particles (surface gap below
+            1 R, ``meshing.GAP_REGION``); None: no gap refinement (``size`` there as elsewhere).
     """
 
     size: float = 0.35
@@ -304,6 +311,8 @@ class MeshOptions:
     geometry_order: int = 1
     grading_distance: float = 4.0
     algorithm: int = 10
+    formulation: str = "displacement"
+    gap_size: float | None = None
 
     def __post_init__(self) -> None:
         _coerce(self, "mesh")
@@ -319,6 +328,19 @@ class MeshOptions:
         check(
             self.grading_distance > 0, "mesh.grading_distance", self.grading_distance, "must be > 0"
         )
+        check(
+            self.formulation != "mixed" or self.degree == 2,
+            "mesh.formulation",
+            self.formulation,
+            "needs mesh.degree = 2 (P1 with a constant pressure locks)",
+        )
+        if self.gap_size is not None:
+            check(
+                0 < self.gap_size <= self.size,
+                "mesh.gap_size",
+                self.gap_size,
+                f"must be > 0 and <= mesh.size = {self.size:g}",
+            )
 
 
 @dataclass(frozen=True)
@@ -511,7 +533,7 @@ def table_array(cls: type) -> Callable[[Any, str], tuple]:
 # fmt: off
 _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Matrix: {"size": _vec3, "poisson_ratio": _float, "youngs_modulus": _float,
-             "outer": _choice("free", "fixed")},
+             "outer": _choice("free", "fixed"), "energy": _choice("paper", "log")},
     Particle: {"center": _vec3, "clamp": _optional(_choice("left", "right"))},
     Chains: {"count": _int, "length": _int, "gap": _float, "wall_margin": _float,
              "max_shift": _float, "seed": _int, "min_axis_distance": _optional(_float)},
@@ -520,7 +542,9 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
                 "starts": _int, "seed": _int},
     MeshOptions: {"size": _float, "far_size": _optional(_float), "degree": _choice(1, 2),
                   "geometry_order": _choice(1, 2), "grading_distance": _float,
-                  "algorithm": _choice(*GMSH_ALGORITHMS_3D)},
+                  "algorithm": _choice(*GMSH_ALGORITHMS_3D),
+                  "formulation": _choice("displacement", "mixed"),
+                  "gap_size": _optional(_float)},
     ParticleLoad: {"index": _int, "displacement": _optional(_vec3), "rotation": _optional(_vec3),
                    "force": _optional(_vec3), "torque": _optional(_vec3)},
     FaceLoad: {"face": _choice(*FACES), "ux": _optional(_float), "uy": _optional(_float),

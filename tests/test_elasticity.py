@@ -1,4 +1,4 @@
-"""The neo-Hookean energy (paper Eq. 1, corrected): small-strain limit and stress-free reference."""
+"""The matrix energies (paper Eq. 1 corrected; log): small-strain limit, stress-free reference."""
 
 from mpi4py import MPI
 
@@ -9,19 +9,25 @@ import dolfinx.fem.petsc
 import numpy as np
 import pytest
 
-from ferrofem import elasticity
+from ferrofem import elasticity, formulations
 
 
-def _forms(nu, degree=1):
+def _forms(nu, degree=1, formulation="displacement", energy="paper"):
     mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 2, 2, 2)
     V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", degree))
-    return elasticity.make_forms(V, E=1.0, nu=nu)
+    return formulations.make_forms(V, E=1.0, nu=nu, formulation=formulation, energy=energy)
 
 
+@pytest.mark.parametrize("degree, formulation", [(1, "displacement"), (2, "mixed")])
+@pytest.mark.parametrize("energy", ["paper", "log"])
 @pytest.mark.parametrize("nu", [0.3, 0.495])
-def test_small_strain_limit_is_linear_elasticity(nu):
-    """ψ(I + εH) / ε² → λ/2 (tr e)² + μ e:e with e = sym H; the remainder falls as O(ε)."""
-    f = _forms(nu)
+def test_small_strain_limit_is_linear_elasticity(nu, energy, degree, formulation):
+    """ψ(I + εH) / ε² → λ/2 (tr e)² + μ e:e with e = sym H; the remainder falls as O(ε).
+
+    For a homogeneous deformation the mixed formulation's cell mean of J − 1 is J − 1 itself,
+    so it has the same energy as the displacement formulation.
+    """
+    f = _forms(nu, degree, formulation, energy)
     mu, lam = 1 / (2 * (1 + nu)), nu / ((1 + nu) * (1 - 2 * nu))
     H = np.random.default_rng(1).normal(size=(3, 3))
     e = 0.5 * (H + H.T)
@@ -37,12 +43,39 @@ def test_small_strain_limit_is_linear_elasticity(nu):
     assert errs[-1] < 0.05, errs
 
 
-def test_reference_state_is_stress_free():
+@pytest.mark.parametrize("formulation", ["displacement", "mixed"])
+@pytest.mark.parametrize("energy", ["paper", "log"])
+def test_reference_state_is_stress_free(energy, formulation):
     """The residual vanishes identically at u = 0 (the corrected first bracket of Eq. 1)."""
-    f = _forms(0.495, degree=2)
-    b = dolfinx.fem.petsc.assemble_vector(f.residual)
-    b.ghostUpdate()
+    f = _forms(0.495, 2, formulation, energy)
+    b = dolfinx.fem.petsc.create_vector(f.residual)
+    f.assemble_residual(b)
     assert b.norm() < 1e-14
+
+
+@pytest.mark.parametrize("formulation", ["displacement", "mixed"])
+def test_log_energy_is_infinite_at_vanishing_volume(formulation):
+    """With u = (s − 1) x, ψ_log = 3μ/2 (s² − 1) − 3μ ln s + 9λ/2 ln² s → ∞ as s → 0⁺.
+
+    Once s ≤ 0 it is +∞ (not a number a line search could accept), where the paper's energy is
+    finite.
+    """
+    nu = 0.45
+    mu, lam = 1 / (2 * (1 + nu)), nu / ((1 + nu) * (1 - 2 * nu))
+    f = _forms(nu, 2, formulation, "log")
+    paper = _forms(nu, 2, formulation, "paper")
+    vals = []
+    for s in (0.5, 0.1, 1e-2, 1e-4):
+        f.u.interpolate(lambda x, s=s: (s - 1) * x)
+        exact = 1.5 * mu * (s**2 - 1) - 3 * mu * np.log(s) + 4.5 * lam * np.log(s) ** 2
+        vals.append(f.assemble_energy() / f.volume)
+        assert vals[-1] == pytest.approx(exact, rel=1e-10)
+    assert np.all(np.diff(vals) > 0)
+    for s in (0.0, -0.5):
+        f.u.interpolate(lambda x, s=s: (s - 1) * x)
+        paper.u.interpolate(lambda x, s=s: (s - 1) * x)
+        assert f.assemble_energy() == np.inf
+        assert np.isfinite(paper.assemble_energy())
 
 
 def test_first_piola_matches_derivative_of_psi():

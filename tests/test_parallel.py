@@ -16,12 +16,12 @@ from ferrofem.scene import scene_from_dict
 pytestmark = pytest.mark.mpi
 
 
-def scene(degree, coupling="unmag"):
+def scene(degree, coupling="unmag", formulation="displacement"):
     return scene_from_dict({
         "magnetics": {"coupling": coupling, "moment": 1.0, "field": [0.0, 0.3, 0.0]},
         "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": 0.45},
         "particle": [{"center": [x, y, 3.0]} for y in (2.5, 5.1) for x in (3.0, 5.5, 8.0)],
-        "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree},
+        "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree, "formulation": formulation},
         "load": {"clamped": True, "clamp_displacement": [-0.05, 0.08],
                  "particle": [{"index": 1, "torque": [0.05, 0.0, 0.02]},
                               {"index": 4, "force": [0.0, 0.01, -0.02]}]},
@@ -39,13 +39,14 @@ def solve(sc, comm):
     return F, T, U, rot, e
 
 
-@pytest.mark.parametrize("degree, coupling", [(1, "unmag"), (2, "unmag"), (1, "cov-aligned"),
-                                              (1, "free"), (1, "cov-alternating")])
-def test_serial_and_parallel_agree(degree, coupling):
+@pytest.mark.parametrize("degree, coupling, formulation", [
+    (1, "unmag", "displacement"), (2, "unmag", "displacement"), (1, "cov-aligned", "displacement"),
+    (1, "free", "displacement"), (1, "cov-alternating", "displacement"), (2, "free", "mixed")])
+def test_serial_and_parallel_agree(degree, coupling, formulation):
     world = MPI.COMM_WORLD
     if world.size == 1:
         pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    sc = scene(degree, coupling)
+    sc = scene(degree, coupling, formulation)
     par = solve(sc, world)
     ser = solve(sc, MPI.COMM_SELF)
     names = ("force", "torque", "translation", "rotation", "energy")

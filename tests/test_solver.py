@@ -77,14 +77,18 @@ def _random_z(fg, rng, scale, wscale):
     return v
 
 
-def taylor_rates(fg, seed):
+def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False):
     """Convergence rates of the Taylor remainders of Π and r_z at a random state.
 
     Returns the rates of |Π(z+h dz) − Π − h r·dz| (2), |… − ½h² dz·K dz| (3) and
-    ‖r(z+h dz) − r − h K dz‖ (2) for h halving from 4e-3.
+    ‖r(z+h dz) − r − h K dz‖ (2) for h halving from 4e-3. The state's matrix dofs are random
+    of size `scale`, its particle unknowns of size `wscale` (rotations in rad), added to the
+    current state if `around_state`.
     """
     rng = np.random.default_rng(fg.comm.rank + seed)
-    z0 = _random_z(fg, rng, 0.01, 0.3)
+    z0 = _random_z(fg, rng, scale, wscale)
+    if around_state:
+        z0.axpy(1.0, fg.z)
     dz = _random_z(fg, rng, 0.01, 1.0)
     fg.set_state(z0)
     E0 = fg.energy()

@@ -1,0 +1,148 @@
+"""The mixed formulation (P2 displacement, condensed P0 pressure) and the log energy.
+
+Analytic references as in tests/test_single_sphere.py: a rigid sphere in a rigid concentric
+shell (k = a/b = 0.25), translated by U and rotated by θ, against the exact linear-elastic
+force and torque. The displacement formulation locks here: P2 at ν = 0.4999 and size 0.3 is
++17.8 % (force) and +72 % (torque) in a box (docs/accuracy.md); the mixed one must be within
+1 % at the same mesh, the tolerance of the ν = 0.3 test.
+"""
+
+import dataclasses
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from shell import shell_mesh, shell_scene, stokes_like_force, translation_factor
+from test_solver import assert_taylor_rates, taylor_rates, two_particle_scene
+
+from ferrofem import stability
+from ferrofem.ferrogel import Ferrogel
+from ferrofem.scene import SceneError, scene_from_dict
+
+B = 4.0  # shell radius: k = 0.25
+U = THETA = 1e-3
+
+
+def with_options(sc, formulation="mixed", energy="paper", degree=2):
+    return sc.replace(mesh=dataclasses.replace(sc.mesh, formulation=formulation, degree=degree),
+                      matrix=dataclasses.replace(sc.matrix, energy=energy))
+
+
+def shell_reactions(nu, formulation, energy="paper", size=0.3, far=1.0):
+    sc = shell_scene(B, nu, 2, size, far, 2, displacement=[U, 0, 0], rotation=[0, 0, THETA])
+    sc = with_options(sc, formulation, energy)
+    fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
+    fg.relax()
+    F, T = fg.particle_reactions()
+    mu, k = sc.matrix.mu, 1 / B
+    rF = F[0, 0] / (stokes_like_force(nu, U, mu) * translation_factor(k, nu))
+    rT = T[0, 2] / (8 * np.pi * mu * THETA / (1 - k**3))
+    fg.destroy()
+    return rF, rT
+
+
+@pytest.mark.parametrize("energy", ["paper", "log"])
+def test_sphere_nearly_incompressible_within_one_percent(energy):
+    """ν = 0.4999 (λ/μ = 5000): measured +0.04 % (force), +0.55 % (torque) at size 0.3."""
+    rF, rT = shell_reactions(0.4999, "mixed", energy)
+    assert rF == pytest.approx(1.0, abs=0.01)
+    assert rT == pytest.approx(1.0, abs=0.01)
+
+
+def test_mixed_and_displacement_agree_without_locking():
+    """At ν = 0.3 both converge to the exact solution.
+
+    They differ by their discretisation errors only (measured: displacement +0.28 % / +0.54 %, mixed 0.00 % / +0.45 %).
+    """
+    mixed = np.array(shell_reactions(0.3, "mixed"))
+    disp = np.array(shell_reactions(0.3, "displacement"))
+    assert np.abs(mixed - disp).max() < 0.01, (mixed, disp)
+    assert np.abs(mixed - 1).max() < 0.01, mixed
+
+
+@pytest.mark.parametrize("energy", ["paper", "log"])
+@pytest.mark.parametrize("outer", ["fixed", "free"])
+def test_taylor_mixed_energy_residual_jacobian(outer, energy):
+    """Π → r_z → K_z of the condensed mixed form at finite rotations: rates 2, 3 and 2.
+
+    The condensed pressure block Gᵀ D G is part of K.
+
+    paper: at a random state with |θ| ~ 0.5 (as the displacement form's test). log: a random
+    state that large inverts cells (Π = +∞), so the state is the equilibrium with particle 0
+    turned by 0.6 rad, perturbed by 1e-3 (matrix) and 0.05 (particle unknowns).
+    """
+    if energy == "paper":
+        load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {
+            "displacement": [0, 0, 0], "rotation": [0.0, 0.0, 0.0]}
+    else:
+        load0 = {"displacement": [0, 0, 0], "rotation": [0.0, 0.3, 0.52]}
+    sc = with_options(two_particle_scene(outer=outer, **load0), energy=energy)
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    assert type(fg.forms).__name__ == "MeanDilatationForms"
+    if energy == "paper":
+        assert_taylor_rates(taylor_rates(fg, 7))
+    else:
+        fg.relax()
+        assert fg.inverted_cells() == 0
+        assert_taylor_rates(taylor_rates(fg, 7, wscale=0.05, scale=1e-3, around_state=True))
+        assert np.isfinite(fg.energy())
+    fg.destroy()
+
+
+def free_pair(field):
+    return scene_from_dict({
+        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.4999, "outer": "fixed"},
+        "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.0, 3.0]}],
+        "magnetics": {"coupling": "free", "moment": 1.0, "field": list(field), "initial": "x"},
+        "mesh": {"size": 0.5, "far_size": 1.0, "degree": 2, "formulation": "mixed"},
+        "solver": {"rtol": 1e-12, "atol": 1e-13, "max_it": 20},
+    })
+
+
+def test_mixed_minimum_is_not_flagged_and_saddle_is_escaped():
+    """As tests/test_stability.py's saddle, at ν = 0.4999 in mixed form.
+
+    Moments along +x in B = −2 x̂ are a saddle with 4 negative eigenvalues (2 tangent directions per moment); the
+    escape ends in a minimum with the moments along the field, and the zero-field equilibrium
+    is a minimum (the condensed system is displacement-only, so the inertia counts directly).
+    """
+    fg = Ferrogel(free_pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    fg.equilibrate()
+    ine = stability.inertia(fg)
+    assert ine.stable and ine.negative == 0 and ine.zero == 0, ine
+    fg.set_field((-2.0, 0.0, 0.0))
+    fg.set_line_search("basic")
+    fg.solve()
+    fg.set_line_search("bt")
+    assert stability.inertia(fg).negative == 4
+    rec = stability.escape(fg)
+    assert rec["stable"] and stability.inertia(fg).negative == 0
+    assert np.all(fg.terms[0].moments(fg.q_aug())[:, 0] < -0.99)
+    fg.destroy()
+
+
+def test_log_energy_never_accepts_an_inverted_state():
+    """A state with cells of J ≤ 0 has Π = +∞ under "log" (at the quadrature points).
+
+    Every line search rejects a non-finite energy and a solve that ends with one fails.
+    """
+    sc = with_options(two_particle_scene(torque=[0.0, 0.0, 0.1]), energy="log")
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    E0 = fg.energy()
+    assert np.isfinite(E0)
+    z = fg.z.copy()
+    rng = np.random.default_rng(3)
+    z.getArray()[:] = 2.0 * rng.normal(size=z.getLocalSize())  # |∇u| ~ 10: cells inverted
+    z.assemble()
+    fg.set_state(z)
+    assert fg.inverted_cells() > 0
+    assert fg.energy() == np.inf
+    fg.destroy()
+    z.destroy()
+
+
+def test_mixed_needs_p2():
+    with pytest.raises(SceneError, match="mesh.formulation.*degree = 2"):
+        scene_from_dict({"particle": [{"center": [5, 5, 5]}],
+                         "mesh": {"formulation": "mixed", "degree": 1}})
