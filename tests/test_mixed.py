@@ -53,7 +53,8 @@ def test_sphere_nearly_incompressible_within_one_percent(energy):
 def test_mixed_and_displacement_agree_without_locking():
     """At ν = 0.3 both converge to the exact solution.
 
-    They differ by their discretisation errors only (measured: displacement +0.28 % / +0.54 %, mixed 0.00 % / +0.45 %).
+    They differ by their discretisation errors only (measured: displacement +0.28 % /
+    +0.54 %, mixed 0.00 % / +0.45 %).
     """
     mixed = np.array(shell_reactions(0.3, "mixed"))
     disp = np.array(shell_reactions(0.3, "displacement"))
@@ -103,9 +104,10 @@ def free_pair(field):
 def test_mixed_minimum_is_not_flagged_and_saddle_is_escaped():
     """As tests/test_stability.py's saddle, at ν = 0.4999 in mixed form.
 
-    Moments along +x in B = −2 x̂ are a saddle with 4 negative eigenvalues (2 tangent directions per moment); the
-    escape ends in a minimum with the moments along the field, and the zero-field equilibrium
-    is a minimum (the condensed system is displacement-only, so the inertia counts directly).
+    Moments along +x in B = −2 x̂ are a saddle with 4 negative eigenvalues (2 tangent
+    directions per moment); the escape ends in a minimum with the moments along the field,
+    and the zero-field equilibrium is a minimum (the condensed system is displacement-only,
+    so the inertia counts directly).
     """
     fg = Ferrogel(free_pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
     fg.equilibrate()
