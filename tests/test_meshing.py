@@ -209,6 +209,41 @@ def test_size_grading(mesh_dir):
     assert far_mean > 2.0 * near_mean
 
 
+def test_gap_refinement(mesh_dir):
+    """mesh.gap_size: the edges in the 0.5 R gaps of a chain of three are as asked.
+
+    Measured in the necks |x − x_mid| < 0.25, ρ < 0.5 between neighbours: with size 0.35 and
+    gap_size 0.2 the mean edge there is that of a uniform mesh of size 0.2 (gmsh's sizes give
+    mean tetrahedron edges of about 1.4 times the size in either case) within 15 %, and under
+    half of the unrefined mesh's; the cache key changes with gap_size alone.
+    """
+    box, centers = (9.0, 4.0, 4.0), [(2.0, 2.0, 2.0), (4.5, 2.0, 2.0), (7.0, 2.0, 2.0)]
+    base = scene_dict(box, centers, 0.35, far=1.0)
+
+    def neck_edges(mesh_options):
+        sc = scene_from_dict({**base, "mesh": {**base["mesh"], **mesh_options}})
+        mesh, _, _, _ = load_mesh(sc, MPI.COMM_WORLD)
+        mesh.topology.create_entities(1)
+        edges = np.arange(mesh.topology.index_map(1).size_local, dtype=np.int32)
+        mid = dolfinx.mesh.compute_midpoints(mesh, 1, edges)
+        rho = np.hypot(mid[:, 1] - 2.0, mid[:, 2] - 2.0)
+        neck = edges[((np.abs(mid[:, 0] - 3.25) < 0.25) | (np.abs(mid[:, 0] - 5.75) < 0.25))
+                     & (rho < 0.5)]
+        h = dolfinx.cpp.mesh.h(mesh._mesh, 1, neck)
+        comm = mesh.comm
+        return (comm.allreduce(h.sum(), op=MPI.SUM) / comm.allreduce(len(h), op=MPI.SUM),
+                sc.geometry_hash())
+
+    plain, key_plain = neck_edges({})
+    gap, key_gap = neck_edges({"gap_size": 0.2})
+    uniform, _ = neck_edges({"size": 0.2, "far_size": 0.2})
+    assert gap == pytest.approx(uniform, rel=0.15), (gap, uniform)
+    assert gap < 0.5 * plain, (gap, plain)
+    assert key_gap != key_plain
+    # gap_size unset keeps the key of meshes cached before the option existed
+    assert "gap_size" not in make_scene(box, centers, 0.35, far=1.0).to_dict()["mesh"]
+
+
 def test_cache(mesh_dir):
     """A second build is a cache hit; the key changes with the size; force rebuilds."""
     scene = make_scene((4.0, 4.0, 4.0), [(2.0, 2.0, 2.0)], 0.6)
