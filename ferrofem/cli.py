@@ -141,7 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     p_st.add_argument("--out", type=Path, required=True, help="study directory (reused)")
     p_st.add_argument("--sizes", default="0.7,0.5,0.35,0.25",
                       help="element sizes at the particles, in R (default %(default)s)")
-    p_st.add_argument("--degrees", default="1,2", help="element degrees (default %(default)s)")
+    p_st.add_argument("--degrees", default="1,2", help="element degrees of the displacement "
+                      "formulation (default %(default)s; --elements replaces it)")
+    p_st.add_argument("--elements", default="", help="elements of the grid: P1, P2, P2-mixed "
+                      "(comma-separated)")
+    p_st.add_argument("--gap-sizes", default="", help="gap element sizes added to the grid")
+    p_st.add_argument("--energies", default="", help="matrix energies to try (e.g. log)")
     p_st.add_argument("--far-sizes", default="", help="far sizes to try at the scene's mesh")
     p_st.add_argument("--atols", default="", help="Newton atol values to try")
     p_st.add_argument("--steps", default="", help="load steps to try")
@@ -252,9 +257,12 @@ def _study(scene, args) -> int:
             load = {**scene.to_dict()["load"], "max_strain": args.max_strain}
             load["step"] = min(load["step"], args.max_strain)
             scene = scene.replace(load=load)
-        vs, skipped = study.variants(scene, _floats(args.sizes),
-                            tuple(int(d) for d in _floats(args.degrees)),
-                            _floats(args.far_sizes), _floats(args.atols), _floats(args.steps))
+        vs, skipped = study.variants(
+            scene, _floats(args.sizes), tuple(int(d) for d in _floats(args.degrees)),
+            _floats(args.far_sizes), _floats(args.atols), _floats(args.steps),
+            elements=[e.strip() for e in args.elements.split(",") if e.strip()] or None,
+            gap_sizes=_floats(args.gap_sizes),
+            energies=[e.strip() for e in args.energies.split(",") if e.strip()])
     except (SceneError, ValueError) as err:
         print(f"ferrofem study: {err}", file=sys.stderr)
         return 2

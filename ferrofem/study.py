@@ -5,7 +5,11 @@ its peak memory is its own), and quantities of interest (QoIs) from each `steps.
 compared against a reference:
 
 - the grid: element size at the particles (``--sizes``, default 0.7, 0.5, 0.35, 0.25 R) ×
-  element degree (``--degrees``, default 1, 2);
+  element (``--elements``: ``P1``, ``P2`` and ``P2-mixed``, the locking-free formulation;
+  default from ``--degrees``, 1, 2) × gap size (``--gap-sizes``: none, and each value not
+  above the size; group "gap");
+- per element of the grid at the scene's size: the matrix energy (``--energies``, e.g.
+  ``log``; group "energy");
 - one factor at a time around the scene's own mesh: the far size (``--far-sizes``, the
   grading), the Newton tolerance (``--atols``) and the load step (``--steps``).
 
@@ -18,7 +22,8 @@ QoIs (from the first cycle; NaN where the run did not get there):
 - ``hysteresis``: ∫F dε on loading minus ∫F dε on unloading (trapezoidal rule per branch).
 
 Reference: for every QoI, Richardson extrapolation in the element size over the three finest
-sizes of the highest degree that reached it (a stopped run counts up to where it got),
+sizes (without gap refinement) of the most accurate element that reached it (P2-mixed, then
+P2, then P1) (a stopped run counts up to where it got),
 Q(h) = Q* + C h^p, when the differences are monotone and the fitted order p lies in
 [0.5, 6]; otherwise the finest such variant's value. Each
 variant's error is |Q − Q_ref| / |Q_ref|, and its summary error is the largest error over
@@ -59,6 +64,18 @@ PLATEAU = (0.1, 0.5)
 DEFAULT_SIZES = (0.7, 0.5, 0.35, 0.25)
 DEFAULT_DEGREES = (1, 2)
 RICHARDSON_ORDERS = (0.5, 6.0)
+#: The elements a study knows: label → (degree, formulation), least accurate first.
+ELEMENTS = {"P1": (1, "displacement"), "P2": (2, "displacement"), "P2-mixed": (2, "mixed")}
+
+
+def element_label(degree: int, formulation: str) -> str:
+    """The label of `ELEMENTS` for a degree and formulation."""
+    return f"P{degree}" + ("-mixed" if formulation == "mixed" else "")
+
+
+def element_rank(label: str) -> int:
+    """The accuracy rank of an element label (higher: more accurate; `ELEMENTS` order)."""
+    return list(ELEMENTS).index(label)
 
 
 @dataclass(frozen=True)
@@ -70,34 +87,59 @@ class Variant:
     degree: int
     atol: float
     step: float
-    group: str  # "grid" or the factor varied ("far_size", "atol", "step")
+    group: str  # "grid" or the factor varied ("gap", "energy", "far_size", "atol", "step")
+    formulation: str = "displacement"
+    energy: str = "paper"
+    gap_size: float | None = None
+
+    @property
+    def element(self) -> str:
+        """The element label, e.g. ``P2-mixed``."""
+        return element_label(self.degree, self.formulation)
 
     @property
     def name(self) -> str:
-        """The variant's directory name, e.g. ``P1_h0.35_far1_atol1e-10_step0.02``."""
-        return (f"P{self.degree}_h{self.size:g}_far{self.far_size:g}_atol{self.atol:g}"
-                f"_step{self.step:g}")
+        """The variant's directory name, e.g. ``P1_h0.35_far1_atol1e-10_step0.02``.
+
+        Mixed elements, gap sizes and the log energy add ``mixed``, ``_gap<g>`` and ``_log``;
+        the names of displacement variants are those of earlier studies (their runs reused).
+        """
+        mixed = "mixed" if self.formulation == "mixed" else ""
+        gap = f"_gap{self.gap_size:g}" if self.gap_size is not None else ""
+        energy = f"_{self.energy}" if self.energy != "paper" else ""
+        return (f"P{self.degree}{mixed}_h{self.size:g}_far{self.far_size:g}{gap}{energy}"
+                f"_atol{self.atol:g}_step{self.step:g}")
 
     def scene(self, base: Scene) -> Scene:
         """The base scene with this variant's mesh, tolerance and load step (validated)."""
         mesh = {**base.to_dict()["mesh"], "size": self.size, "far_size": self.far_size,
-                "degree": self.degree, "geometry_order": self.degree}
+                "degree": self.degree, "geometry_order": self.degree,
+                "formulation": self.formulation}
+        mesh.pop("gap_size", None)
+        if self.gap_size is not None:
+            mesh["gap_size"] = self.gap_size
+        matrix = {**base.to_dict()["matrix"], "energy": self.energy}
         solver = {**base.to_dict()["solver"], "atol": self.atol}
         load = {**base.to_dict()["load"], "step": self.step}
-        return base.replace(mesh=mesh, solver=solver, load=load)
+        return base.replace(mesh=mesh, matrix=matrix, solver=solver, load=load)
 
 
 def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_sizes=(),
-             atols=(), steps=()) -> tuple[list[Variant], list[tuple[str, str]]]:
-    """The grid (sizes × degrees) and the one-factor variations around the scene's mesh.
+             atols=(), steps=(), elements=None, gap_sizes=(), energies=()
+             ) -> tuple[list[Variant], list[tuple[str, str]]]:
+    """The grid (sizes × elements × gap sizes) and the one-factor variations.
 
     Args:
         base: the stretch scene studied.
         sizes: the element sizes at the particles of the grid, in R.
-        degrees: the element degrees of the grid (the geometry order follows the degree).
+        degrees: the element degrees of the grid (displacement formulation), when `elements`
+            is not given; the geometry order follows the degree.
         far_sizes: far sizes varied alone, in R.
         atols: Newton absolute tolerances varied alone, in F0.
         steps: load steps varied alone (strain).
+        elements: labels of `ELEMENTS` (e.g. ``("P1", "P2", "P2-mixed")``).
+        gap_sizes: gap element sizes added to every grid point whose size is not smaller.
+        energies: matrix energies other than the scene's, tried per element at its size.
 
     Returns:
         The valid variants and the skipped ones as (name, why): a variant that is no valid
@@ -109,19 +151,34 @@ def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_size
     m, sv, ld = base.mesh, base.solver, base.load
     if ld.kind != "stretch":
         raise SceneError(f"study: load.kind = {ld.kind!r}: the study needs a stretch scene")
+    if elements is None:
+        elements = [element_label(int(d), "displacement") for d in degrees]
+    for e in elements:
+        if e not in ELEMENTS:
+            raise SceneError(f"study: unknown element {e!r} (known: {', '.join(ELEMENTS)})")
+    own = {"formulation": m.formulation, "energy": base.matrix.energy, "gap_size": m.gap_size}
     out: list[Variant] = []
-    for d in degrees:
+    for e in elements:
+        d, form = ELEMENTS[e]
         for h in sizes:
-            out.append(Variant(h, max(m.far_size, h), d, sv.atol, ld.step, "grid"))
+            out.append(Variant(h, max(m.far_size, h), d, sv.atol, ld.step, "grid", form,
+                               base.matrix.energy))
+            for g in gap_sizes:
+                if g < h:
+                    out.append(Variant(h, max(m.far_size, h), d, sv.atol, ld.step, "gap",
+                                       form, base.matrix.energy, g))
+        for en in energies:
+            out.append(Variant(m.size, m.far_size, d, sv.atol, ld.step, "energy", form, en))
     for f in far_sizes:
-        out.append(Variant(m.size, f, m.degree, sv.atol, ld.step, "far_size"))
+        out.append(Variant(m.size, f, m.degree, sv.atol, ld.step, "far_size", **own))
     for a in atols:
-        out.append(Variant(m.size, m.far_size, m.degree, a, ld.step, "atol"))
+        out.append(Variant(m.size, m.far_size, m.degree, a, ld.step, "atol", **own))
     for s in steps:
-        out.append(Variant(m.size, m.far_size, m.degree, sv.atol, s, "step"))
+        out.append(Variant(m.size, m.far_size, m.degree, sv.atol, s, "step", **own))
     seen, unique = set(), []
     for v in out:
-        key = (v.size, v.far_size, v.degree, v.atol, v.step)
+        key = (v.size, v.far_size, v.degree, v.atol, v.step, v.formulation, v.energy,
+               v.gap_size)
         if key not in seen:
             seen.add(key)
             unique.append(v)
@@ -198,8 +255,8 @@ def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
     ref: dict[str, dict[str, Any]] = {}
     if not grid:
         return {k: {"value": math.nan, "how": "no grid variant"} for k in QOIS}
-    top = max(r["degree"] for r in grid)
-    series = sorted((r for r in grid if r["degree"] == top), key=lambda r: -r["size"])
+    top = max((r["element"] for r in grid), key=element_rank)
+    series = sorted((r for r in grid if r["element"] == top), key=lambda r: -r["size"])
     for k in QOIS:
         have = [r for r in series if np.isfinite(r[k])]
         if not have:
@@ -207,7 +264,7 @@ def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
             if not have_any:
                 ref[k] = {"value": math.nan, "how": "not reached"}
                 continue
-            best = min(have_any, key=lambda r: (-r["degree"], r["size"]))
+            best = min(have_any, key=lambda r: (-element_rank(r["element"]), r["size"]))
             ref[k] = {"value": best[k], "how": f"finest: {best['name']}"}
             continue
         if len(have) >= 3:
@@ -216,7 +273,7 @@ def reference(results: list[dict]) -> dict[str, dict[str, Any]]:
             if ex is not None:
                 sizes = ", ".join(f"{r['size']:g}" for r in last)
                 ref[k] = {"value": ex[0],
-                          "how": f"Richardson, P{top} h = {sizes}, order {ex[1]:.2f}"}
+                          "how": f"Richardson, {top} h = {sizes}, order {ex[1]:.2f}"}
                 continue
         ref[k] = {"value": have[-1][k], "how": f"finest: {have[-1]['name']}"}
     return ref
@@ -294,7 +351,9 @@ def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
             rows = list(csv.DictReader(f))
     status = s.get("status", "?")
     res = {"name": v.name, "group": v.group, "size": v.size, "far_size": v.far_size,
-           "degree": v.degree, "atol": v.atol, "step": v.step,
+           "degree": v.degree, "element": v.element, "formulation": v.formulation,
+           "energy": v.energy, "gap_size": v.gap_size if v.gap_size is not None else math.nan,
+           "atol": v.atol, "step": v.step,
            "status": "completed" if status == "completed" else status.split(":")[0],
            "max_strain_reached": max((float(r["strain"]) for r in rows), default=math.nan),
            "dofs": s.get("dofs", {}).get("reduced", 0),
@@ -344,7 +403,8 @@ def study(base: Scene, out: Path, vs: list[Variant], timeout: float | None = Non
 
 
 # ------------------------------------------------------------------ outputs
-COLUMNS = ("name", "group", "degree", "size", "far_size", "atol", "step", "status",
+COLUMNS = ("name", "group", "element", "degree", "formulation", "energy", "size", "far_size",
+           "gap_size", "atol", "step", "status",
            "max_strain_reached", "dofs", "cells", "wall_s", "s_per_step", "newton_per_step",
            "jacobians_per_step", "chord_per_step", "peak_gib", *QOIS,
            *(f"err_{k}" for k in QOIS), "error", "detail")
@@ -382,8 +442,8 @@ def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
              "| Jacobians/step | chord/step | peak GiB | F10 | F30 | F50 | plateau | hysteresis "
              "| modulus | error |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(results, key=lambda r: (r["group"] != "grid", r["group"], r["degree"],
-                                            -r["size"])):
+    for r in sorted(results, key=lambda r: (r["group"] != "grid", r["group"],
+                                            element_rank(r["element"]), -r["size"])):
         lines.append(
             f"| {r['name']} | {r['group']} | {r['dofs']} | {r['status']} "
             f"({_fmt(r['max_strain_reached'])}) | {_fmt(r['wall_s'])} | {_fmt(r['s_per_step'])}"
@@ -403,7 +463,7 @@ def write_tables(results: list[dict], ref: dict, out: Path, base: Scene,
 
 
 def plot_pareto(results: list[dict], path: Path) -> None:
-    """Summary error against wall time, one marker per degree, labelled by size.
+    """Summary error against wall time, one marker per element, labelled by size.
 
     Args:
         results: the result rows with their errors; those without a positive error are
@@ -416,16 +476,18 @@ def plot_pareto(results: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    markers = {1: "o", 2: "s"}
-    for d in sorted({r["degree"] for r in results}):
-        pts = [r for r in results if r["degree"] == d and np.isfinite(r["error"])
+    markers = {"P1": "o", "P2": "s", "P2-mixed": "D"}
+    for e in sorted({r["element"] for r in results}, key=element_rank):
+        pts = [r for r in results if r["element"] == e and np.isfinite(r["error"])
                and r["error"] > 0]
         if not pts:
             continue
         ax.scatter([r["wall_s"] for r in pts], [r["error"] for r in pts],
-                   marker=markers.get(d, "^"), label=f"P{d}")
+                   marker=markers.get(e, "^"), label=e)
         for r in pts:
-            label = f"h {r['size']:g}" if r["group"] == "grid" else r["group"]
+            label = (f"h {r['size']:g}" if r["group"] == "grid"
+                     else f"h {r['size']:g} gap {r['gap_size']:g}" if r["group"] == "gap"
+                     else r["group"] if r["group"] != "energy" else r["energy"])
             ax.annotate(label, (r["wall_s"], r["error"]), fontsize=7,
                         xytext=(3, 3), textcoords="offset points")
     ax.set_xscale("log")

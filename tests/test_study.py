@@ -54,18 +54,42 @@ def test_richardson_recovers_order_and_limit():
     assert study.richardson(h, np.array([1.0, 1.2, 1.1])) is None  # not monotone
 
 
-def test_reference_uses_richardson_on_the_highest_degree():
-    res = [{"name": f"P{d}_{h}", "group": "grid", "status": "completed", "degree": d,
-            "size": h, **{k: np.nan for k in study.QOIS}} for d in (1, 2)
+@pytest.mark.parametrize("elements", [("P1", "P2"), ("P1", "P2", "P2-mixed")])
+def test_reference_uses_richardson_on_the_most_accurate_element(elements):
+    """The reference series is P2-mixed when the study has it, else P2 (then P1)."""
+    res = [{"name": f"{e}_{h}", "group": "grid", "status": "completed", "element": e,
+            "size": h, **{k: np.nan for k in study.QOIS}} for e in elements
            for h in (0.5, 0.35, 0.25)]
-    for r in res:
-        r["F10"] = (5.0 if r["degree"] == 2 else 7.0) + r["size"] ** 2
+    # gap variants never enter the reference series
+    res.append({**res[-1], "name": "gap", "group": "gap", "F10": 0.0})
+    limit = {"P1": 7.0, "P2": 5.0, "P2-mixed": 4.0}
+    for r in res[:-1]:
+        r["F10"] = limit[r["element"]] + r["size"] ** 2
+    top = elements[-1]
     ref = study.reference(res)
-    assert ref["F10"]["value"] == pytest.approx(5.0, abs=1e-9)
-    assert "Richardson, P2" in ref["F10"]["how"]
+    assert ref["F10"]["value"] == pytest.approx(limit[top], abs=1e-9)
+    assert f"Richardson, {top} h" in ref["F10"]["how"]
     study.add_errors(res, ref)
-    r = next(r for r in res if r["degree"] == 2 and r["size"] == 0.25)
-    assert r["error"] == pytest.approx(0.0625 / 5.0)
+    r = next(r for r in res if r["element"] == top and r["size"] == 0.25)
+    assert r["error"] == pytest.approx(0.0625 / limit[top])
+
+
+def test_variants_cover_elements_gaps_and_energies():
+    """Grid = elements × sizes (+ gap sizes below each size); energies per element."""
+    base = load_scene(SCENES / "two_chains.toml")
+    base = base.replace(load={"kind": "stretch", "max_strain": 0.1, "step": 0.02})
+    vs, skipped = study.variants(base, sizes=(0.35, 0.25), elements=["P1", "P2-mixed"],
+                                 gap_sizes=(0.3, 0.1), energies=["log"])
+    names = {v.name for v in vs}
+    assert "P2mixed_h0.25_far0.7_gap0.1_atol1e-10_step0.02" in names
+    assert "P1_h0.35_far0.7_gap0.3_atol1e-10_step0.02" in names
+    assert not any("h0.25_far0.7_gap0.3" in n for n in names)  # gap ≥ size: no variant
+    assert {v.group for v in vs} == {"grid", "gap", "energy"}
+    assert sum(v.group == "energy" and v.energy == "log" for v in vs) == 2
+    sc = next(v for v in vs if v.gap_size == 0.1 and v.formulation == "mixed").scene(base)
+    assert sc.mesh.formulation == "mixed" and sc.mesh.gap_size == 0.1 and sc.mesh.degree == 2
+    with pytest.raises(SceneError, match="unknown element 'P3'"):
+        study.variants(base, elements=["P3"])
 
 
 def test_study_of_a_non_stretch_scene_is_refused():
