@@ -181,7 +181,8 @@ class Matrix:
             nu < 0.5,
             "matrix.poisson_ratio",
             nu,
-            "must be < 0.5 (incompressible limit not supported)",
+            "must be < 0.5 (ν = 0.5 needs a pressure multiplier; mesh.formulation = \"mixed\" "
+            "is locking-free up to 0.4999)",
         )
         check(self.youngs_modulus > 0, "matrix.youngs_modulus", self.youngs_modulus, "must be > 0")
 
