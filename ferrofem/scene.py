@@ -157,7 +157,9 @@ class Scene:
                     )
         dist = np.linalg.norm(c[:, None, :] - c[None, :, :], axis=2)
         iu = np.triu_indices(len(c), k=1)
-        for limit, what in ((2.0 * RADIUS, "overlap"), (2.0 * RADIUS + h, "gap")):
+        # a gap is meshed at gap_size when one is set (gaps below 1 R are refined)
+        hg = self.mesh.gap_size if self.mesh.gap_size is not None else h
+        for limit, what in ((2.0 * RADIUS, "overlap"), (2.0 * RADIUS + hg, "gap")):
             bad = np.flatnonzero(dist[iu] < limit)
             if bad.size:
                 i, j = iu[0][bad[0]], iu[1][bad[0]]
@@ -166,9 +168,10 @@ class Scene:
                         f"particle[{i}] and particle[{j}] overlap: centre distance "
                         f"{dist[i, j]:g} < {2 * RADIUS:g}"
                     )
+                which = "mesh.gap_size" if self.mesh.gap_size is not None else "mesh.size"
                 raise SceneError(
                     f"particle[{i}] and particle[{j}]: surface gap {dist[i, j] - 2 * RADIUS:g} "
-                    f"is thinner than mesh.size = {h:g} and cannot be meshed"
+                    f"is thinner than {which} = {hg:g} and cannot be meshed"
                 )
 
     def _check_load(self) -> None:

@@ -397,13 +397,22 @@ def test_scene_hash():
 
 
 def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
-    """magnetics.apply_field: "ramp" (default) leaves the hash as before the key existed."""
+    """Keys added later (apply_field, energy, formulation) leave the hash at their defaults."""
     from ferrofem.scene import _hash
 
     scene = load_scene_string(chain_toml(3))
     d = scene.to_dict()
     assert d["magnetics"].pop("apply_field") == "ramp"
+    assert d["matrix"].pop("energy") == "paper"
+    assert d["mesh"].pop("formulation") == "displacement"
+    assert "gap_size" not in d["mesh"]
     assert scene.scene_hash() == _hash(d)
+    mixed = scene.replace(mesh={**scene.to_dict()["mesh"], "degree": 2,
+                                "formulation": "mixed"})
+    assert mixed.scene_hash() != scene.replace(mesh={**scene.to_dict()["mesh"],
+                                                     "degree": 2}).scene_hash()
+    assert mixed.geometry_hash() == scene.replace(mesh={**scene.to_dict()["mesh"],
+                                                        "degree": 2}).geometry_hash()
     fire = scene.replace(magnetics=Magnetics(apply_field="fire"))
     assert fire.scene_hash() != scene.scene_hash()
     assert load_scene_string(fire.to_toml()).magnetics.apply_field == "fire"
