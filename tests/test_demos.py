@@ -293,3 +293,29 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     results = run(table, (0.0, 3.0))
     assert results[4] == (None, "no field between 0 and 3 B0 computed")
     assert results[5] == (None, "no unstretched state")
+
+
+def test_fig03_converged_measures_a_constructed_curve(monkeypatch):
+    """converged_fig03 measures on a constructed loop.
+
+    Loading F = 100 ε up to 2 %, then a slope of 10; unloading ε below it (0.6 F0 at 60 %, 0
+    at 0): F2 = 2, F10 = 2.8, initial slope 100, plateau ratio 10/100 and the area between
+    the branches ½ · 0.6 · 0.6 (exact for the trapezoidal rule on linear pieces).
+    """
+    import importlib
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("converged_fig03")
+    e = np.linspace(0.0, 0.6, 31)
+    F_load = np.where(e <= 0.02, 100 * e, 2.0 + 10 * (e - 0.02))
+    F_un = F_load - 0.6 * e / 0.6  # 0 at ε = 0, 0.6 below loading at 60 %
+    load = np.stack([e, F_load], axis=1)
+    unload = np.stack([e[::-1], F_un[::-1]], axis=1)
+    m = module.measures(load, unload)
+    assert m["F2"] == pytest.approx(2.0) and m["F10"] == pytest.approx(2.8)
+    assert m["initial slope"] == pytest.approx(100.0)
+    assert m["plateau ratio"] == pytest.approx(0.1)
+    assert m["hysteresis"] == pytest.approx(0.5 * 0.6 * 0.6, rel=1e-12)
+    # a run that stopped at 30 %: no F50, no plateau ratio, no loop
+    m = module.measures(load[e <= 0.3 + 1e-12], unload[:0])
+    assert np.isnan(m["F50"]) and np.isnan(m["plateau ratio"]) and np.isnan(m["hysteresis"])

@@ -10,7 +10,7 @@
 # superelastic plateau is a ratio well below 1, the figure demo's check takes < 1/3) and the
 # hysteresis area of the first cycle, and draws both sets of curves side by side.
 #
-# Run: `python demos/fig03_converged.py [--systems unmag,cov-aligned]`; runs go to
+# Run: `python demos/converged_fig03.py [--systems unmag,cov-aligned]`; runs go to
 # `out/fig03_converged/<discretisation>/<system>` and are reused when complete (a stopped
 # run is shown up to where it got). `--plot-only` draws what exists.
 
