@@ -34,18 +34,25 @@ LABELS = {"free": "free", "cov-aligned": "cov⇉", "cov-alternating": "cov⇆", 
 COLOURS = {"free": "C0", "cov-aligned": "C1", "cov-alternating": "C2", "unmag": "C3"}
 
 
-def run_member(kind: str, system: str, out: Path) -> Path:
-    """Run (or reuse) one member: the scene of `kind` with the coupling `system`."""
+def run_member(kind: str, system: str, out: Path, allow_inverted: bool = True) -> Path:
+    """Run (or reuse) one member: the scene of `kind` with the coupling `system`.
+
+    The converged scene refuses inverted cells; with `allow_inverted` its runs tolerate them
+    as the paper's discretisation does (`solver.allow_inverted`), so that they go on past the
+    strain where the first gap cell degenerates (docs/accuracy.md, "The locking-free end").
+    """
     d = out / kind / system
     summary = d / "summary.json"
     if summary.exists() and json.loads(summary.read_text()).get("status"):
         return d
     d.parent.mkdir(parents=True, exist_ok=True)
     text = SCENES[kind].read_text().replace('coupling = "free"', f'coupling = "{system}"')
+    if kind == "converged" and allow_inverted:
+        text += "\n[solver]\nallow_inverted = true\n"
     scene = d.parent / f"{system}.toml"
     scene.write_text(text)
     cmd = [sys.executable, "-m", "ferrofem", "run", str(scene), "--out", str(d), "--quiet",
-           "--matrix-every", "5"]
+           "--matrix-every", "5", "--log", str(d.parent / f"{system}.log")]
     if d.exists() and (d / "checkpoint").exists():
         cmd.append("--resume")
     print("running", " ".join(cmd), flush=True)
@@ -100,6 +107,8 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", type=Path, default=None,
                     help="image written (default OUT/fig03_converged.png)")
     ap.add_argument("--plot-only", action="store_true", help="draw what exists, run nothing")
+    ap.add_argument("--strict", action="store_true",
+                    help="converged runs refuse inverted cells (they stop where one appears)")
     args = ap.parse_args(argv)
     systems = [s for s in args.systems.split(",") if s]
     table = {}
@@ -107,7 +116,7 @@ def main(argv=None) -> int:
         for s in systems:
             d = args.out / kind / s
             if not args.plot_only:
-                run_member(kind, s, args.out)
+                run_member(kind, s, args.out, allow_inverted=not args.strict)
             table[kind, s] = read_branches(d)
 
     import matplotlib

@@ -73,8 +73,11 @@ def _output_problem(out: Path, resume: bool, log_file: str | None) -> str | None
         return f"--out {out}: {existing} is not writable"
     if log_file is not None:
         log_path = Path(log_file)
-        target = log_path if log_path.exists() else log_path.parent
-        if log_path.is_dir() or not target.is_dir() or not os.access(target, os.W_OK):
+        if log_path.exists():  # appended to (a resumed run's log goes on in the same file)
+            ok = log_path.is_file() and os.access(log_path, os.W_OK)
+        else:
+            ok = log_path.parent.is_dir() and os.access(log_path.parent, os.W_OK)
+        if not ok:
             return f"--log {log_file}: cannot be written"
     return None
 

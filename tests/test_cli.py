@@ -213,6 +213,19 @@ def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
         assert not out.exists()
 
 
+def test_an_existing_log_file_is_appended_to():
+    """--log naming an existing file (a resumed run's log) passes; a directory does not."""
+    import tempfile
+
+    from ferrofem.cli import _output_problem
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "run.log"
+        log.write_text("earlier lines\n")
+        assert _output_problem(Path(tmp) / "out", False, str(log)) is None
+        assert "--log" in _output_problem(Path(tmp) / "out", False, tmp)
+
+
 @pytest.mark.parametrize("option", ["--checkpoint-every", "--matrix-every"])
 def test_step_counts_below_one_are_refused(tmp_path, capsys, option):
     scene = tmp_path / "pushed.toml"
