@@ -157,10 +157,12 @@ class StretchRun:
         if not hasattr(self, "_eta_ref"):  # the first row of this process: equilibration
             self._eta_ref = (elapsed, done)  # or resumed state, not a measure of the rate
         e0, d0 = self._eta_ref
-        eta = (elapsed - e0) * (total - done) / (done - d0) if done > d0 else float("nan")
+        # no rate yet on the first row (equilibration or the resumed state): no ETA
+        eta = (f"ETA {(elapsed - e0) * (total - done) / (done - d0):6.0f} s" if done > d0
+               else "ETA      - ")
         return (f"step {prog.step:4d} cycle {prog.cycle} {row['phase']:>11s} "
                 f"strain {prog.strain:7.4f}  F {row['force']:+.5e}  Newton {row['newton_its']:2d}"
-                f"  h {prog.h:.3g}  stable {row['stable']}  {elapsed:7.1f} s  ETA {eta:6.0f} s")
+                f"  h {prog.h:.3g}  stable {row['stable']}  {elapsed:7.1f} s  {eta}")
 
     # ------------------------------------------------------------------ the protocol
     def run(self) -> dict:

@@ -116,6 +116,8 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
     # --quiet keeps the terminal quiet, not the log: one progress line per accepted step
     progress = [line for line in log.read_text().splitlines() if "ETA" in line]
     assert len(progress) == 5, log.read_text()[-2000:]
+    # no rate before the first load step: a dash, never "nan"
+    assert "nan" not in log.read_text() and progress[0].rstrip().endswith("ETA      -")
     assert main(["run", str(scene), "--out", str(tmp_path / "empty"), "--resume",
                  "--quiet"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
