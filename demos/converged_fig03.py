@@ -72,7 +72,7 @@ def read_branches(d: Path):
                        if r["phase"] == "unload"]).reshape(-1, 2)
     if len(load) and len(unload):
         unload = np.vstack([load[-1:], unload])
-    status = "running" if rows else "not run"
+    status = "unfinished" if rows else "not run"  # running, or stopped without a summary
     if (d / "summary.json").exists():
         status = json.loads((d / "summary.json").read_text()).get("status", "running")
     return load, unload, status
