@@ -178,8 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = load_scene(args.scene)
     except (SceneError, OSError) as err:
-        if MPI.COMM_WORLD.rank == 0:
-            print(f"ferrofem: {args.scene}: {err}", file=sys.stderr)
+        if MPI.COMM_WORLD.rank == 0:  # the path once: a SceneError's message starts with it
+            why = err if isinstance(err, SceneError) else f"{args.scene}: {err.strerror}"
+            print(f"ferrofem: {why}", file=sys.stderr)
         return 2
     if args.cmd == "study":
         return _study(scene, args)

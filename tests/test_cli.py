@@ -215,6 +215,16 @@ def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
         assert not out.exists()
 
 
+def test_a_bad_scene_names_its_path_once(tmp_path, capsys):
+    """An invalid scene and a missing one: one line, the path named once."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[matrix]\npoisson_ratio = 0.7\n")
+    for path, word in ((bad, "matrix.poisson_ratio"), (tmp_path / "none.toml", "No such file")):
+        assert main(["check", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count(str(path)) == 1 and word in err, err
+
+
 def test_an_existing_log_file_is_appended_to():
     """--log naming an existing file (a resumed run's log) passes; a directory does not."""
     import tempfile
