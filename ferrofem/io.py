@@ -8,6 +8,7 @@ interrupted run never leaves a half-written file behind.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 from pathlib import Path
@@ -19,6 +20,8 @@ import dolfinx.fem
 import dolfinx.io
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 PARTICLE_COLUMNS = ("index,x,y,z,ux,uy,uz,rx,ry,rz,mx,my,mz,fx,fy,fz,tx,ty,tz").split(",")
 
@@ -151,23 +154,63 @@ def write_particles_vtk(path: Path, centers, U, R, moments) -> None:
 
 
 class MatrixWriter:
-    """XDMF time series of the deformed matrix (displacement; warp by vector in ParaView)."""
+    """XDMF time series of the deformed matrix (displacement; warp by vector in ParaView).
+
+    On curved (order-2) cells dolfinx writes the displacement at the geometry nodes by
+    evaluating it there, which pulls each node back into its cell by Newton's method; in a
+    badly distorted curved cell that fails with a RuntimeError on the rank owning it, while
+    the other ranks would go on into the collective HDF5 write and wait forever. So before
+    each frame on curved cells every rank evaluates its own cells' nodes, the ranks agree,
+    and a frame that cannot be written ends the series with a warning: the run, its
+    steps.csv and its states go on.
+    """
 
     def __init__(self, path: Path, u: dolfinx.fem.Function):
         mesh = u.function_space.mesh
         gdeg = mesh.geometry.cmap.degree
         self.u = u
+        self.comm = mesh.comm
+        self.stopped = False  # set when a frame could not be written
         if u.function_space.ufl_element().degree() != gdeg:
             # XDMF stores functions at the mesh geometry nodes: interpolate
             W = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", gdeg))
             self.out = dolfinx.fem.Function(W, name="displacement")
         else:
             self.out = None
+        self._nodes = None
+        if gdeg > 1:  # each owned cell's geometry nodes, for the check before a frame
+            n_cells = mesh.topology.index_map(mesh.topology.dim).size_local
+            dofs = mesh.geometry.dofmap.array.reshape(-1, mesh.geometry.dofmap.offsets[1])
+            dofs = dofs[:n_cells]
+            self._nodes = (mesh.geometry.x[dofs.ravel()],
+                           np.repeat(np.arange(n_cells, dtype=np.int32), dofs.shape[1]))
         self.file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
         self.file.write_mesh(mesh)
 
+    def _nodes_evaluate(self) -> str | None:
+        """Evaluate u at every geometry node (curved cells); the first rank's error, or None."""
+        why = ""
+        if self._nodes is not None:
+            try:
+                self.u.eval(*self._nodes)
+            except RuntimeError as err:
+                why = str(err) or type(err).__name__
+        whys = [w for w in self.comm.allgather(why) if w]
+        return whys[0] if whys else None
+
     def write(self, t: float) -> None:
-        """Append the current displacement at time t."""
+        """Append the current displacement at time t (collective; skipped once stopped)."""
+        if self.stopped:
+            return
+        why = self._nodes_evaluate()
+        if why is not None:
+            self.stopped = True
+            if self.comm.rank == 0:
+                log.warning("matrix series stopped at t = %g: the displacement cannot be "
+                            "evaluated at the nodes of a distorted curved cell (%s); the "
+                            "steps and states are written on (geometry_order = 1 avoids it)",
+                            t, why)
+            return
         if self.out is not None:
             self.out.interpolate(self.u)
             self.file.write_function(self.out, t)

@@ -5,7 +5,13 @@ particle forces and torques must agree to 1e-8 relative. Both solves converge to
 residual of 1e-12, so their difference is set by the solver tolerance, not by the partition.
 """
 
+from pathlib import Path
+
 from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.mesh
 
 import numpy as np
 import pytest
@@ -175,3 +181,36 @@ def test_restriction_without_P_equals_P_transpose():
             v.destroy()
     finally:
         fg.destroy()
+
+
+def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_factory):
+    """A frame that fails on one rank only stops the matrix series on every rank.
+
+    A curved cell whose nodes cannot be pulled back fails on its own rank: the ranks agree
+    before the collective write, the series stops everywhere with a warning, and the next
+    frames are skipped instead of hanging in HDF5.
+    """
+    from types import SimpleNamespace
+
+    from ferrofem import io
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    path = world.bcast(str(tmp_path_factory.mktemp("xdmf")) if world.rank == 0 else None)
+    mesh = dolfinx.mesh.create_unit_cube(world, 2, 2, 2)
+    u = dolfinx.fem.Function(dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1)))
+    w = io.MatrixWriter(Path(path) / "m.xdmf", u)
+    w.write(0.0)
+    assert not w.stopped
+
+    def fail_on_last_rank(x, cells):
+        if world.rank == world.size - 1:
+            raise RuntimeError("Newton method failed to converge for non-affine geometry")
+
+    w._nodes = (np.zeros((1, 3)), np.zeros(1, dtype=np.int32))
+    w.u = SimpleNamespace(eval=fail_on_last_rank)
+    w.write(1.0)
+    assert w.stopped
+    w.write(2.0)  # skipped on every rank
+    w.close()
