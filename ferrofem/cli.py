@@ -150,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                       "(comma-separated)")
     p_st.add_argument("--gap-sizes", default="", help="gap element sizes added to the grid")
     p_st.add_argument("--energies", default="", help="matrix energies to try (e.g. log)")
+    p_st.add_argument("--flat", action="store_true", help="P2 variants on flat tetrahedra "
+                      "(default: curved)")
     p_st.add_argument("--far-sizes", default="", help="far sizes to try at the scene's mesh")
     p_st.add_argument("--atols", default="", help="Newton atol values to try")
     p_st.add_argument("--steps", default="", help="load steps to try")
@@ -266,7 +268,8 @@ def _study(scene, args) -> int:
             _floats(args.far_sizes), _floats(args.atols), _floats(args.steps),
             elements=[e.strip() for e in args.elements.split(",") if e.strip()] or None,
             gap_sizes=_floats(args.gap_sizes),
-            energies=[e.strip() for e in args.energies.split(",") if e.strip()])
+            energies=[e.strip() for e in args.energies.split(",") if e.strip()],
+            flat=args.flat)
     except (SceneError, ValueError) as err:
         print(f"ferrofem study: {err}", file=sys.stderr)
         return 2

@@ -37,6 +37,7 @@ how the reference was formed) and ``pareto.png`` (summary error against wall tim
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -91,6 +92,7 @@ class Variant:
     formulation: str = "displacement"
     energy: str = "paper"
     gap_size: float | None = None
+    geometry_order: int | None = None  # None: the degree's (curved tets for P2)
 
     @property
     def element(self) -> str:
@@ -107,13 +109,15 @@ class Variant:
         mixed = "mixed" if self.formulation == "mixed" else ""
         gap = f"_gap{self.gap_size:g}" if self.gap_size is not None else ""
         energy = f"_{self.energy}" if self.energy != "paper" else ""
-        return (f"P{self.degree}{mixed}_h{self.size:g}_far{self.far_size:g}{gap}{energy}"
+        flat = "_flat" if self.geometry_order == 1 and self.degree == 2 else ""
+        return (f"P{self.degree}{mixed}_h{self.size:g}_far{self.far_size:g}{gap}{energy}{flat}"
                 f"_atol{self.atol:g}_step{self.step:g}")
 
     def scene(self, base: Scene) -> Scene:
         """The base scene with this variant's mesh, tolerance and load step (validated)."""
         mesh = {**base.to_dict()["mesh"], "size": self.size, "far_size": self.far_size,
-                "degree": self.degree, "geometry_order": self.degree,
+                "degree": self.degree,
+                "geometry_order": self.geometry_order or self.degree,
                 "formulation": self.formulation}
         mesh.pop("gap_size", None)
         if self.gap_size is not None:
@@ -125,7 +129,7 @@ class Variant:
 
 
 def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_sizes=(),
-             atols=(), steps=(), elements=None, gap_sizes=(), energies=()
+             atols=(), steps=(), elements=None, gap_sizes=(), energies=(), flat=False
              ) -> tuple[list[Variant], list[tuple[str, str]]]:
     """The grid (sizes × elements × gap sizes) and the one-factor variations.
 
@@ -140,6 +144,8 @@ def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_size
         elements: labels of `ELEMENTS` (e.g. ``("P1", "P2", "P2-mixed")``).
         gap_sizes: gap element sizes added to every grid point whose size is not smaller.
         energies: matrix energies other than the scene's, tried per element at its size.
+        flat: P2 variants on flat (order-1) tetrahedra instead of curved ones (gmsh 4.8 can
+            fail to place curved nodes on a sphere next to fine gap elements).
 
     Returns:
         The valid variants and the skipped ones as (name, why): a variant that is no valid
@@ -175,6 +181,8 @@ def variants(base: Scene, sizes=DEFAULT_SIZES, degrees=DEFAULT_DEGREES, far_size
         out.append(Variant(m.size, m.far_size, m.degree, a, ld.step, "atol", **own))
     for s in steps:
         out.append(Variant(m.size, m.far_size, m.degree, sv.atol, s, "step", **own))
+    if flat:
+        out = [dataclasses.replace(v, geometry_order=1) for v in out]
     seen, unique = set(), []
     for v in out:
         key = (v.size, v.far_size, v.degree, v.atol, v.step, v.formulation, v.energy,

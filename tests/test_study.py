@@ -90,6 +90,11 @@ def test_variants_cover_elements_gaps_and_energies():
     assert sc.mesh.formulation == "mixed" and sc.mesh.gap_size == 0.1 and sc.mesh.degree == 2
     with pytest.raises(SceneError, match="unknown element 'P3'"):
         study.variants(base, elements=["P3"])
+    # --flat: P2 on flat tets, named so; P1 unchanged
+    flat, _ = study.variants(base, sizes=(0.35,), elements=["P1", "P2-mixed"], flat=True)
+    assert {v.name for v in flat} == {"P1_h0.35_far0.7_atol1e-10_step0.02",
+                                      "P2mixed_h0.35_far0.7_flat_atol1e-10_step0.02"}
+    assert all(v.scene(base).mesh.geometry_order == 1 for v in flat)
 
 
 def test_study_of_a_non_stretch_scene_is_refused():
