@@ -25,13 +25,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from figures_common import COLOURS, LABELS
 
 TOP = Path(__file__).resolve().parents[1]
 SCENES = {"paper": TOP / "scenes" / "quick_sample.toml",
           "converged": TOP / "scenes" / "quick_sample_converged.toml"}
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
-LABELS = {"free": "free", "cov-aligned": "cov⇉", "cov-alternating": "cov⇆", "unmag": "unmag"}
-COLOURS = {"free": "C0", "cov-aligned": "C1", "cov-alternating": "C2", "unmag": "C3"}
 
 
 def run_member(kind: str, system: str, out: Path, allow_inverted: bool = True) -> Path:

@@ -70,7 +70,7 @@ def _delta_minus_log1p(delta, J):
     return ufl.conditional(ufl.lt(abs(delta), _SERIES_BELOW), series, delta - ufl.ln(J))
 
 
-def split_energy(F, mu, lam, energy: str = "paper"):
+def split_energy(F, mu, energy: str = "paper"):
     """Return (ψ₀(F), δ) with ψ = ψ₀ + U(δ), δ = J − 1, and U = `volume_energy`.
 
     paper: ψ₀ = μ/2 H:H − μ j₂ + μ/2 δ²,      U = λ/2 δ²;
@@ -80,11 +80,9 @@ def split_energy(F, mu, lam, energy: str = "paper"):
 
     Args:
         F: the deformation gradient (UFL).
-        mu: the shear modulus μ, in E.
-        lam: the Lamé constant λ, in E (not used by ψ₀; kept for a uniform signature).
+        mu: the shear modulus μ, in E (ψ₀ does not depend on λ).
         energy: "paper" or "log".
     """
-    del lam
     H, j2, delta = _kinematics(F)
     if energy == "paper":
         return mu / 2 * ufl.inner(H, H) - mu * j2 + mu / 2 * delta**2, delta
@@ -119,7 +117,7 @@ def volume_energy_np(delta: np.ndarray, lam: float, energy: str = "paper",
 
 def psi_energy(F, mu, lam, energy: str = "paper"):
     """Return ψ(F) of the named energy (`split_energy` recombined)."""
-    psi0, delta = split_energy(F, mu, lam, energy)
+    psi0, delta = split_energy(F, mu, energy)
     return psi0 + volume_energy(delta, lam, energy, ufl.det(F))
 
 

@@ -134,7 +134,7 @@ class MeanDilatationForms(DisplacementForms):
         self.Q = dolfinx.fem.FunctionSpace(mesh, ("DG", 0))
         self.pbar = dolfinx.fem.Function(self.Q, name="pressure")  # U′(δ̄) per cell
         q = ufl.TestFunction(self.Q)
-        psi0, delta = elasticity.split_energy(self.F, self.mu, self.lam, self.energy_kind)
+        psi0, delta = elasticity.split_energy(self.F, self.mu, self.energy_kind)
         self.energy = self._form(psi0 * self.dx)
         R = ufl.derivative(psi0 * self.dx, self.u, self.v) \
             + self.pbar * ufl.derivative(delta, self.u, self.v) * self.dx
@@ -171,7 +171,7 @@ class MeanDilatationForms(DisplacementForms):
         U, dU, d2U = elasticity.volume_energy_np(self.mean_dilatation(), self.lam_value,
                                                  self.energy_kind, Jbar)
         n = self.cell_volume.size
-        self.pbar.x.array[:n] = np.where(np.isfinite(dU), dU, np.nan)
+        self.pbar.x.array[:n] = dU
         self.pbar.x.scatter_forward()
         return U, dU, d2U
 

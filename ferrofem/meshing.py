@@ -430,8 +430,7 @@ def gap_pairs(centers: np.ndarray, region: float = GAP_REGION) -> np.ndarray:
     return np.stack([i[near], j[near]], axis=1)
 
 
-def _set_sizes(options: Any, set_option: Any, spheres: list[int],
-               centers: np.ndarray | None = None) -> bool:
+def _set_sizes(options: Any, set_option: Any, spheres: list[int], centers: np.ndarray) -> bool:
     """Set the element size: graded by a Distance + Threshold field, or constant; gaps refined.
 
     With no particles the Threshold field would be ``far_size`` everywhere (every point is
@@ -446,9 +445,8 @@ def _set_sizes(options: Any, set_option: Any, spheres: list[int],
 
     size = float(options.size)
     far = float(options.far_size)
-    gap = getattr(options, "gap_size", None)
-    pairs = gap_pairs(centers) if (gap is not None and centers is not None and spheres) \
-        else np.zeros((0, 2), dtype=np.int64)
+    gap = options.gap_size
+    pairs = gap_pairs(centers) if gap is not None and spheres else np.zeros((0, 2), np.int64)
     graded = far > size * (1.0 + 1e-12) and bool(spheres)
     for name in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
                  "Mesh.MeshSizeExtendFromBoundary"):
