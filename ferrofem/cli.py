@@ -172,7 +172,20 @@ def main(argv: list[str] | None = None) -> int:
             if comm.rank == 0:
                 print(f"ferrofem: {problem}", file=sys.stderr)
             return 2
+    root = logging.getLogger()
+    saved_handlers, saved_level = root.handlers[:], root.level
     _configure_logging(args.quiet, args.log)
+    try:
+        return _command(args, rest, comm)
+    finally:  # a caller in the same process (a test, a notebook) keeps its own logging
+        for h in root.handlers:
+            h.close()
+        root.handlers[:] = saved_handlers
+        root.setLevel(saved_level)
+
+
+def _command(args, rest: list[str], comm) -> int:
+    """Runs the parsed command `args.cmd`; returns the exit code."""
     _petsc_args(rest)
 
     from .scene import SceneError, load_scene

@@ -71,7 +71,10 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
 
     paper: at a random state with |θ| ~ 0.5 (as the displacement form's test). log: a random
     state that large inverts cells (Π = +∞), so the state is the equilibrium with particle 0
-    turned by 0.6 rad, perturbed by 1e-3 (matrix) and 0.05 (particle unknowns).
+    turned by 0.6 rad, perturbed by 1e-4 (matrix) and 5e-3 (particle unknowns): small enough
+    that no cell comes near J = 0 (a rotation of 0.05 rad against an unmoved matrix nearly
+    inverts the cells at the surface, and whether one inverts then depends on the last digits
+    of the relaxed state).
     """
     if energy == "paper":
         load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {
@@ -86,7 +89,7 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
     else:
         fg.relax()
         assert fg.inverted_cells() == 0
-        assert_taylor_rates(taylor_rates(fg, 7, wscale=0.05, scale=1e-3, around_state=True))
+        assert_taylor_rates(taylor_rates(fg, 7, wscale=5e-3, scale=1e-4, around_state=True))
         assert np.isfinite(fg.energy())
     fg.destroy()
 

@@ -92,6 +92,7 @@ def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False):
     dz = _random_z(fg, rng, 0.01, 1.0)
     fg.set_state(z0)
     E0 = fg.energy()
+    assert np.isfinite(E0), "the Taylor test's state inverts a cell (log energy: +inf)"
     r0 = z0.duplicate()
     fg.residual(r0)
     Adz = z0.duplicate()
