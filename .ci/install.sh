@@ -7,7 +7,7 @@ set -euo pipefail
 top=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 pkgs="python3-dolfinx-real python3-gmsh python3-petsc4py python3-mpi4py
       python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv
-      python3-setuptools python3-dev gcc libopenblas0-serial openmpi-bin"
+      python3-setuptools python3-dev gcc libopenblas0-serial openmpi-bin python3-h5py"
 missing=""
 for p in $pkgs; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

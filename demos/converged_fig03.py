@@ -52,8 +52,8 @@ def run_member(kind: str, system: str, out: Path, allow_inverted: bool = True) -
     scene.write_text(text)
     cmd = [sys.executable, "-m", "ferrofem", "run", str(scene), "--out", str(d), "--quiet",
            "--matrix-every", "5", "--log", str(d.parent / f"{system}.log")]
-    if d.exists() and (d / "checkpoint").exists():
-        cmd.append("--resume")
+    if d.exists():  # continue from its checkpoint, else start again
+        cmd.append("--resume" if (d / "checkpoint").exists() else "--overwrite")
     print("running", " ".join(cmd), flush=True)
     subprocess.run(cmd, check=False)
     return d

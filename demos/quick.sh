@@ -7,7 +7,7 @@ top=$(cd "$(dirname "$0")/.." && pwd)
 "$top/.ci/install.sh"
 cd "$top"
 out=${1:-out/quick}
-.venv/bin/ferrofem run scenes/two_chains.toml --out "$out"
+.venv/bin/ferrofem run scenes/two_chains.toml --out "$out" --overwrite
 .venv/bin/python - "$out" <<'PY'
 import sys
 from ferrofem.io import read_particles_csv

@@ -182,6 +182,52 @@ class Checkpoints:
                          from_step, dst)
         self.comm.barrier()
 
+    def precheck(self) -> None:
+        """`--resume`, before the mesh is built: the checkpoint is complete and fits.
+
+        Collective; rank 0 reads. Raises `ResumeError` naming the problem: no checkpoint, an
+        unreadable meta.json or state file (a file cut short), another rank count, or
+        another scene, named key by key against the run's scene.toml.
+        """
+        problem = self._precheck_problem() if self.rank == 0 else None
+        problem = self.comm.bcast(problem, root=0)
+        if problem is not None:
+            raise ResumeError(problem)
+
+    def _precheck_problem(self) -> str | None:
+        from .scene import SceneError, load_scene, scene_differences
+
+        final = self.path("checkpoint")
+        if not (final / "meta.json").exists():
+            return f"--resume: no checkpoint in {final}"
+        restart = ("; the run cannot continue from it: start it again with --overwrite "
+                   "(or from a copy in hard_steps/, benchmarks/replay.py)")
+        try:
+            meta = json.loads((final / "meta.json").read_text())
+            ranks, saved_hash = int(meta["ranks"]), meta["scene_hash"]
+        except (ValueError, KeyError, TypeError) as err:
+            return f"--resume: {final / 'meta.json'} is unreadable ({err}){restart}"
+        if saved_hash != self.scene.scene_hash():
+            try:
+                diff = scene_differences(load_scene(self.path("scene.toml")), self.scene)
+            except (SceneError, OSError):
+                diff = []
+            what = ("; changed: " + "; ".join(diff)) if diff else (
+                f" (hash {saved_hash} vs {self.scene.scene_hash()})")
+            return ("--resume: the scene differs from the one the checkpoint was written for"
+                    f"{what}. Resume with the run's own scene ({self.path('scene.toml')}), or "
+                    "start a new run in another directory")
+        if ranks != self.comm.size:
+            return (f"--resume: checkpoint written on {ranks} ranks; resume with mpirun -n "
+                    f"{ranks}")
+        for r in range(ranks):
+            f = final / f"z_rank{r}.npy"
+            try:
+                np.load(f, mmap_mode="r")  # reads the header, checks the length
+            except (OSError, ValueError) as err:
+                return f"--resume: {f} is unreadable ({err}){restart}"
+        return None
+
     def load(self, fg) -> Progress:
         """Restore `fg` to the checkpoint; its progress. Refuses one that does not fit."""
         from .magnetics import CovMagnetics

@@ -52,14 +52,18 @@ def _positive(text: str) -> int:
     return value
 
 
-def _output_problem(out: Path, resume: bool, log_file: str | None) -> str | None:
+def _output_problem(out: Path, resume: bool, log_file: str | None,
+                    overwrite: bool = False) -> str | None:
     """What is wrong with the output paths, or None: checked on rank 0 before any work.
 
     `out` must be a directory (made if missing, unless resuming) that can be written; with
-    `resume` it must hold a checkpoint; the log file must be writable. Nothing is created
-    where a problem is found.
+    `resume` it must hold a checkpoint; without it (and without `overwrite`) it must not
+    hold an earlier run's outputs (one run per directory: files of two runs are never
+    mixed); the log file must be writable. Nothing is created where a problem is found.
     """
     import os
+
+    from .rundir import holds_run
 
     for parent in [out, *out.parents]:
         if parent.exists() and not parent.is_dir():
@@ -68,6 +72,10 @@ def _output_problem(out: Path, resume: bool, log_file: str | None) -> str | None
     if resume and not (out / "checkpoint" / "meta.json").is_file():
         return (f"--resume: no checkpoint in {out / 'checkpoint'} (start without --resume, "
                 "or give the directory of the run to continue)")
+    found = None if resume or overwrite or not out.is_dir() else holds_run(out)
+    if found is not None:
+        return (f"--out {out}: holds an earlier run ({found}); continue it with --resume, "
+                "replace it with --overwrite, or choose another directory")
     existing = next(p for p in [out, *out.parents] if p.exists())
     if not os.access(existing, os.W_OK | os.X_OK):
         return f"--out {out}: {existing} is not writable"
@@ -126,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument("--out", type=Path, required=True, help="output directory")
     p_run.add_argument("--resume", action="store_true",
                        help="stretch: continue from the last checkpoint in --out")
+    p_run.add_argument("--overwrite", action="store_true",
+                       help="remove an earlier run's outputs from --out first (without it, "
+                       "a directory holding a run is refused)")
     p_run.add_argument("--checkpoint-every", type=_positive, default=5, metavar="N",
                        help="stretch: accepted steps between checkpoints (default 5)")
     p_run.add_argument("--matrix-every", type=_positive, default=10, metavar="N",
@@ -167,10 +178,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "run":  # before any work, and the same answer on every rank
         # rank 0's finding on every rank, so that every rank stops and none waits
         problem = comm.bcast(
-            _output_problem(args.out, args.resume, args.log) if comm.rank == 0 else None, root=0)
+            _output_problem(args.out, args.resume, args.log, args.overwrite)
+            if comm.rank == 0 else None, root=0)
         if problem is not None:
             if comm.rank == 0:
                 print(f"ferrofem: {problem}", file=sys.stderr)
+            return 2
+        if args.resume and args.overwrite:
+            if comm.rank == 0:
+                print("ferrofem: --resume and --overwrite exclude each other", file=sys.stderr)
             return 2
     root = logging.getLogger()
     saved_handlers, saved_level = root.handlers[:], root.level

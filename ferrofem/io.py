@@ -18,6 +18,7 @@ from mpi4py import MPI
 import dolfinx
 import dolfinx.fem
 import dolfinx.io
+import dolfinx.log
 
 import numpy as np
 
@@ -71,8 +72,10 @@ def particle_table(centers, U, rot, moments, forces, torques) -> np.ndarray:
         torques: (N, 3) reaction torques about the centres, in F0 R.
     """
     n = len(centers)
-    cols = [np.arange(n)[:, None], centers, U, rot, moments, forces, torques]
-    return np.hstack([np.asarray(c, dtype=float).reshape(n, -1) for c in cols])
+    cols = [np.arange(n), centers, U, rot, moments, forces, torques]
+    # (widths given: a scene of face loads only has no particles, and reshape(0, -1) fails)
+    return np.hstack([np.asarray(c, dtype=float).reshape(n, w)
+                      for c, w in zip(cols, (1, 3, 3, 3, 3, 3, 3), strict=True)])
 
 
 def write_particles_csv(path: Path, table: np.ndarray) -> None:
@@ -153,26 +156,22 @@ def write_particles_vtk(path: Path, centers, U, R, moments) -> None:
     atomic_write_text(path, "\n".join(out) + "\n")
 
 
-class MatrixWriter:
-    """XDMF time series of the deformed matrix (displacement; warp by vector in ParaView).
+class _Frames:
+    """The displacement as XDMF writes it, and the check before each frame (collective).
 
-    On curved (order-2) cells dolfinx writes the displacement at the geometry nodes by
-    evaluating it there, which pulls each node back into its cell by Newton's method; in a
-    badly distorted curved cell that fails with a RuntimeError on the rank owning it, while
-    the other ranks would go on into the collective HDF5 write and wait forever. So before
-    each frame on curved cells every rank evaluates its own cells' nodes, the ranks agree,
-    and a frame that cannot be written ends the series with a warning: the run, its
-    steps.csv and its states go on.
+    XDMF stores a function at the mesh geometry nodes, so u is interpolated to the geometry's
+    degree where they differ. On curved (order-2) cells dolfinx then evaluates u at the
+    geometry nodes, which pulls each node back into its cell by Newton's method; in a badly
+    distorted curved cell that fails with a RuntimeError on the rank owning it, while the
+    other ranks would go on into the collective HDF5 write and wait forever. So before each
+    frame on curved cells every rank evaluates its own cells' nodes and the ranks agree.
     """
 
-    def __init__(self, path: Path, u: dolfinx.fem.Function):
+    def __init__(self, u: dolfinx.fem.Function):
         mesh = u.function_space.mesh
         gdeg = mesh.geometry.cmap.degree
-        self.u = u
-        self.comm = mesh.comm
-        self.stopped = False  # set when a frame could not be written
+        self.u, self.mesh, self.comm = u, mesh, mesh.comm
         if u.function_space.ufl_element().degree() != gdeg:
-            # XDMF stores functions at the mesh geometry nodes: interpolate
             W = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", gdeg))
             self.out = dolfinx.fem.Function(W, name="displacement")
         else:
@@ -184,11 +183,9 @@ class MatrixWriter:
             dofs = dofs[:n_cells]
             self._nodes = (mesh.geometry.x[dofs.ravel()],
                            np.repeat(np.arange(n_cells, dtype=np.int32), dofs.shape[1]))
-        self.file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
-        self.file.write_mesh(mesh)
 
-    def _nodes_evaluate(self) -> str | None:
-        """Evaluate u at every geometry node (curved cells); the first rank's error, or None."""
+    def problem(self) -> str | None:
+        """Why u cannot be written now (the first rank's error, the same on all), or None."""
         why = ""
         if self._nodes is not None:
             try:
@@ -198,28 +195,172 @@ class MatrixWriter:
         whys = [w for w in self.comm.allgather(why) if w]
         return whys[0] if whys else None
 
+    def function(self) -> dolfinx.fem.Function:
+        """The function to write: u, or its interpolant at the geometry's degree."""
+        if self.out is None:
+            return self.u
+        self.out.interpolate(self.u)
+        return self.out
+
+    def stop_warning(self, t: float, why: str) -> None:
+        if self.comm.rank == 0:
+            log.warning("matrix series stopped at t = %g: the displacement cannot be evaluated "
+                        "at the nodes of a distorted curved cell (%s); the steps and states are "
+                        "written on (geometry_order = 1 avoids it)", t, why)
+
+
+class MatrixWriter:
+    """One XDMF file of the deformed matrix (displacement; warp by vector in ParaView).
+
+    A frame that cannot be written (`_Frames`) ends the file with a warning; the run goes on.
+    """
+
+    def __init__(self, path: Path, u: dolfinx.fem.Function):
+        self.frames = _Frames(u)
+        self.stopped = False  # set when a frame could not be written
+        self.file = dolfinx.io.XDMFFile(self.frames.comm, str(path), "w")
+        self.file.write_mesh(self.frames.mesh)
+
     def write(self, t: float) -> None:
         """Append the current displacement at time t (collective; skipped once stopped)."""
         if self.stopped:
             return
-        why = self._nodes_evaluate()
+        why = self.frames.problem()
         if why is not None:
             self.stopped = True
-            if self.comm.rank == 0:
-                log.warning("matrix series stopped at t = %g: the displacement cannot be "
-                            "evaluated at the nodes of a distorted curved cell (%s); the "
-                            "steps and states are written on (geometry_order = 1 avoids it)",
-                            t, why)
+            self.frames.stop_warning(t, why)
             return
-        if self.out is not None:
-            self.out.interpolate(self.u)
-            self.file.write_function(self.out, t)
-        else:
-            self.file.write_function(self.u, t)
+        self.file.write_function(self.frames.function(), t)
 
     def close(self) -> None:
         """Close the file (collective)."""
         self.file.close()
+
+
+class MatrixSeries:
+    """The matrix time series of a stretch run: DIR/matrix_series.xdmf over DIR/matrix_series/.
+
+    Written so that a killed run loses at most the frame being written, and a resumed run
+    continues the same series:
+
+    - the mesh is written once per process (``mesh_K.xdmf|h5``: a resume may partition it
+      differently, so each segment K of the run has its own), each frame into its own
+      ``frame_NNNNN.h5`` (NNNNN the step), renamed into place once it is closed;
+    - ``frames.json`` lists the frames written, and the index ``matrix_series.xdmf`` (a
+      temporal collection of them, readable by ParaView) is rewritten from it after each
+      frame; both are replaced atomically, so they only ever name complete files;
+    - `resume_step`: the frames after that step (the last checkpoint's, which the resumed
+      run recomputes) are dropped, the others kept.
+
+    A frame that cannot be written (`_Frames`) ends the series with a warning; the run goes
+    on. Collective.
+    """
+
+    def __init__(self, out: Path, u: dolfinx.fem.Function, resume_step: int | None = None):
+        self.frames = _Frames(u)
+        self.comm = self.frames.comm
+        self.stopped = False
+        self.index = Path(out) / "matrix_series.xdmf"
+        self.dir = Path(out) / "matrix_series"
+        self.list = self.dir / "frames.json"
+        entries, segment = [], 0
+        if self.comm.rank == 0:
+            if resume_step is None:
+                shutil.rmtree(self.dir, ignore_errors=True)
+                self.index.unlink(missing_ok=True)
+            elif self.list.exists():
+                try:
+                    entries = json.loads(self.list.read_text())["frames"]
+                except (ValueError, KeyError) as err:
+                    log.warning("matrix series: %s is unreadable (%s); it starts again",
+                                self.list, err)
+                for e in entries:
+                    if e["step"] > resume_step:
+                        (self.dir / e["file"]).unlink(missing_ok=True)
+                entries = [e for e in entries if e["step"] <= resume_step]
+            self.dir.mkdir(parents=True, exist_ok=True)
+            segment = len(list(self.dir.glob("mesh_*.xdmf")))
+        self.entries = entries
+        self.segment = self.comm.bcast(segment, root=0)
+        self.mesh_name = f"mesh_{self.segment}"
+        f = dolfinx.io.XDMFFile(self.comm, str(self.dir / f"{self.mesh_name}.xdmf"), "w")
+        f.write_mesh(self.frames.mesh)
+        f.close()
+        if self.comm.rank == 0:
+            self.mesh_xml = _grid_parts(self.dir / f"{self.mesh_name}.xdmf",
+                                        ("Topology", "Geometry"), self.dir.name)
+            self._write_index()
+
+    def write(self, step: int) -> None:
+        """Add the current displacement as the frame of `step` (collective)."""
+        if self.stopped:
+            return
+        why = self.frames.problem()
+        if why is not None:
+            self.stopped = True
+            self.frames.stop_warning(step, why)
+            return
+        name = f"frame_{step:05d}"
+        tmp = self.dir / f".{name}.xdmf"
+        with _quiet_dolfinx():  # (the frame file has no mesh: the index supplies it)
+            f = dolfinx.io.XDMFFile(self.comm, str(tmp), "w")
+            f.write_function(self.frames.function(), float(step))
+            f.close()
+        if self.comm.rank == 0:
+            attribute = _grid_parts(tmp, ("Attribute",), self.dir.name, f"{name}.h5")
+            os.replace(tmp.with_suffix(".h5"), self.dir / f"{name}.h5")
+            tmp.unlink()
+            self.entries = [e for e in self.entries if e["step"] < step]
+            self.entries.append({"step": step, "file": f"{name}.h5", "mesh": self.mesh_name,
+                                 "grid": self.mesh_xml + attribute})
+            self._write_index()
+
+    def _write_index(self) -> None:
+        write_json(self.list, {"frames": self.entries})
+        grids = []
+        for e in self.entries:
+            grids.append(f'      <Grid Name="displacement" GridType="Uniform">\n'
+                         f'        <Time Value="{e["step"]}" />\n{e["grid"]}      </Grid>\n')
+        atomic_write_text(self.index, (
+            '<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'
+            '    <Grid Name="displacement" GridType="Collection" CollectionType="Temporal">\n'
+            + "".join(grids) + "    </Grid>\n  </Domain>\n</Xdmf>\n"))
+
+    def close(self) -> None:
+        """Nothing stays open between frames (kept for the writers' common interface)."""
+
+
+def _grid_parts(path: Path, tags: tuple[str, ...], folder: str, h5: str | None = None) -> str:
+    """The XML of the children `tags` of the first uniform grid of a dolfinx XDMF file.
+
+    Their HDF5 references ``FILE.h5:/dataset`` are made relative to the folder above
+    `folder`, and FILE.h5 renamed to `h5` where given.
+    """
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    grid = next(g for g in root.iter("Grid") if g.get("GridType") == "Uniform")
+    parts = []
+    for tag in tags:
+        el = grid.find(tag)
+        if el is None:
+            raise RuntimeError(f"{path}: no {tag} in its grid")
+        for item in el.iter("DataItem"):
+            file, dataset = item.text.strip().split(":", 1)
+            item.text = f"{folder}/{h5 or file}:{dataset}"
+        parts.append("        " + ET.tostring(el, encoding="unicode").strip() + "\n")
+    return "".join(parts)
+
+
+class _quiet_dolfinx:
+    """Raise dolfinx's C++ log level to errors within the block."""
+
+    def __enter__(self):
+        self.level = dolfinx.log.get_log_level()
+        dolfinx.log.set_log_level(dolfinx.log.LogLevel.ERROR)
+
+    def __exit__(self, *exc):
+        dolfinx.log.set_log_level(self.level)
 
 
 def versions() -> dict[str, str]:

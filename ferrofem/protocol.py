@@ -22,11 +22,12 @@
 4. Every accepted state is checked to be a local minimum (`ferrofem.stability`): a saddle is
    escaped along its unstable direction and re-minimised, and that is recorded.
 5. Outputs in DIR: steps.csv (one row per accepted step, header `STEP_COLUMNS`),
-   attempts.csv (one row per failed attempt), states/
-   (particle state per step, npz), particles_series/ + particles.pvd and matrix_series.xdmf
-   (ParaView time series), checkpoint/ (every `checkpoint_every` steps, atomic), summary.json,
-   and mesh/: the `.msh` file (and its sidecar) the checkpoints were written on, a hard link
-   to the cache's file where the file system allows it, else a copy.
+   attempts.csv (one row per failed attempt), states/ (particle state per step, npz),
+   particles_series/ + particles.pvd and matrix_series/ + matrix_series.xdmf (ParaView time
+   series; `io.MatrixSeries`: a kill loses at most one frame), checkpoint/ (every
+   `checkpoint_every` steps, atomic), summary.json, and mesh/: the `.msh` file (and its
+   sidecar) the checkpoints were written on, a hard link to the cache's file where the file
+   system allows it, else a copy.
    `resume=True` continues from the last checkpoint on the run's own mesh/ copy (a rebuilt
    mesh differs: gmsh's HXT is not reproducible), and reproduces the steps an uninterrupted
    run makes; the rows it recomputes go to steps_superseded.csv and
@@ -145,7 +146,7 @@ class StretchRun:
         self.records.write_step(row)
         self.records.save_state(fg, prog.step, prog.strain)
         if prog.step % self.matrix_every == 0:
-            self._matrix.write(float(prog.step))
+            self._matrix.write(prog.step)
         if self.rank == 0:
             log.info("%s", self._progress_line(row, prog))
 
@@ -172,12 +173,14 @@ class StretchRun:
             self.out.mkdir(parents=True, exist_ok=True)
             if not self.resume:
                 self.records.clear()
-            io.atomic_write_text(self.records.path("scene.toml"), sc.to_toml())
+                io.atomic_write_text(self.records.path("scene.toml"), sc.to_toml())
         own = self.records.path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
         # (the broadcast also waits for rank 0's clean-up above)
         mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
         self.checkpoints = Checkpoints(sc, self.out, comm, self.options, self.records,
                                        mesh_kept)
+        if self.resume:  # before the mesh is built: a refusal costs nothing
+            self.checkpoints.precheck()
         on_own = self.resume and mesh_kept  # the mesh the checkpoints were written on
         if on_own:
             log.info("resuming on the run's own mesh %s", own)
@@ -187,33 +190,37 @@ class StretchRun:
                    "mesh": Checkpoints.mesh_stats(fg),
                    "dofs": {"matrix": comm.allreduce(fg.n_own, op=MPI.SUM),
                             "reduced": fg.N_z, "particle": fg.n_w}}
-        # a resumed run starts its own matrix series (XDMF files cannot be appended to)
-        name = (f"matrix_series_resumed_{int(time.time())}.xdmf" if self.resume
-                else "matrix_series.xdmf")
-        self._matrix = io.MatrixWriter(self.records.path(name), fg.u)
         clamps = sc.clamps
         try:
             if self.resume:
                 prog = self.resumed(fg)
+                self._matrix = io.MatrixSeries(self.out, fg.u, resume_step=prog.step)
                 log.info("resuming at step %d (%s, strain %.4f)", prog.step, prog.phase,
                             prog.strain)
                 if self.check_stability:  # as after an accepted step: the factorisation the
                     stability.inertia(fg)  # next predictor reuses (same operations as before)
             else:
+                self._matrix = io.MatrixSeries(self.out, fg.u)
                 prog = self._equilibrate(fg, clamps)
             status = self._loop(fg, prog)
         except SolveError as err:
             status = f"stopped: {err}"
             log.error("%s", status)
         except BaseException:
-            self._matrix.close()
             fg.destroy()
             raise
-        self._matrix.close()
+        if hasattr(self, "_prog"):  # the last accepted state (a failed step restores it)
+            from .run import write_state
+
+            summary["final"] = write_state(fg, self.out, {"step": self._prog.step,
+                                                          "strain": self._prog.strain})
         summary["status"] = status
         summary["L0"] = getattr(self, "_prog", Progress()).L0
         summary["steps"] = getattr(self, "_prog", Progress()).step
-        summary["wall_s"] = time.perf_counter() - self.t0
+        # the whole run's wall time: the segments before a resume (up to their checkpoint)
+        # and this process's
+        summary["wall_s_process"] = time.perf_counter() - self.t0
+        summary["wall_s"] = getattr(self, "_prog", Progress()).wall_s + summary["wall_s_process"]
         summary["timings"] = fg.timings
         summary["newton_its"] = sum(r.iterations for r in fg.records)
         summary["peak_rss_gib"] = comm.allreduce(

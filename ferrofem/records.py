@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import io
+from .rundir import RUN_FILES, RUN_FOLDERS
 
 STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
@@ -33,10 +34,15 @@ class RunRecords:
         self.out, self.comm, self.rank = Path(out), comm, comm.rank
 
     def clear(self) -> None:
-        """Rank 0: remove the records of an earlier run (a fresh, not resumed, run)."""
-        for name in ("steps.csv", "attempts.csv", "particles.pvd"):
+        """Rank 0: remove every output of an earlier run (a fresh, not resumed, run).
+
+        The files of `RUN_FILES` and folders of `RUN_FOLDERS`; other files are left.
+        """
+        for name in RUN_FILES:
             self.path(name).unlink(missing_ok=True)
-        for name in ("states", "particles_series", "checkpoint", "mesh"):
+        for old in self.out.glob("matrix_series_resumed_*"):  # (an older version's files)
+            old.unlink()
+        for name in RUN_FOLDERS:
             shutil.rmtree(self.path(name), ignore_errors=True)
 
     def path(self, *parts) -> Path:

@@ -13,13 +13,28 @@ import numpy as np
 from . import io, stability
 from .errors import SolveError
 from .ferrogel import Ferrogel
+from .records import RunRecords
 
 log = logging.getLogger(__name__)
+
+
+def held_faces(scene) -> list[str]:
+    """The box faces with a prescribed displacement, in the order of `loads.FACE_TAGS`.
+
+    All of them with ``outer = "fixed"``, else the faces of ``[[load.face]]``.
+    """
+    from .loads import FACE_TAGS
+
+    named = {fl.face for fl in scene.load.face}
+    return [f for f in FACE_TAGS if scene.matrix.outer == "fixed" or f in named]
 
 
 def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file: bool = True
                 ) -> dict:
     """Write particles.csv, particles.vtk and (optionally) matrix.xdmf of the current state.
+
+    The returned figures include ``face_reactions``, the total force on each held face
+    (`held_faces`), where there is one.
 
     Args:
         fg: the `Ferrogel`, at the state written.
@@ -46,6 +61,10 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
         w.close()
     state = {"energy_total": fg.energy(), "min_J": min_J,
              **{f"energy_{k}": v for k, v in fg.energy_parts().items()}}
+    held = held_faces(fg.scene)
+    if held:  # the supports' forces on the matrix, in F0 (docs/outputs.md)
+        reactions = fg.face_reactions()
+        state["face_reactions"] = {face: [float(c) for c in reactions[face]] for face in held}
     if extra:
         state.update(extra)
     return state
@@ -75,6 +94,7 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     out = Path(out)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
+        RunRecords(out, comm).clear()  # an earlier run's files (`ferrofem run --overwrite`)
         io.atomic_write_text(out / "scene.toml", scene.to_toml())
     comm.barrier()
     fg = Ferrogel(scene, comm)

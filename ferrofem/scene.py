@@ -529,5 +529,33 @@ def load_scene(path: str | Path) -> Scene:
     path = Path(path)
     try:
         return load_scene_string(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as err:
+        raise SceneError(f"{path}: not UTF-8 text (byte {err.start}: {err.object[err.start]:#04x}"
+                         "); TOML files are UTF-8") from err
     except SceneError as err:
         raise SceneError(f"{path}: {err}") from err
+
+
+def scene_differences(old: Scene, new: Scene) -> list[str]:
+    """The keys in which two resolved scenes differ, as ``key: old -> new`` lines.
+
+    Nested tables are flattened to dotted keys, arrays of tables indexed
+    (``particle[3].center``); a key present in one scene only shows ``(unset)`` on the other.
+    """
+
+    def flat(obj: Any, prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                out.update(flat(v, f"{prefix}.{k}" if prefix else k))
+        elif isinstance(obj, list) and obj and isinstance(obj[0], dict):
+            for i, v in enumerate(obj):
+                out.update(flat(v, f"{prefix}[{i}]"))
+        else:
+            out[prefix] = obj
+        return out
+
+    a, b = flat(old.to_dict()), flat(new.to_dict())
+    unset = "(unset)"
+    return [f"{k}: {a.get(k, unset)!r} -> {b.get(k, unset)!r}" for k in sorted(a.keys() | b.keys())
+            if a.get(k, unset) != b.get(k, unset)]

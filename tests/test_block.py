@@ -50,3 +50,29 @@ def test_uniaxial_stretch_matches_closed_form(s, tmp_path, monkeypatch):
     assert err < 1e-8 * s
     assert fg.min_det_F() == pytest.approx(J, rel=1e-8)
     fg.destroy()
+
+
+def test_run_reports_the_face_reactions(tmp_path, monkeypatch):
+    """`ferrofem run` of the block: summary.json's face_reactions are P₁₁ times the area.
+
+    Only the held faces (those of [[load.face]]) are reported. (A face's sum includes its
+    edges, where a neighbouring face's prescription also acts: y0's x-component is x0's and
+    x1's edge reactions, not zero.)
+    """
+    import json
+
+    from ferrofem.run import run_relax
+
+    monkeypatch.setenv("FERROFEM_MESH_DIR", str(tmp_path))
+    s = 1.5
+    sc = block_scene(s)
+    mu, lam = sc.matrix.mu, sc.matrix.lam
+    J = 1 + mu * (s - 1) / ((lam + mu) * s)
+    P11 = mu * (s - J / s**2)
+    run_relax(sc, tmp_path / "out", MPI.COMM_WORLD)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    reac = summary["face_reactions"]
+    assert sorted(reac) == ["x0", "x1", "y0", "z0"]
+    assert reac["x1"][0] == pytest.approx(P11 * L[1] * L[2], rel=1e-8)
+    assert reac["x0"][0] == pytest.approx(-P11 * L[1] * L[2], rel=1e-8)
+    assert abs(reac["x1"][1]) < 1e-8 * P11  # no shear in the homogeneous state

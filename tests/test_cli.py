@@ -183,7 +183,7 @@ def test_relax_verifies_the_minimum_and_escapes_a_saddle(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["out is a file", "out below a file", "resume without checkpoint",
-                                  "log not writable"])
+                                  "log not writable", "out holds a run"])
 def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
     """An unusable --out or --log, or --resume without a checkpoint: exit 2, one line, nothing made.
 
@@ -200,6 +200,9 @@ def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
         out = tmp_path / "file" / "out"
     elif case == "resume without checkpoint":
         extra = ["--resume"]
+    elif case == "out holds a run":
+        out.mkdir()
+        (out / "summary.json").write_text('{"status": "converged"}')
     else:
         extra = ["--log", str(tmp_path / "missing" / "run.log")]
     cache = Path(os.environ["FERROFEM_MESH_DIR"])
@@ -208,18 +211,45 @@ def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("ferrofem: "), err
     word = {"out is a file": "is a file", "out below a file": "is a file",
-            "resume without checkpoint": "no checkpoint", "log not writable": "--log"}[case]
+            "resume without checkpoint": "no checkpoint", "log not writable": "--log",
+            "out holds a run": "holds an earlier run (summary.json)"}[case]
     assert word in err[0], err
     assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before
     if case == "resume without checkpoint":
         assert not out.exists()
+    if case == "out holds a run":  # untouched
+        assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+
+
+def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
+    """--overwrite: the earlier run's files go (also those the new run would not write).
+
+    A stale steps_superseded.csv, hard_steps/ and matrix series of another scene are not
+    kept beside the new run's outputs, and files that are not a run's (notes.txt) stay.
+    """
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    out = tmp_path / "out"
+    (out / "hard_steps" / "step_00003").mkdir(parents=True)
+    for name in ("steps.csv", "steps_superseded.csv", "summary.json", "matrix_series.xdmf",
+                 "notes.txt"):
+        (out / name).write_text("stale")
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--overwrite"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(["scene.toml", "summary.json", "particles.csv", "particles.vtk",
+                            "matrix.xdmf", "matrix.h5", "notes.txt"]), names
+    assert json.loads((out / "summary.json").read_text())["status"] == "converged"
+    assert main(["run", str(scene), "--out", str(out), "--resume", "--overwrite"]) == 2
 
 
 def test_a_bad_scene_names_its_path_once(tmp_path, capsys):
-    """An invalid scene and a missing one: one line, the path named once."""
+    """An invalid scene, a missing one and one not in UTF-8: one line, the path named once."""
     bad = tmp_path / "bad.toml"
     bad.write_text("[matrix]\npoisson_ratio = 0.7\n")
-    for path, word in ((bad, "matrix.poisson_ratio"), (tmp_path / "none.toml", "No such file")):
+    latin = tmp_path / "latin1.toml"
+    latin.write_bytes("# Größe\n[matrix]\npoisson_ratio = 0.3\n".encode("latin-1"))
+    for path, word in ((bad, "matrix.poisson_ratio"), (tmp_path / "none.toml", "No such file"),
+                       (latin, "not UTF-8")):
         assert main(["check", str(path)]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count(str(path)) == 1 and word in err, err

@@ -5,6 +5,7 @@ particle forces and torques must agree to 1e-8 relative. Both solves converge to
 residual of 1e-12, so their difference is set by the solver tolerance, not by the partition.
 """
 
+import re
 from pathlib import Path
 
 from mpi4py import MPI
@@ -90,6 +91,11 @@ def test_stretch_steps_agree_serial_and_parallel(tmp_path_factory, chord):
     world.barrier()
 
     a, b = _steps(Path(base) / "par"), _steps(Path(base) / "ser")
+    # the matrix series of both: the frame of step 0 over every node of the mesh
+    index = [(Path(base) / d / "matrix_series.xdmf").read_text() for d in ("par", "ser")]
+    assert all("frame_00000.h5:/Function/displacement/0" in t for t in index)
+    dims = [sorted(set(re.findall(r'Dimensions="(\d+) 3"', t))) for t in index]
+    assert dims[0] == dims[1] and len(dims[0]) == 1, dims
     if chord is not None:  # L-BFGS did run (chord_its counts its iterations too)
         assert any(int(r["chord_its"]) > chord for r in a[1:]), [r["chord_its"] for r in a]
     _steps_agree(a, b, 5)
@@ -183,12 +189,14 @@ def test_restriction_without_P_equals_P_transpose():
         fg.destroy()
 
 
-def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_factory):
+@pytest.mark.parametrize("writer", ["MatrixWriter", "MatrixSeries"])
+def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_factory, writer):
     """A frame that fails on one rank only stops the matrix series on every rank.
 
     A curved cell whose nodes cannot be pulled back fails on its own rank: the ranks agree
     before the collective write, the series stops everywhere with a warning, and the next
-    frames are skipped instead of hanging in HDF5.
+    frames are skipped instead of hanging in HDF5. (Both writers: a relax run's matrix.xdmf,
+    a stretch's series.)
     """
     from types import SimpleNamespace
 
@@ -200,17 +208,20 @@ def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_fac
     path = world.bcast(str(tmp_path_factory.mktemp("xdmf")) if world.rank == 0 else None)
     mesh = dolfinx.mesh.create_unit_cube(world, 2, 2, 2)
     u = dolfinx.fem.Function(dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1)))
-    w = io.MatrixWriter(Path(path) / "m.xdmf", u)
-    w.write(0.0)
+    w = (io.MatrixWriter(Path(path) / "m.xdmf", u) if writer == "MatrixWriter"
+         else io.MatrixSeries(Path(path), u))
+    w.write(0)
     assert not w.stopped
 
     def fail_on_last_rank(x, cells):
         if world.rank == world.size - 1:
             raise RuntimeError("Newton method failed to converge for non-affine geometry")
 
-    w._nodes = (np.zeros((1, 3)), np.zeros(1, dtype=np.int32))
-    w.u = SimpleNamespace(eval=fail_on_last_rank)
-    w.write(1.0)
+    w.frames._nodes = (np.zeros((1, 3)), np.zeros(1, dtype=np.int32))
+    w.frames.u = SimpleNamespace(eval=fail_on_last_rank)
+    w.write(1)
     assert w.stopped
-    w.write(2.0)  # skipped on every rank
+    w.write(2)  # skipped on every rank
     w.close()
+    if writer == "MatrixSeries" and world.rank == 0:  # frame 0 only
+        assert [e["step"] for e in w.entries] == [0]

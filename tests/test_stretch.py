@@ -75,6 +75,12 @@ def test_unmag_cycle_is_reversible_and_force_is_the_energy_slope(tmp_path):
     # the run leaves its outputs
     assert (out / "states" / "step_00008.npz").exists()
     assert (out / "particles.pvd").exists() and (out / "matrix_series.xdmf").exists()
+    # ... and the final state as a relax run's: the last step's particles
+    assert summary["final"]["step"] == 8 and summary["final"]["strain"] == 0.0
+    with np.load(out / "states" / "step_00008.npz") as z:
+        table = np.loadtxt(out / "particles.csv", delimiter=",", skiprows=1)
+        assert np.allclose(table[:, 4:7], z["U"], rtol=1e-9, atol=1e-12)
+    assert (out / "particles.vtk").exists() and (out / "matrix.xdmf").exists()
 
 
 def _same_rows(ra, rb):
@@ -141,11 +147,37 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     _same_rows(a[3], gone[0])
 
 
-def test_resume_refuses_another_scene(tmp_path):
+def test_resume_refuses_another_scene_by_its_keys_before_meshing(tmp_path, monkeypatch):
+    """A resume with another scene names the changed keys, and builds no mesh first.
+
+    (A changed far_size is another geometry: its mesh would have been built and cached
+    before the refusal.) The run's scene.toml stays the original's.
+    """
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("FERROFEM_MESH_DIR", str(cache))
     sc = small_stretch()
     run(tmp_path, "x", sc, stop_after=1)
-    with pytest.raises(RuntimeError, match="different scene"):
-        run_stretch(small_stretch(max_strain=0.2), tmp_path / "x", MPI.COMM_WORLD, resume=True)
+    meshes = sorted(cache.glob("*.msh"))
+    other = small_stretch(max_strain=0.2).replace(mesh={"size": 0.5, "far_size": 1.5})
+    with pytest.raises(RuntimeError, match="scene differs") as err:
+        run_stretch(other, tmp_path / "x", MPI.COMM_WORLD, resume=True)
+    assert "load.max_strain: 0.1 -> 0.2" in str(err.value)
+    assert "mesh.far_size: 1.0 -> 1.5" in str(err.value)
+    assert sorted(cache.glob("*.msh")) == meshes
+    assert (tmp_path / "x" / "scene.toml").read_text() == sc.to_toml()
+
+
+@pytest.mark.parametrize("damage", ["meta.json", "z_rank0.npy"])
+def test_resume_names_a_broken_checkpoint_file(tmp_path, damage):
+    """A checkpoint file cut short (a full disk, a copy interrupted): a ResumeError naming it."""
+    from ferrofem.checkpoints import ResumeError
+
+    sc = small_stretch()
+    run(tmp_path, "x", sc, stop_after=1)
+    f = tmp_path / "x" / "checkpoint" / damage
+    f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])
+    with pytest.raises(ResumeError, match=f"{damage} is unreadable"):
+        run_stretch(sc, tmp_path / "x", MPI.COMM_WORLD, resume=True)
 
 
 def test_resume_refuses_a_checkpoint_of_another_mesh(tmp_path):
@@ -643,3 +675,70 @@ def test_a_load_step_whose_newton_needs_more_than_its_budget_is_halved(tmp_path)
     assert len(loading["cut"]) > len(loading["ref"])  # halved steps
     for e, F in loading["ref"].items():
         assert abs(loading["cut"][e] - F) <= 1e-6 * abs(F), (e, F, loading["cut"][e])
+
+
+def _series_frames(out):
+    """{step: displacement array} of every frame matrix_series.xdmf names, read with h5py.
+
+    Each DataItem of the index must resolve to a dataset of the right shape (the ParaView
+    reader follows the same references).
+    """
+    import xml.etree.ElementTree as ET
+
+    import h5py
+
+    frames = {}
+    for grid in ET.parse(out / "matrix_series.xdmf").getroot().iter("Grid"):
+        if grid.get("GridType") != "Uniform":
+            continue
+        data = {}
+        for tag in ("Topology", "Geometry", "Attribute"):
+            item = grid.find(tag).find("DataItem")
+            file, dataset = item.text.strip().split(":", 1)
+            with h5py.File(out / file, "r") as f:
+                data[tag] = f[dataset][...]
+            assert data[tag].shape == tuple(int(n) for n in item.get("Dimensions").split())
+        assert data["Attribute"].shape == data["Geometry"].shape
+        assert data["Topology"].max() < len(data["Geometry"])
+        step = int(float(grid.find("Time").get("Value")))
+        assert step not in frames
+        frames[step] = data["Attribute"]
+    return frames
+
+
+def test_killed_run_keeps_its_matrix_series_and_resume_continues_it(tmp_path):
+    """SIGKILL mid-stretch: every frame the index names is readable; --resume continues it.
+
+    The frames up to the last checkpoint are kept as they were; the ones after it are
+    recomputed by the resumed run (which reproduces the run) and equal the killed run's
+    frames; the series ends with one frame per accepted step, 0 … the last.
+    """
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sc = small_stretch(max_strain=0.1, step=0.0125)
+    scene = tmp_path / "s.toml"
+    scene.write_text(sc.to_toml())
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "ferrofem.cli", "run", str(scene), "--out", str(out),
+           "--quiet", "--checkpoint-every", "3", "--matrix-every", "1"]
+    proc = subprocess.Popen(cmd)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        p = out / "steps.csv"
+        if p.exists() and len(p.read_text().splitlines()) >= 9:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL  # it was still running: a real interruption
+    before = _series_frames(out)
+    assert len(before) >= 7 and sorted(before) == list(range(len(before)))
+    assert subprocess.run(cmd + ["--resume"]).returncode == 0
+    after = _series_frames(out)
+    steps = read_steps(out / "steps.csv")
+    assert sorted(after) == [int(r["step"]) for r in steps]
+    for k, u in before.items():
+        assert np.allclose(after[k], u, rtol=1e-9, atol=1e-12), k
