@@ -27,6 +27,7 @@ Use the names rather than the numbers wherever possible.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
 import math
@@ -593,7 +594,7 @@ _SUGGESTIONS = {
     "high order": "try geometry_order 1 or a smaller mesh.size",
     "statistics": "report this as a bug",
     "write": "check that the mesh directory (FERROFEM_MESH_DIR) is writable and has space",
-    "read": "delete the cached file and rebuild (build_mesh(..., force=True))",
+    "read": "rebuild it with `ferrofem mesh SCENE --force` (or delete the file)",
 }
 
 
@@ -691,6 +692,16 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
         raise MeshError(f"mesh file {path} must end in .msh (scene {scene_hash})")
     if path.exists() and not force:
         stats = _read_sidecar(path, scene_hash)
+        if stats is not None:
+            digest = _content_hash(path)
+            if stats.get("msh_sha256") is None:  # a sidecar older than the content hash
+                _write_sidecar(path, scene_hash, stats, path.stat().st_size, digest)
+            elif stats["msh_sha256"] != digest:
+                raise MeshError(
+                    f"mesh file {path} was changed after it was built (its content differs "
+                    f"from the one its sidecar {_sidecar(path).name} records, at the same "
+                    f"size): rebuild it with `ferrofem mesh SCENE --force` (scene "
+                    f"{scene_hash}), or delete it")
         if stats is None:
             logger.info("mesh %s has no valid sidecar; reading statistics from the file", path)
             msh_bytes = path.stat().st_size
@@ -741,10 +752,14 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
 
             def write_msh(tmp: Path) -> None:
                 gmsh.write(str(tmp))
-                written.append(tmp.stat().st_size)
+                written.append((tmp.stat().st_size, _content_hash(tmp)))
 
             _write_atomic(path, write_msh)
-            _write_sidecar(path, scene_hash, stats, written[0])
+            # two processes building the same file at once: the sidecar is written by the
+            # one whose mesh is in place (the window left is between this check and the
+            # write below, microseconds against the minutes of a build)
+            if _content_hash(path) == written[0][1]:
+                _write_sidecar(path, scene_hash, stats, *written[0])
         except MeshError:
             raise
         except Exception as exc:
@@ -756,18 +771,29 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
     return _info_from_stats(path, stats, cached=False)
 
 
-def _write_sidecar(path: Path, scene_hash: str, stats: dict[str, Any], msh_bytes: int) -> None:
+def _content_hash(path: Path) -> str:
+    """SHA-256 of a file (hex): about 30 ms for the paper sample's 11 MB mesh."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_sidecar(path: Path, scene_hash: str, stats: dict[str, Any], msh_bytes: int,
+                   msh_sha256: str | None = None) -> None:
     """Write the statistics sidecar of ``path`` atomically (best effort: failures are logged).
 
-    ``msh_bytes`` is the size of the ``.msh`` file the statistics belong to. A reader trusts
-    the sidecar only if the file still has that size: when two processes build the same mesh
-    at once, the last rename of the mesh and of the sidecar may come from different
-    processes, and the size check then sends the reader back to the file itself.
+    ``msh_bytes`` and ``msh_sha256`` are the size and content hash of the ``.msh`` file the
+    statistics belong to (the hash is computed if not given). A reader trusts the sidecar
+    only if the file still has that size, and refuses a file of that size whose content
+    differs (a cached mesh changed after it was built).
     """
     import gmsh
 
     data = dict(stats, version=_SIDECAR_VERSION, geometry_hash=scene_hash,
-                msh_bytes=int(msh_bytes), gmsh=gmsh.__version__)
+                msh_bytes=int(msh_bytes), gmsh=gmsh.__version__,
+                msh_sha256=msh_sha256 or _content_hash(path))
     try:
         _write_atomic(_sidecar(path), lambda tmp: tmp.write_text(json.dumps(data, indent=1)))
     except OSError as exc:

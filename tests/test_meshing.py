@@ -272,6 +272,30 @@ def test_cache(mesh_dir):
     assert mesh_file(finer) != path
 
 
+def test_cache_refuses_a_changed_file_of_the_same_size(mesh_dir):
+    """A cached .msh changed after it was built (same size) is refused, naming the remedy.
+
+    (A size check alone used it: nodes moved by 0.9 R gave clamp forces 8–17 % off and the
+    stale quality figure.) A sidecar from before the content hash is upgraded, not refused.
+    """
+    scene = make_scene((4.0, 4.0, 4.0), [(2.0, 2.0, 2.0)], 0.7)
+    path = build_mesh(scene).path
+    side = path.with_suffix(".json")
+    old = json.loads(side.read_text())
+    assert len(old["msh_sha256"]) == 64
+    del old["msh_sha256"]
+    side.write_text(json.dumps(old))
+    assert build_mesh(scene).cached  # upgraded: the hash is added
+    assert len(json.loads(side.read_text())["msh_sha256"]) == 64
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # in the binary node or element block
+    path.write_bytes(bytes(data))
+    with pytest.raises(MeshError, match=r"changed after it was built.*ferrofem mesh SCENE --force"):
+        build_mesh(scene)
+    assert not build_mesh(scene, force=True).cached
+    assert build_mesh(scene).cached
+
+
 def test_explicit_path(tmp_path):
     """An explicit output path is honoured and must end in .msh."""
     scene = make_scene((4.0, 4.0, 4.0), [(2.0, 2.0, 2.0)], 0.7)
