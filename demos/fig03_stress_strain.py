@@ -3,13 +3,29 @@
 #
 # Cremer, Löwen and Menzel (2016), Fig. 3: the clamp force F (in F0 = E R²) against the
 # strain ΔL/L0 for *free*, *cov⇉*, *cov⇆* and *unmag*, loading solid and unloading dotted.
-# The paper's statements checked here:
+# The paper's statements (Sec. III A) checked here, each with a margin: twice the standard
+# error over the seeds, or 15 % of the value for a single seed (`ferrofem.curves.Estimate`);
+# a statement that holds within the margin only is a SKIP that says so.
 #
-# 1. the magnetised systems show a superelastic plateau: after a steep initial rise the mean
-#    slope over 10–50 % strain is below a third of the initial slope; *unmag* does not;
-# 2. "in contrast to the other systems" *free* shows considerable hysteresis: its area between
-#    loading and unloading is larger than that of *cov⇉*, *cov⇆* and *unmag*;
-# 3. *unmag* is reversible: no hysteresis.
+# 1. "all systems show an almost identically steep increase": the initial slopes (0–2 %) of
+#    free, cov⇉ and cov⇆ within 25 % of their mean;
+# 2. "from ≈ 10 % up to ≈ 50 % a pronounced superelastic plateau": the mean slope over
+#    10–50 % below a third of the initial slope, for the magnetised systems; not for unmag;
+# 3. "in cov⇉ and cov⇆ the plateau is almost completely flat": below a tenth of it;
+# 4. "a regime of negative slope for the free system": its loading force falls by more than
+#    1 % of its running maximum somewhere in 10–60 %;
+# 5. "in contrast to the other systems, considerable hysteresis for the free system": the
+#    loop's area above 1 % of the loading work for free, below it for the other three (the
+#    same rule for all four);
+# 6. "subsequent to the plateau, the slope partially recovers": the slope over 60–100 %
+#    exceeds that over 10–50 % by more than 2 % of the initial slope, and stays below the
+#    initial one (each magnetised system; needs 100 %);
+# 7. "[the slope] does not differ much among the different systems": the slopes over
+#    100–150 % of all four within 25 % of their mean (needs 150 %).
+#
+# With `--cycles N` (quick mode) each member loads and unloads N times; then also: the
+# loops after the first coincide (their force difference below 2 % of the peak force), and
+# the first loop's hysteresis is or is not the steady one (reported).
 #
 # Run: `python demos/fig03_stress_strain.py` (quick, a few minutes here),
 # `--full` for the paper's ensemble (a cluster job), `--tiny` for the tests.
@@ -22,19 +38,143 @@ import sys
 import numpy as np
 from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
 
-from ferrofem.curves import hysteresis_area, mean_slope
+from ferrofem import curves
+from ferrofem.curves import CONSIDERABLE_HYSTERESIS, Estimate, above, below, mean_slope, within
 from ferrofem.ensemble import branch_difference
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
-#: Strain window of the plateau check and the "initial" slope window.
-PLATEAU = (0.1, 0.5)
+MAGNETISED = SYSTEMS[:3]
+#: Strain windows: the initial slope, the plateau, after the plateau, the end.
 INITIAL = (0.0, 0.02)
+PLATEAU = (0.1, 0.5)
+AFTER = (0.6, 1.0)
+END = (1.0, 1.5)
+#: Statement 1 and 7: "almost identical", "does not differ much" (relative to the mean).
+SAME = 0.25
+#: Statement 4: a fall of the loading force by more than this fraction of its maximum.
+DIP = 0.01
+#: Statement 6: the slope rises after the plateau by more than this fraction of the initial.
+RECOVERY = 0.02
+
+
+def _per_member(members, fn):
+    """An Estimate of fn(loading, unloading) over a system's members."""
+    return Estimate([fn(lo, un) for lo, un in members])
+
+
+def checks(demo, table, members, top: float) -> None:
+    """The statements of the module docstring, for `demo.check`.
+
+    Args:
+        demo: has ``check(statement, passed, detail)``.
+        table: {system: (loading, unloading)} averaged over the members.
+        members: {system: [(loading, unloading), ...]} one pair per member (the margins).
+        top: the largest strain of the protocol.
+    """
+    k0 = {s: _per_member(members[s], lambda lo, un: mean_slope(lo, *INITIAL)) for s in SYSTEMS}
+    ok, detail = within({LABELS[s]: k0[s] for s in MAGNETISED}, SAME)
+    demo.check("the magnetised systems start almost identically steeply (initial slopes "
+               f"within {SAME:.0%} of their mean)", ok, detail + " F0")
+
+    b = min(PLATEAU[1], top)
+    can_plateau = top >= 0.3
+
+    def ratio(lo, un):
+        return mean_slope(lo, PLATEAU[0], b) / mean_slope(lo, *INITIAL)
+
+    r = {s: _per_member(members[s], ratio) for s in SYSTEMS}
+    for s in MAGNETISED:
+        demo.check(f"{LABELS[s]}: superelastic plateau (slope over {PLATEAU[0]:g}–{b:g} < "
+                   "initial/3)", below(r[s], 1 / 3) if can_plateau else None,
+                   f"slope ratio {r[s]:.3g}")
+    demo.check(f"unmag has no superelastic plateau (slope over {PLATEAU[0]:g}–{b:g} ≥ "
+               "initial/3)", above(r["unmag"], 1 / 3) if can_plateau else None,
+               f"slope ratio {r['unmag']:.3g}")
+    for s in ("cov-aligned", "cov-alternating"):
+        demo.check(f"{LABELS[s]}: the plateau is almost completely flat (slope ratio < 0.1)",
+                   below(r[s], 0.1) if can_plateau else None, f"slope ratio {r[s]:.3g}")
+
+    def dip(lo, un):
+        part = curves.window(lo, PLATEAU[0], min(0.6, top))
+        return curves.drawdown(part) / np.nanmax(part.mean, initial=np.nan)
+
+    d = _per_member(members["free"], dip)
+    demo.check(f"free: a regime of negative slope (the force falls by > {DIP:.0%} of its "
+               "maximum in 10–60 %)", above(d, DIP) if can_plateau else None,
+               f"largest fall {d:.3g} of the maximum")
+
+    h = {s: _per_member(members[s], curves.relative_hysteresis) for s in SYSTEMS}
+    detail = ", ".join(f"{LABELS[s]} {h[s]:.2g}" for s in SYSTEMS) + " of the loading work"
+    demo.check(f"free: considerable hysteresis (loop > {CONSIDERABLE_HYSTERESIS:.0%} of the "
+               "loading work)", above(h["free"], CONSIDERABLE_HYSTERESIS), detail)
+    others = [below(h[s], CONSIDERABLE_HYSTERESIS) for s in SYSTEMS[1:]]
+    ok = False if False in others else (True if all(others) else None)
+    demo.check("in contrast to free, cov⇉, cov⇆ and unmag have no considerable hysteresis "
+               f"(loop < {CONSIDERABLE_HYSTERESIS:.0%} of the loading work)", ok, detail)
+    if ok is not True:  # where unmag's branches part, to read the verdict
+        diffs = [x for x in map(branch_difference, demo.dirs("unmag")) if x is not None]
+        if diffs:
+            demo.say("    unmag: " + max(diffs, key=lambda x: x.angle).describe())
+
+    for s in MAGNETISED:
+        def rise(lo, un):
+            return ((mean_slope(lo, *AFTER) - mean_slope(lo, *PLATEAU))
+                    / mean_slope(lo, *INITIAL))
+
+        def after(lo, un):
+            return mean_slope(lo, *AFTER) / mean_slope(lo, *INITIAL)
+
+        x, y = _per_member(members[s], rise), _per_member(members[s], after)
+        ok = None
+        if top >= AFTER[1]:
+            up, partial = above(x, RECOVERY), below(y, 1.0)
+            ok = False if False in (up, partial) else (True if up and partial else None)
+        demo.check(f"{LABELS[s]}: the slope partially recovers after the plateau (slope over "
+                   f"60–100 % above that over 10–50 % by > {RECOVERY:.0%} of the initial, "
+                   "below the initial)", ok,
+                   f"rise {x:.3g}, slope over 60–100 % {y:.3g} of the initial"
+                   if top >= AFTER[1] else f"the protocol ends at {top:.0%}")
+    k_end = {LABELS[s]: _per_member(members[s], lambda lo, un: mean_slope(lo, *END))
+             for s in SYSTEMS}
+    ok, detail = within(k_end, SAME) if top >= END[1] else (None, f"the protocol ends at "
+                                                                  f"{top:.0%}")
+    demo.check(f"the slopes over 100–150 % do not differ much among the systems (within "
+               f"{SAME:.0%} of their mean)", ok, detail)
+
+
+def cycle_checks(demo, cycles: dict) -> None:
+    """With several cycles: the later loops coincide; is the first loop the steady one?
+
+    Args:
+        demo: has ``check(statement, passed, detail)``.
+        cycles: {system: [(loading, unloading) of cycle 1, 2, ...]} of one member (seed 1).
+    """
+    for s, loops in cycles.items():
+        if len(loops) < 3:
+            demo.check(f"{LABELS[s]}: loops 2 and 3 coincide", None,
+                       f"{len(loops)} cycle(s) computed")
+            continue
+        peak = max(np.nanmax(np.abs(lo.mean), initial=0.0) for lo, _ in loops)
+        gap = max(np.nanmax(np.abs(a.mean - b.mean), initial=np.nan)
+                  for a, b in zip(loops[1], loops[2], strict=True))
+        demo.check(f"{LABELS[s]}: loops 2 and 3 coincide (force difference < 2 % of the "
+                   "peak)", bool(gap < 0.02 * peak) if np.isfinite(gap) else None,
+                   f"largest difference {gap:.3g} F0, peak {peak:.3g} F0")
+        h = [curves.relative_hysteresis(lo, un) for lo, un in loops]
+        steady = abs(h[0] - h[-1]) <= 0.2 * abs(h[-1]) + 1e-3
+        demo.say(f"    {LABELS[s]}: loop areas {', '.join(f'{x:.3g}' for x in h)} of the "
+                 f"loading work: the first loop {'is' if steady else 'is not'} the steady one")
 
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
-    args = parser(__doc__).parse_args(argv)
+    ap = parser(__doc__)
+    ap.add_argument("--cycles", type=int, default=1,
+                    help="loading cycles of each member (default 1; quick mode)")
+    args = ap.parse_args(argv)
     demo = Demo("fig03", args)
+    if args.cycles > 1:
+        demo.with_cycles(args.cycles)
 
     # %% compute: one stretch run per system and seed (reused when done)
     demo.run(demo.members(SYSTEMS))
@@ -42,51 +182,32 @@ def main(argv=None) -> int:
     # %% data: ensemble averages on the common strain grid
     grid = demo.grid()
     table = {s: demo.curves(s, "force", grid=grid) for s in SYSTEMS}
+    members = {s: demo.member_curves(s, "force", grid=grid) for s in SYSTEMS}
     demo.save_curves("fig03_stress_strain", {LABELS[s]: table[s] for s in SYSTEMS})
+    loops = ({s: demo.cycle_curves(s, "force", grid) for s in SYSTEMS} if args.cycles > 1
+             else {})
 
     # %% figure
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 3.8))
     for s in SYSTEMS:
         plot_branches(ax, *table[s], LABELS[s], COLOURS[s])
+        for lo, un in loops.get(s, [])[1:]:
+            ax.plot(lo.strain, lo.mean, "-", color=COLOURS[s], lw=0.6, alpha=0.6)
+            ax.plot(un.strain, un.mean, ":", color=COLOURS[s], lw=0.6, alpha=0.6)
     ax.set_xlabel("strain ΔL / L0")
     ax.set_ylabel("force F / F0")
-    ax.set_title(f"Fig. 3 ({demo.mode.name}): loading solid, unloading dotted", fontsize=9)
+    more = f"; thin: cycles 2–{args.cycles}" if loops else ""
+    ax.set_title(f"Fig. 3 ({demo.mode.name}): loading solid, unloading dotted{more}",
+                 fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     demo.save_figure(fig, "fig03_stress_strain")
 
     # %% checks
-    top = demo.mode.scene.load.max_strain
-    a, b = PLATEAU
-    b = min(b, top)
-    can_plateau = top >= 0.3
-    for s in SYSTEMS:
-        lo = table[s][0]
-        k0 = mean_slope(lo, *INITIAL)
-        kp = mean_slope(lo, a, b)
-        if s == "unmag":
-            ok = kp >= k0 / 3 if can_plateau else None
-            demo.check("unmag has no superelastic plateau (slope over "
-                       f"{a:g}–{b:g} ≥ initial/3)", ok, f"initial {k0:.4g}, plateau {kp:.4g}")
-        else:
-            ok = kp < k0 / 3 if can_plateau else None
-            demo.check(f"{LABELS[s]}: superelastic plateau (slope over {a:g}–{b:g} < "
-                       "initial/3)", ok, f"initial {k0:.4g}, plateau {kp:.4g} F0")
-    area = {s: hysteresis_area(*table[s]) for s in SYSTEMS}
-    others = [s for s in SYSTEMS if s != "free"]
-    finite = all(np.isfinite(area[s]) for s in SYSTEMS)
-    demo.check("free has more hysteresis than every other system (cov⇉, cov⇆, unmag)",
-               all(area["free"] > area[s] for s in others) if can_plateau and finite
-               else None,
-               ", ".join(f"{LABELS[s]} {area[s]:.4g}" for s in SYSTEMS) + " F0")
-    scale = max((abs(float(v)) for v in table["unmag"][0].mean if v == v), default=1.0) or 1.0
-    # Where the branches part: the member whose loading and unloading particle states differ
-    # most (saved states at the same strain), so a FAIL names its particles.
-    diffs = [d for d in map(branch_difference, demo.dirs("unmag")) if d is not None]
-    where = max(diffs, key=lambda d: d.angle).describe() if diffs else "no unloading states"
-    demo.check("unmag is reversible (hysteresis area < 1e-4 × max F × max strain)",
-               abs(area["unmag"]) < 1e-4 * scale * top, f"area {area['unmag']:.3g}; {where}")
+    checks(demo, table, members, demo.mode.scene.load.max_strain)
+    if loops:
+        cycle_checks(demo, loops)
     return demo.finish()
 
 

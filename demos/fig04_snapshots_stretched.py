@@ -4,8 +4,11 @@
 # Snapshots of the first loading (quick mode: the largest strain it reaches, 60 %, instead
 # of 100 %). Free: moments flipped towards perpendicular directions (flip events); cov and
 # unmag: the particles (axes shown for unmag) rotate under the inhomogeneous stresses. The
-# numbers checked: free has moments flipped away from the chain axis at 35 % (|n_x| < 0.7),
-# and the particles of unmag rotate (largest rotation angle above 1°) by the largest strain.
+# caption's statements checked (margins as in Fig. 3, over the seeds' states): free at 35 %
+# has about half of its moments flipped (30–70 % with |n_x| < 0.7); cov⇉ and cov⇆ at 100 %
+# show significant particle rotations (mean angle > 10°), and unmag "a similar pattern"
+# (its mean angle within a factor 1.5 of theirs). The quick mode ends at 60 %: the
+# statements at 100 % are SKIPs there.
 #
 # Run: `python demos/fig04_snapshots_stretched.py` (quick), `--full`, `--tiny` (tests).
 
@@ -17,7 +20,57 @@ import sys
 import numpy as np
 from figures_common import LABELS, Demo, parser, pyplot, snapshot
 
+from ferrofem import curves
+from ferrofem.curves import Estimate
+
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
+
+
+#: "about half of the particles are detached ..., their magnetic moments having performed
+#: a flip": a moment counts as flipped when |n_x| < 0.7 (more than 45° off the chain axis);
+#: "about half" as 30–70 % of them.
+FLIPPED_NX = 0.7
+HALF = (0.3, 0.7)
+#: "significant particle rotations" at 100 %: a mean rotation angle above 10°; unmag's
+#: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
+SIGNIFICANT_DEG = 10.0
+SIMILAR = 1.5
+
+
+def _mean_angle(st) -> float:
+    return float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())
+
+
+def checks(demo, states, top: float) -> None:
+    """The caption's statements, for `demo.check`, over the seeds' states.
+
+    Args:
+        demo: has ``check(statement, passed, detail)``.
+        states: {system: [state at the figure's strain, one per seed computed]}.
+        top: the largest strain of the protocol.
+    """
+    def fraction(st):
+        m = np.asarray(st["moments"])
+        return float((np.abs(m[:, 0]) / np.linalg.norm(m, axis=1) < FLIPPED_NX).mean())
+
+    f = Estimate([fraction(st) for st in states["free"]])
+    demo.check(f"free at 35 %: about half of the moments flipped away from the chain axis "
+               f"(|n_x| < {FLIPPED_NX}: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
+               curves.inside(f, *HALF) if top >= 0.35 else None,
+               f"fraction {f:.3g} over {f.n} seed(s)")
+    angle = {s: Estimate([_mean_angle(st) for st in states[s]]) for s in SYSTEMS[1:]}
+    for s in ("cov-aligned", "cov-alternating"):
+        demo.check(f"{LABELS[s]} at 100 %: significant particle rotations (mean angle > "
+                   f"{SIGNIFICANT_DEG:g}°)",
+                   curves.above(angle[s], SIGNIFICANT_DEG) if top >= 1.0 else None,
+                   f"mean {angle[s]:.3g}°" if top >= 1.0 else f"the protocol ends at {top:.0%}")
+    cov = Estimate([_mean_angle(st) for s in ("cov-aligned", "cov-alternating")
+                    for st in states[s]])
+    r = curves.quotient(angle["unmag"], cov)
+    ok = curves.inside(r, 1 / SIMILAR, SIMILAR) if top >= 1.0 else None
+    demo.check(f"unmag at 100 %: rotations similar to cov⇉'s and cov⇆'s although unmagnetised "
+               f"(mean angles within a factor {SIMILAR:g})", ok,
+               f"unmag {angle['unmag']:.3g}°, cov {cov:.3g}°: ratio {r:.3g}")
 
 
 def main(argv=None) -> int:
@@ -49,16 +102,8 @@ def main(argv=None) -> int:
     fig.tight_layout()
     demo.save_figure(fig, "fig04_snapshots_stretched")
 
-    if states["free"] is not None:
-        mf = np.asarray(states["free"]["moments"])
-        nx = np.abs(mf[:, 0]) / np.linalg.norm(mf, axis=1)
-        flipped = int((nx < 0.7).sum())
-        demo.check("free at 35 %: some moments flipped away from the chain axis (|n_x| < 0.7)",
-                   flipped > 0 if top >= 0.35 else None, f"{flipped} of {len(nx)} flipped")
-    if states["unmag"] is not None:
-        angle = float(np.degrees(np.linalg.norm(states["unmag"]["rot"], axis=1).max()))
-        demo.check("unmag: the particles rotate when stretched (largest angle > 1°)",
-                   angle > 1.0 if top >= 0.3 else None, f"largest rotation {angle:.2f}°")
+    seeds = {s: [demo.state(s, at[s], seed=k) for k in demo.mode.seeds] for s in SYSTEMS}
+    checks(demo, {s: [x for x in v if x is not None] for s, v in seeds.items()}, top)
     return demo.finish()
 
 

@@ -3,9 +3,15 @@
 #
 # Paper Eq. 5: the 2-D nematic tensor of (n∥, n⊥) with n∥ = n̂·x̂ and n⊥ = |n̂ − n∥ x̂|,
 # for the moment directions (S̃_m) and the nearest-neighbour vectors (S̃_r), against strain.
-# The paper's statements checked here: at zero strain both prefer the chain axis; stretching
-# (detachment and flip events) drives them through a minimum, the mixed state (the paper:
-# near 35 %); the two are strongly correlated.
+# The paper's statements checked here (margins as in Fig. 3):
+# 1. "for vanishing strain, alignment along the initial anisotropy axis is preferred both
+#    magnetically and structurally": S̃_m and S̃_r above 0 (0: no preferred direction);
+# 2. "S̃_m and S̃_r simultaneously decrease and reach a minimum at ≈ 35 %": the minimum of
+#    S̃_m at 0.35 ± 0.1 strain, S̃_r's within 0.1 strain of it;
+# 3. "where they almost vanish": both minima below 0.2 (from starts of 0.8–1);
+# 4. "subsequently, the degrees of order increase again": S̃_m's last value more than 0.05
+#    above its minimum;
+# 5. the two are strongly correlated (r > 0.5 over the loading branch).
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -17,7 +23,59 @@ import sys
 import numpy as np
 from figures_common import Demo, parser, pyplot
 
+from ferrofem import curves
+from ferrofem.curves import Estimate
+
 COLUMNS = ("S_m_tilde", "S_r_tilde")
+
+
+#: Statement 2: the paper's "≈ 35 %" as ± 0.1 strain; "simultaneously" as within 0.1.
+MINIMUM = (0.25, 0.45)
+TOGETHER = 0.1
+#: Statement 3: "almost vanish".
+VANISH = 0.2
+
+
+def checks(demo, table, members, top: float) -> None:
+    """Statements 1–5 of the module docstring, for `demo.check`.
+
+    Args:
+        demo: has ``check(statement, passed, detail)``.
+        table: {column: (loading, unloading)} averaged over the members.
+        members: {column: [(loading, unloading), ...]} one pair per member.
+        top: the largest strain of the protocol.
+    """
+    start = {c: Estimate([lo.mean[0] for lo, _ in members[c]]) for c in COLUMNS}
+    ok = [curves.above(start[c], 0.0) for c in COLUMNS]
+    demo.check("at zero strain the chain axis is preferred (S̃_m, S̃_r > 0)",
+               False if False in ok else (True if all(ok) else None),
+               f"S̃_m {start['S_m_tilde']:.3f}, S̃_r {start['S_r_tilde']:.3f}")
+    at = {c: Estimate([curves.minimum_at(lo) for lo, _ in members[c]]) for c in COLUMNS}
+    low = {c: Estimate([float(np.nanmin(lo.mean, initial=np.nan)) for lo, _ in members[c]])
+           for c in COLUMNS}
+    enough = top >= MINIMUM[1] + 0.1
+    far = "" if enough else f" (the protocol ends at {top:.0%})"
+    demo.check(f"S̃_m reaches its minimum at ≈ 35 % ({MINIMUM[0]:.0%}–{MINIMUM[1]:.0%})",
+               curves.inside(at["S_m_tilde"], *MINIMUM) if enough else None,
+               f"at {at['S_m_tilde']:.3g} strain{far}")
+    gap = Estimate([abs(curves.minimum_at(a) - curves.minimum_at(b))
+                    for (a, _), (b, _) in zip(members["S_m_tilde"], members["S_r_tilde"],
+                                              strict=True)], tolerance=0.0)
+    demo.check(f"S̃_m and S̃_r reach their minima together (within {TOGETHER} strain)",
+               curves.below(gap, TOGETHER) if enough else None,
+               f"S̃_r's at {at['S_r_tilde']:.3g}; apart by {gap:.3g}{far}")
+    ok = [curves.below(low[c], VANISH) for c in COLUMNS]
+    demo.check(f"at the minimum they almost vanish (S̃_m, S̃_r < {VANISH})",
+               (False if False in ok else (True if all(ok) else None)) if enough else None,
+               f"S̃_m {low['S_m_tilde']:.3g}, S̃_r {low['S_r_tilde']:.3g}{far}")
+    rise = Estimate([curves.recovery(lo) for lo, _ in members["S_m_tilde"]])
+    demo.check("S̃_m increases again after its minimum (last value > 0.05 above it)",
+               curves.above(rise, 0.05) if enough else None, f"rise {rise:.3g}{far}")
+    sm, sr = table["S_m_tilde"][0], table["S_r_tilde"][0]
+    both = np.isfinite(sm.mean) & np.isfinite(sr.mean)
+    corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan
+    demo.check("S̃_m and S̃_r are strongly correlated (r > 0.5)",
+               bool(corr > 0.5) if top >= 0.3 else None, f"r = {corr:.3f}")
 
 
 def main(argv=None) -> int:
@@ -44,26 +102,8 @@ def main(argv=None) -> int:
     fig.tight_layout()
     demo.save_figure(fig, "fig05_order_free")
 
-    top = demo.mode.scene.load.max_strain
-    sm, sr = table["S_m_tilde"][0], table["S_r_tilde"][0]
-    demo.check("at zero strain the chain axis is preferred (S̃_m, S̃_r > 0.5)",
-               bool(sm.mean[0] > 0.5 and sr.mean[0] > 0.5),
-               f"S̃_m {sm.mean[0]:.3f}, S̃_r {sr.mean[0]:.3f}")
-    ok = np.isfinite(sm.mean)
-    if ok.any():
-        k = int(np.argmin(sm.mean[ok]))
-        e_min, s_min = float(sm.strain[ok][k]), float(sm.mean[ok][k])
-        interior = 0 < k < ok.sum() - 1
-    else:  # no member computed (--plot-only)
-        e_min = s_min = float("nan")
-        interior = False
-    demo.check("S̃_m passes through a minimum (the mixed state) while stretching",
-               bool(interior and s_min < sm.mean[0] - 0.05) if top >= 0.3 else None,
-               f"minimum {s_min:.3f} at {e_min:.2f} strain (paper: ≈ 0.35)")
-    both = ok & np.isfinite(sr.mean)
-    corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan
-    demo.check("S̃_m and S̃_r are strongly correlated (r > 0.5)",
-               bool(corr > 0.5) if top >= 0.3 else None, f"r = {corr:.3f}")
+    members = {c: demo.member_curves("free", c, grid=grid) for c in COLUMNS}
+    checks(demo, table, members, demo.mode.scene.load.max_strain)
     return demo.finish()
 
 

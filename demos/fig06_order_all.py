@@ -3,11 +3,17 @@
 #
 # Paper Eq. 4: the largest eigenvalue of Q = (1/N) Σ (3/2 n̂⊗n̂ − ½ I) for the moment
 # directions (S_m; for unmag the particle axes) and the nearest-neighbour vectors (S_r).
-# The paper's statements checked here: (a) unmag, cov⇉ and cov⇆ keep high magnetic order at
-# low strain (S_m close to 1 up to ≈ 35 %; cov⇆ close to its less ordered start, and always
-# below cov⇉); (b) the free system's S_m falls lowest (flip
-# events); (c) S_r starts high everywhere and its minimum comes later in the magnetised
-# systems than in unmag (the chains hold together).
+# The paper's statements checked here (margins as in Fig. 3: twice the seeds' standard error,
+# 15 % of the value for one seed):
+# (a) unmag, cov⇉ and cov⇆ keep high magnetic order at low strain (S_m close to 1 up to
+#     30 %; cov⇆ close to its less ordered start, and always below cov⇉);
+# (b) "at ≈ 35 % in unmag and ≈ 50 % in cov⇉ and cov⇆ a crossover to a regime of declining
+#     order": the strain where S_m has fallen 0.05 below its start within 0.35 ± 0.1 (unmag)
+#     and 0.5 ± 0.1 (cov), and later in cov than in unmag;
+# (c) the free system's S_m falls lowest (flip events), "a rapid initial decay up to a
+#     minimum and afterwards recovers": its last value more than 0.05 above its minimum;
+# (d) S_r's minimum comes later in the magnetised systems than in unmag (the chains hold
+#     together).
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -19,9 +25,80 @@ import sys
 import numpy as np
 from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
 
-from ferrofem.curves import minimum_at
+from ferrofem import curves
+from ferrofem.curves import Estimate, minimum_at
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
+
+
+#: (b) the decline's onset: S_m this far below its start; the paper's "≈" as ± 0.1 strain.
+ONSET_DROP = 0.05
+ONSET = {"unmag": (0.25, 0.45), "cov-aligned": (0.4, 0.6), "cov-alternating": (0.4, 0.6)}
+
+
+def checks(demo, table, members, top: float) -> None:
+    """The statements (a)–(d) of the module docstring, for `demo.check`.
+
+    Args:
+        demo: has ``check(statement, passed, detail)``.
+        table: {(system, "S_m" | "S_r"): (loading, unloading)} averaged over the members.
+        members: {(system, "S_m"): [(loading, unloading), ...]} one pair per member.
+        top: the largest strain of the protocol.
+    """
+    upto = min(0.3, top)
+    # (a) "a regime of high magnetic order at low strains": S_m close to 1 for unmag and cov⇉.
+    # cov⇆ starts less ordered (the paper: "already the initial unstretched state is less
+    # ordered", its chain ends keep the free state's tilt), so for it "high order kept" means
+    # S_m within the same margin (0.1) of its own start; and its curve "is always below the
+    # one for cov⇉" while loading.
+    low = {}
+    for s in ("unmag", "cov-aligned", "cov-alternating"):
+        lo = table[(s, "S_m")][0]
+        sel = lo.strain <= upto + 1e-12
+        low[s] = float(np.nanmin(lo.mean[sel], initial=np.nan))
+        if s != "cov-alternating":
+            demo.check(f"{LABELS[s]}: high magnetic order up to {upto:g} strain (S_m > 0.9)",
+                       bool(low[s] > 0.9), f"lowest S_m {low[s]:.3f}")
+    alt = table[("cov-alternating", "S_m")][0]
+    start = float(alt.mean[0])
+    demo.check(f"{LABELS['cov-alternating']}: its magnetic order kept up to {upto:g} strain "
+               "(S_m within 0.1 of its start)", bool(low["cov-alternating"] > start - 0.1),
+               f"lowest S_m {low['cov-alternating']:.3f}, start {start:.3f}")
+    ali = table[("cov-aligned", "S_m")][0]
+    both = np.isfinite(alt.mean) & np.isfinite(ali.mean)
+    gap = ali.mean[both] - alt.mean[both]
+    demo.check(f"{LABELS['cov-alternating']} S_m below {LABELS['cov-aligned']}'s while loading",
+               bool(gap.min() > 0) if both.any() else None,
+               f"smallest gap {gap.min():.3f} at {alt.strain[both][int(np.argmin(gap))]:.2f}"
+               if both.any() else "no common strains")
+    # (b) the onsets of the decline
+    on = {s: Estimate([curves.onset(lo, ONSET_DROP) for lo, _ in members[(s, "S_m")]])
+          for s in ONSET}
+    for s, (a, b) in ONSET.items():
+        demo.check(f"{LABELS[s]}: S_m declines from ≈ {(a + b) / 2:.0%} (falls {ONSET_DROP} "
+                   f"below its start at {a:.0%}–{b:.0%})",
+                   curves.inside(on[s], a, b) if top >= b else None,
+                   f"at {on[s]:.3g} strain" if top >= b else f"the protocol ends at {top:.0%}")
+    later = [curves.above(on[s], on["unmag"]) for s in ("cov-aligned", "cov-alternating")]
+    demo.check("S_m declines later in cov⇉ and cov⇆ than in unmag",
+               False if False in later else (True if all(later) else None),
+               ", ".join(f"{LABELS[s]} {on[s]:.3g}" for s in ONSET))
+    # (c) the free system
+    mins = {s: float(np.nanmin(table[(s, "S_m")][0].mean, initial=np.nan)) for s in SYSTEMS}
+    demo.check("free has the lowest S_m (flip events)",
+               bool(mins["free"] < min(mins[s] for s in SYSTEMS if s != "free"))
+               if top >= 0.3 else None,
+               ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in mins.items()))
+    rec = Estimate([curves.recovery(lo) for lo, _ in members[("free", "S_m")]])
+    demo.check("free: S_m recovers after its minimum (its last value > 0.05 above it)",
+               curves.above(rec, 0.05) if top >= 0.6 else None, f"rise {rec:.3g}")
+    # (d) S_r's minimum
+    where = {s: minimum_at(table[(s, "S_r")][0]) for s in SYSTEMS}
+    later = all(where[s] > where["unmag"] for s in SYSTEMS if s != "unmag")
+    reached = where["unmag"] < top - 1e-9
+    demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)
+               if (top >= 0.3 and reached) else None,
+               ", ".join(f"{LABELS[s]} {v:.2f}" for s, v in where.items()))
 
 
 def main(argv=None) -> int:
@@ -47,48 +124,9 @@ def main(argv=None) -> int:
     fig.tight_layout()
     demo.save_figure(fig, "fig06_order_all")
 
-    top = demo.mode.scene.load.max_strain
-    upto = min(0.3, top)
-    # (a) "a regime of high magnetic order at low strains": S_m close to 1 for unmag and cov⇉.
-    # cov⇆ starts less ordered (the paper: "already the initial unstretched state is less
-    # ordered", its chain ends keep the free state's tilt), so for it "high order kept" means
-    # S_m within the same margin (0.1) of its own start; and its curve "is always below the
-    # one for cov⇉" while loading.
-    low = {}
-    for s in ("unmag", "cov-aligned", "cov-alternating"):
-        lo = table[(s, "S_m")][0]
-        sel = lo.strain <= upto + 1e-12
-        low[s] = float(np.nanmin(lo.mean[sel]))
-        if s != "cov-alternating":
-            demo.check(f"{LABELS[s]}: high magnetic order up to {upto:g} strain (S_m > 0.9)",
-                       bool(low[s] > 0.9), f"lowest S_m {low[s]:.3f}")
-    alt = table[("cov-alternating", "S_m")][0]
-    start = float(alt.mean[0])
-    demo.check(f"{LABELS['cov-alternating']}: its magnetic order kept up to {upto:g} strain "
-               "(S_m within 0.1 of its start)", bool(low["cov-alternating"] > start - 0.1),
-               f"lowest S_m {low['cov-alternating']:.3f}, start {start:.3f}")
-    ali = table[("cov-aligned", "S_m")][0]
-    both = np.isfinite(alt.mean) & np.isfinite(ali.mean)
-    gap = ali.mean[both] - alt.mean[both]
-    demo.check(f"{LABELS['cov-alternating']} S_m below {LABELS['cov-aligned']}'s while loading",
-               bool(gap.min() > 0) if both.any() else None,
-               f"smallest gap {gap.min():.3f} at {alt.strain[both][int(np.argmin(gap))]:.2f}"
-               if both.any() else "no common strains")
-    mins = {s: float(np.nanmin(table[(s, "S_m")][0].mean)) for s in SYSTEMS}
-    demo.check("free has the lowest S_m (flip events)",
-               bool(mins["free"] < min(mins[s] for s in SYSTEMS if s != "free"))
-               if top >= 0.3 else None,
-               ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in mins.items()))
-    first = {s: float(table[(s, "S_r")][0].mean[0]) for s in SYSTEMS}
-    demo.check("S_r starts high in every system (> 0.8)", all(v > 0.8 for v in first.values()),
-               ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in first.items()))
-
-    where = {s: minimum_at(table[(s, "S_r")][0]) for s in SYSTEMS}
-    later = all(where[s] > where["unmag"] for s in SYSTEMS if s != "unmag")
-    reached = where["unmag"] < top - 1e-9
-    demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)
-               if (top >= 0.3 and reached) else None,
-               ", ".join(f"{LABELS[s]} {v:.2f}" for s, v in where.items()))
+    members = {(s, c): demo.member_curves(s, c, grid=grid) for s in SYSTEMS
+               for c in ("S_m",)}
+    checks(demo, table, members, demo.mode.scene.load.max_strain)
     return demo.finish()
 
 

@@ -130,6 +130,21 @@ class Demo:
                  f"{self.runs}" + (f", archived members in {self.archive}"
                                    if self.archive.is_dir() else ""))
 
+    def with_cycles(self, n: int) -> None:
+        """Members that load and unload `n` times, in their own ensemble and archive folders.
+
+        (Their scene differs from the one-cycle members', so they never share a run.)
+        """
+        load = self.mode.scene.to_dict()["load"]
+        load["cycles"] = n
+        self.mode = Mode(self.mode.name, self.mode.scene.replace(load=load), self.mode.seeds,
+                         f"{self.mode.note}, {n} cycles")
+        self.runs = self.runs.with_name(f"{self.runs.name}_cycles{n}")
+        self.archive = self.archive.with_name(f"{self.archive.name}_cycles{n}")
+        if self.comm.rank == 0:
+            self.runs.mkdir(parents=True, exist_ok=True)
+        self.say(f"{self.figure}: {n} cycles per member, runs in {self.runs}")
+
     def say(self, text: str) -> None:
         """Print on rank 0."""
         if self.comm.rank == 0:
@@ -172,6 +187,26 @@ class Demo:
     def curves(self, system: str, column: str, field=(0.0, 0.0, 0.0), grid=None):
         """Averaged (loading, unloading) of `column` for one system and field."""
         return ensemble.average(self.dirs(system, field), column, grid)
+
+    def member_curves(self, system: str, column: str, field=(0.0, 0.0, 0.0), grid=None):
+        """[(loading, unloading)] of `column`, one pair per member (seed) of the first cycle.
+
+        For the checks' margins (`ferrofem.curves.Estimate`); members without steps give
+        NaN branches.
+        """
+        grid = self.grid() if grid is None else grid
+        nan = np.full(len(grid), np.nan)
+        none = ensemble.Averaged(grid, nan, nan, np.zeros(len(grid), dtype=int))
+        return [ensemble.average([d], column, grid) if (d / "steps.csv").exists()
+                else (none, none) for d in self.dirs(system, field)]
+
+    def cycle_curves(self, system: str, column: str, grid=None, field=(0.0, 0.0, 0.0)):
+        """[(loading, unloading)] of `column` for each cycle of the first seed's member."""
+        d = self.dirs(system, field)[0]
+        if not (d / "steps.csv").exists():
+            return []
+        n = max(int(r["cycle"]) for r in ensemble.read_steps(d))
+        return [ensemble.average([d], column, grid, cycle=k) for k in range(1, n + 1)]
 
     def grid(self) -> np.ndarray:
         """The common strain grid: the load step up to the mode's maximum strain."""
@@ -240,6 +275,9 @@ class Demo:
         """
         if passed is not None and re.search(r"\bnan\b", detail):
             passed, detail = None, f"no data: {detail}"
+        elif (passed is None and "±" in detail and "within the margin" not in detail
+              and not re.search(r"\bnan\b|not computed|ends at", detail)):
+            detail += " (within the margin: more seeds would decide)"
         word = {True: "PASS", False: "FAIL", None: "SKIP"}[passed]
         self.checks.append({"statement": statement, "result": word, "detail": detail})
         self.say(f"  {word}: {statement} ({detail})")

@@ -117,3 +117,163 @@ def order_drop(loading) -> float:
     if v.size < 2:
         return float("nan")
     return float(v[0] - v.min())
+
+
+def loading_work(loading) -> float:
+    """∫F dε over the loading branch (F0 times unit strain); NaN without two points."""
+    ok = np.isfinite(loading.mean)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.trapz(loading.mean[ok], loading.strain[ok]))
+
+
+def relative_hysteresis(loading, unloading) -> float:
+    """The loop's area relative to the loading work: `hysteresis_area` / `loading_work`.
+
+    The same measure for every system, so that "considerable hysteresis" is one rule
+    (`CONSIDERABLE_HYSTERESIS`), not an absolute area that scales with the forces.
+    """
+    return hysteresis_area(loading, unloading) / loading_work(loading)
+
+
+def window(loading, a: float, b: float):
+    """The loading branch restricted to strains in [a, b] (for `drawdown` over a window)."""
+    from types import SimpleNamespace
+
+    m = (loading.strain >= a - 1e-12) & (loading.strain <= b + 1e-12)
+    return SimpleNamespace(strain=loading.strain[m], mean=loading.mean[m])
+
+
+# ------------------------------------------------------------------ margins
+#: A loop is "considerable" above this fraction of the loading work. On the paper's full
+#: sample the free system's four seeds have 4.0–5.9 %, every seed of cov⇉, cov⇆ and unmag
+#: 0.01–0.6 % (benchmarks/RESULTS.md, "Seed spread of the figure measures").
+CONSIDERABLE_HYSTERESIS = 0.01
+
+#: The relative uncertainty given to a measure of a single member (one seed): about twice
+#: the seeds' relative standard deviation of the slopes on the paper's full sample
+#: (1.4–8.5 % for the initial and plateau slopes of cov⇉, cov⇆, unmag, 5–17 % beyond;
+#: benchmarks/RESULTS.md, "Seed spread of the figure measures").
+ONE_SEED_TOLERANCE = 0.15
+
+
+class Estimate:
+    """A measure over the members of an ensemble: its mean, an error margin and n.
+
+    The margin is twice the standard error of the mean over n ≥ 2 members, or, for one
+    member, `ONE_SEED_TOLERANCE` times its magnitude (a stated tolerance). NaN values
+    (members that did not reach the strains) do not count; none left gives NaN.
+    """
+
+    def __init__(self, values, tolerance: float = ONE_SEED_TOLERANCE):
+        v = np.asarray([x for x in np.atleast_1d(values) if np.isfinite(x)], dtype=float)
+        self.n = int(v.size)
+        if self.n == 0:
+            self.value = self.error = float("nan")
+        elif self.n == 1:
+            self.value, self.error = float(v[0]), tolerance * abs(float(v[0]))
+        else:
+            self.value = float(v.mean())
+            self.error = 2.0 * float(v.std(ddof=1)) / np.sqrt(self.n)
+
+    def __format__(self, spec: str) -> str:
+        spec = spec or ".4g"
+        return f"{self.value:{spec}} ± {self.error:.2g}"
+
+    def __repr__(self) -> str:
+        return f"Estimate({self.value!r} ± {self.error!r}, n={self.n})"
+
+
+def _interval(x) -> tuple[float, float]:
+    if isinstance(x, Estimate):
+        return x.value - x.error, x.value + x.error
+    return float(x), float(x)
+
+
+def below(x, limit) -> bool | None:
+    """Whether `x` < `limit` beyond the margins: True, False, or None (within them, or NaN).
+
+    Either may be an `Estimate` or a number (exact).
+    """
+    xlo, xhi = _interval(x)
+    llo, lhi = _interval(limit)
+    if not all(np.isfinite(v) for v in (xlo, xhi, llo, lhi)):
+        return None
+    if xhi < llo:
+        return True
+    if xlo >= lhi:
+        return False
+    return None
+
+
+def above(x, limit) -> bool | None:
+    """Whether `x` > `limit` beyond the margins (see `below`)."""
+    return below(limit, x)
+
+
+def within(values: dict, tolerance: float) -> tuple[bool | None, str]:
+    """Whether estimates agree: each within `tolerance` (relative) of their common mean.
+
+    True if every |x/x̄ − 1| plus its relative margin stays below `tolerance`, False if one
+    exceeds it by more than its margin, None otherwise (or with NaN). Also the detail.
+    """
+    vals = {k: v for k, v in values.items() if np.isfinite(v.value)}
+    if len(vals) < 2 or len(vals) < len(values):
+        missing = sorted(set(values) - set(vals))
+        return None, "not computed: " + ", ".join(map(str, missing)) if missing else "one only"
+    mean = float(np.mean([v.value for v in vals.values()]))
+    dev = {k: abs(v.value / mean - 1.0) for k, v in vals.items()}
+    err = {k: v.error / abs(mean) for k, v in vals.items()}
+    detail = ", ".join(f"{k} {v:.4g}" for k, v in vals.items()) + \
+        f"; largest deviation {max(dev.values()):.1%} from the mean {mean:.4g}"
+    if all(dev[k] + err[k] < tolerance for k in vals):
+        return True, detail
+    if any(dev[k] - err[k] > tolerance for k in vals):
+        return False, detail
+    return None, detail + " (within the margins)"
+
+
+def inside(x, lo: float, hi: float) -> bool | None:
+    """Whether estimate `x` lies in [lo, hi] with its margin (True), outside it (False).
+
+    None where the margin straddles a bound, or with NaN.
+    """
+    a, b = _interval(x)
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return None
+    if lo <= a and b <= hi:
+        return True
+    if b < lo or a > hi:
+        return False
+    return None
+
+
+def onset(loading, drop: float = 0.05) -> float:
+    """The first strain where an order parameter has fallen `drop` below its start.
+
+    NaN without data or if it never falls that far on the strains the branch has.
+    """
+    ok = np.isfinite(loading.mean)
+    if not ok.any():
+        return float("nan")
+    v, e = loading.mean[ok], loading.strain[ok]
+    below_start = v < v[0] - drop
+    return float(e[np.argmax(below_start)]) if below_start.any() else float("nan")
+
+
+def recovery(loading) -> float:
+    """How far an order parameter rises again after its minimum: its last value minus it."""
+    v = loading.mean[np.isfinite(loading.mean)]
+    if v.size < 2:
+        return float("nan")
+    return float(v[-1] - v.min())
+
+
+def quotient(a: Estimate, b: Estimate) -> Estimate:
+    """The ratio a / b, the relative margins added in quadrature (NaN if either is NaN)."""
+    q = Estimate([])
+    if a.n and b.n and b.value != 0:
+        q.value, q.n = a.value / b.value, min(a.n, b.n)
+        q.error = abs(q.value) * float(np.hypot(a.error / a.value if a.value else 0.0,
+                                                b.error / b.value))
+    return q

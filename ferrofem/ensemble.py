@@ -377,20 +377,27 @@ def read_steps(out: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def branches(rows: list[dict], column: str = "force"):
-    """Loading (ε, y) and unloading (ε, y) of the first cycle, by increasing ε; complete.
+def branches(rows: list[dict], column: str = "force", cycle: int = 1):
+    """Loading (ε, y) and unloading (ε, y) of one cycle, by increasing ε; complete.
 
     The turning point belongs to both branches; unloading is complete when it reaches 0.
+    A later cycle's loading starts at the state its previous unloading ended in.
 
     Args:
         rows: the rows of a run's ``steps.csv`` (`read_steps`).
         column: the column taken as y (e.g. ``force``, in F0).
+        cycle: which cycle (1: the first, with the equilibrated start).
 
     Returns:
         (ε_load, y_load, ε_unload, y_unload, complete): arrays of the two branches and
         whether unloading reached strain 0.
     """
-    first = [r for r in rows if int(r["cycle"]) == 1]
+    first = [r for r in rows if int(r["cycle"]) == cycle]
+    if cycle > 1:  # its start: where the cycle before ended
+        before = [r for r in rows if int(r["cycle"]) == cycle - 1 and r["phase"] == "unload"]
+        first = before[-1:] + first if before and first else first
+        if first and first[0]["phase"] == "unload":
+            first[0] = dict(first[0], phase="load")
     load = [r for r in first if r["phase"] in ("equilibrate", "load")]
     unload = [r for r in first if r["phase"] == "unload"]
     el = np.array([float(r["strain"]) for r in load])
@@ -425,8 +432,8 @@ class Averaged:
     count: np.ndarray
 
 
-def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = None
-            ) -> tuple[Averaged, Averaged]:
+def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = None,
+            cycle: int = 1) -> tuple[Averaged, Averaged]:
     """Average `column` over the members in `dirs`: (loading, unloading).
 
     Each member's branch is interpolated linearly onto `grid`; strains a member did not
@@ -436,8 +443,9 @@ def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = N
         dirs: the members' run directories.
         column: the ``steps.csv`` column averaged (e.g. ``force``, in F0).
         grid: the common strains; default 0 to the largest strain reached, 101 points.
+        cycle: the loading cycle averaged (`branches`).
     """
-    curves = [branches(read_steps(d), column) for d in dirs]
+    curves = [branches(read_steps(d), column, cycle) for d in dirs]
     if grid is None:
         top = max((float(c[0].max()) for c in curves if len(c[0])), default=0.0)
         grid = np.linspace(0.0, top, 101)

@@ -78,3 +78,40 @@ def test_minimum_at_and_order_drop():
     assert curves.order_drop(lo) == pytest.approx(0.5, rel=1e-12)
     assert np.isnan(curves.minimum_at(branch(GRID, np.full_like(GRID, np.nan))))
     assert np.isnan(curves.order_drop(branch(GRID[:1], [0.5])))
+
+
+def test_estimates_decide_only_beyond_their_margins():
+    """Mean ± twice the standard error over seeds; one seed: ± 15 % of its value.
+
+    below/above/inside give True or False only when the margin clears the bound, None
+    within it or with NaN; within() judges agreement of several estimates the same way.
+    """
+    from ferrofem.curves import Estimate, above, below, inside, quotient, within
+
+    e = Estimate([1.0, 1.2, 0.8, 1.0])
+    assert e.n == 4 and e.value == pytest.approx(1.0)
+    assert e.error == pytest.approx(2 * np.std([1.0, 1.2, 0.8, 1.0], ddof=1) / 2)
+    one = Estimate([2.0])
+    assert one.error == pytest.approx(0.3)
+    assert np.isnan(Estimate([np.nan]).value)
+    assert below(e, 1.5) is True and below(e, 0.5) is False and below(e, 1.1) is None
+    assert above(e, 0.5) is True and above(e, 1.5) is False
+    assert below(Estimate([]), 1.0) is None
+    assert inside(e, 0.5, 1.5) is True and inside(e, 2.0, 3.0) is False
+    assert inside(e, 0.9, 1.5) is None
+    assert within({"a": Estimate([1.0]), "b": Estimate([1.05])}, 0.25)[0] is True
+    assert within({"a": Estimate([1.0]), "b": Estimate([3.0])}, 0.25)[0] is False
+    assert within({"a": Estimate([1.0]), "b": Estimate([1.4])}, 0.25)[0] is None
+    q = quotient(Estimate([2.0, 2.0]), Estimate([4.0, 4.0]))
+    assert q.value == pytest.approx(0.5) and q.error == pytest.approx(0.0)
+
+
+def test_onset_and_recovery_of_an_order_parameter():
+    from ferrofem.curves import onset, recovery
+
+    e = np.linspace(0.0, 1.0, 101)
+    S = np.where(e < 0.4, 1.0, 1.0 - (e - 0.4))
+    assert onset(branch(e, S), 0.05) == pytest.approx(0.46)
+    assert np.isnan(onset(branch(e, np.ones(101)), 0.05))
+    dip = np.where(e < 0.5, 1 - e, 0.5 + 0.2 * (e - 0.5))
+    assert recovery(branch(e, dip)) == pytest.approx(0.1)

@@ -319,3 +319,206 @@ def test_fig03_converged_measures_a_constructed_curve(monkeypatch):
     # a run that stopped at 30 %: no F50, no plateau ratio, no loop
     m = module.measures(load[e <= 0.3 + 1e-12], unload[:0])
     assert np.isnan(m["F50"]) and np.isnan(m["plateau ratio"]) and np.isnan(m["hysteresis"])
+
+
+def _fig03_checks(monkeypatch):
+    """fig03's `checks` with a recorder: run(members, top) -> [(passed, detail)]."""
+    import importlib
+    from types import SimpleNamespace
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("fig03_stress_strain")
+
+    def run(members, top):
+        results = []
+        demo = SimpleNamespace(check=lambda statement, passed, detail:
+                               results.append((passed, detail)),
+                               say=lambda text: None, dirs=lambda system: [])
+        module.checks(demo, {}, members, top)
+        return results
+
+    return run
+
+
+def _fig03_member(strain, kind, seed=0):
+    """One member's (loading, unloading) shaped as the paper describes kind's curve.
+
+    Magnetised: slope 3000 F0 to 10 %, a plateau of slope 150 to 50 %, then 300 (a partial
+    recovery), 150 beyond 100 %; free with a dip of 8 % around 40 % and a loop of 5 % of
+    the loading work; unmag: 900 then 500, 150 beyond 100 %. Seeds differ by 2 %.
+    """
+    def piecewise(k0, kp, ka, ke):
+        F = np.where(strain < 0.1, k0 * strain, k0 * 0.1 + kp * (strain - 0.1))
+        F = np.where(strain < 0.5, F, k0 * 0.1 + kp * 0.4 + ka * (strain - 0.5))
+        return np.where(strain < 1.0, F, k0 * 0.1 + kp * 0.4 + ka * 0.5 + ke * (strain - 1.0))
+
+    scale = 1 + 0.02 * seed
+    if kind == "unmag":
+        F = scale * piecewise(900, 500, 300, 150)
+        return _cycle(strain, F, F)
+    F = scale * piecewise(3000, 150, 300, 150)
+    if kind != "free":
+        return _cycle(strain, F, F)
+    dip = F - 0.08 * F.max() * np.exp(-((strain - 0.4) / 0.05) ** 2)
+    loop = 0.05 * np.trapz(dip, strain) / np.trapz(np.sin(np.pi * strain / 1.5), strain)
+    return _cycle(strain, dip, dip - loop * np.sin(np.pi * strain / 1.5))
+
+
+def test_fig03_checks_follow_the_paper(monkeypatch):
+    """Fig. 3: each statement PASSes on curves shaped as the paper says, FAILs against them.
+
+    And it is a SKIP where the data cannot decide (the protocol too short, one seed within
+    its tolerance).
+    """
+    run = _fig03_checks(monkeypatch)
+    strain = np.linspace(0.0, 1.5, 151)
+    systems = ("free", "cov-aligned", "cov-alternating", "unmag")
+    members = {s: [_fig03_member(strain, s, k) for k in range(4)] for s in systems}
+    results = run(members, 1.5)
+    assert len(results) == 14
+    assert [r[0] for r in results] == [True] * 14, results
+    # against the paper: cov⇉ steeper at the start, without a plateau and with a loop;
+    # cov⇆ not recovering; free without a dip; unmag much stiffer at the end
+    bad = dict(members)
+    bad["cov-aligned"] = [_cycle(strain, 5000 * strain, 4900 * strain) for _ in range(4)]
+    flat = np.where(strain < 0.1, 3000 * strain, 300 + 150 * (strain - 0.1))
+    bad["cov-alternating"] = [_cycle(strain, flat, flat)] * 4
+    F = _fig03_member(strain, "free")[0].mean
+    bad["free"] = [_cycle(strain, np.maximum.accumulate(F), np.maximum.accumulate(F))] * 4
+    stiff = 1000 * strain
+    bad["unmag"] = [_cycle(strain, stiff, stiff)] * 4
+    verdicts = [r[0] for r in run(bad, 1.5)]
+    assert verdicts == [False, True, False, True, True, False, True, False, False, False,
+                        True, False, False, False], verdicts
+    # to 60 % only: the statements about 100–150 % cannot be judged
+    short = {s: [_cycle(strain[:61], lo.mean[:61], un.mean[:61]) for lo, un in ms]
+             for s, ms in members.items()}
+    verdicts = [r[0] for r in run(short, 0.6)]
+    assert verdicts[-4:] == [None] * 4 and verdicts[:-4] == [True] * 10, verdicts
+    # one seed whose initial slopes differ by 20 %: within the 15 % tolerance of one seed,
+    # not a verdict either way
+    one = {s: ms[:1] for s, ms in members.items()}
+    one["cov-aligned"] = [_cycle(strain, 1.25 * ms.mean, 1.25 * ms.mean)
+                          for ms in (members["cov-aligned"][0][0],)]
+    results = run(one, 1.5)
+    assert results[0][0] is None and "within the margins" in results[0][1], results[0]
+
+
+def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
+    """Loops 2 and 3 coinciding PASS, apart FAIL, one cycle SKIP; cycle 2 starts where 1 ended."""
+    import importlib
+    from types import SimpleNamespace
+
+    from ferrofem.ensemble import branches
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("fig03_stress_strain")
+    results = []
+    demo = SimpleNamespace(check=lambda st, passed, detail: results.append(passed),
+                           say=lambda text: None)
+    strain = np.linspace(0.0, 0.6, 31)
+    first = _cycle(strain, 100 * strain + 5, 100 * strain - 5)
+    steady = _cycle(strain, 100 * strain + 1, 100 * strain - 1)
+    moved = _cycle(strain, 100 * strain + 4, 100 * strain - 1)  # 4 F0 > 2 % of 64 F0
+    module.cycle_checks(demo, {"free": [first, steady, steady], "unmag": [first, steady, moved],
+                               "cov-aligned": [first]})
+    assert results == [True, False, None]
+    rows = [{"cycle": c, "phase": p, "strain": e, "force": f} for c, p, e, f in (
+        (1, "equilibrate", 0.0, 0.0), (1, "load", 0.1, 1.0), (1, "unload", 0.0, -0.5),
+        (2, "load", 0.1, 0.8), (2, "unload", 0.0, -0.4))]
+    el, yl, eu, yu, complete = branches(rows, cycle=2)
+    assert list(el) == [0.0, 0.1] and list(yl) == [-0.5, 0.8]
+    assert list(eu) == [0.0, 0.1] and list(yu) == [-0.4, 0.8] and complete
+
+
+def _module_checks(monkeypatch, name):
+    """Demo `name`'s `checks(demo, *args)` with a recorder: run(*args) -> [passed, ...]."""
+    import importlib
+    from types import SimpleNamespace
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module(name)
+
+    def run(*args):
+        results = []
+        module.checks(SimpleNamespace(check=lambda st, passed, detail: results.append(passed),
+                                      say=lambda text: None), *args)
+        return results
+
+    return run
+
+
+def test_fig04_checks_follow_the_caption(monkeypatch):
+    """About half flipped, significant rotations, unmag alike: PASS, FAIL, and SKIP at 60 %."""
+    run = _module_checks(monkeypatch, "fig04_snapshots_stretched")
+
+    def state(flipped, angle, seed):
+        m = np.tile([1.0, 0.0, 0.0], (10, 1))
+        m[:flipped] = [0.1, 1.0, 0.0]
+        rot = np.tile([0.0, 0.0, angle * (1 + 0.01 * seed)], (10, 1))
+        return {"moments": m, "rot": rot}
+
+    good = {"free": [state(5, 0.1, k) for k in range(3)],
+            "cov-aligned": [state(0, 0.5, k) for k in range(3)],
+            "cov-alternating": [state(0, 0.5, k) for k in range(3)],
+            "unmag": [state(0, 0.6, k) for k in range(3)]}
+    assert run(good, 1.5) == [True, True, True, True]
+    bad = {"free": [state(9, 0.1, k) for k in range(3)],
+           "cov-aligned": [state(0, 0.05, k) for k in range(3)],
+           "cov-alternating": [state(0, 0.05, k) for k in range(3)],
+           "unmag": [state(0, 0.6, k) for k in range(3)]}
+    assert run(bad, 1.5) == [False, False, False, False]
+    assert run(good, 0.6) == [True, None, None, None]
+
+
+def test_fig05_checks_follow_the_paper(monkeypatch):
+    """S̃ preferred at 0, a joint minimum near 35 % that almost vanishes, recovery, r > 0.5."""
+    run = _module_checks(monkeypatch, "fig05_order_free")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def dip(at, depth, end, seed=0):
+        v = np.where(strain < at, 0.9 - (0.9 - depth) * strain / at,
+                     depth + (end - depth) * (strain - at) / (1.5 - at))
+        return v + 0.005 * seed
+
+    def case(at, depth, end, top=1.5):
+        n = int(round(top / 0.01)) + 1
+        cut = [_cycle(strain[:n], dip(at, depth, end, k)[:n], dip(at, depth, end, k)[:n])
+               for k in range(3)]
+        members = {"S_m_tilde": cut, "S_r_tilde": cut}
+        table = {c: cut[0] for c in members}
+        return run(table, members, top)
+
+    assert case(0.35, 0.05, 0.6) == [True] * 6
+    assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, True]
+    assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, True]
+
+
+def test_fig06_checks_follow_the_paper(monkeypatch):
+    """Fig. 6: the onsets of the decline (≈ 35 % unmag, ≈ 50 % cov), free's recovery."""
+    run = _module_checks(monkeypatch, "fig06_order_all")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def decline(start, at, seed=0):
+        return start - 0.5 * np.maximum(strain - at, 0.0) + 0.002 * seed
+
+    free = np.where(strain < 0.4, 0.9 - 2 * strain, 0.1 + 0.2 * (strain - 0.4))
+
+    def tables(unmag_at):
+        s_m = {"unmag": decline(1.0, unmag_at), "cov-aligned": decline(0.98, 0.45),
+               "cov-alternating": decline(0.88, 0.45), "free": free}
+        table, members = {}, {}
+        for s, v in s_m.items():
+            table[(s, "S_m")] = _cycle(strain, v, v)
+            members[(s, "S_m")] = [_cycle(strain, v + 0.002 * k, v + 0.002 * k)
+                                   for k in range(3)]
+            at = 0.1 if s == "unmag" else 0.35
+            sr = 0.3 + (strain - at) ** 2
+            table[(s, "S_r")] = _cycle(strain, sr, sr)
+        return table, members
+
+    assert run(*tables(0.3), 1.5) == [True] * 11
+    results = run(*tables(0.6), 1.5)  # unmag declines late: after cov
+    assert results[4] is False and results[7] is False and results.count(False) == 2, results
+    results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %
+    assert results[5:7] == [None, None] and results[4] is True, results

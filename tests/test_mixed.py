@@ -74,7 +74,9 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
     turned by 0.6 rad, perturbed by 1e-4 (matrix) and 5e-3 (particle unknowns): small enough
     that no cell comes near J = 0 (a rotation of 0.05 rad against an unmoved matrix nearly
     inverts the cells at the surface, and whether one inverts then depends on the last digits
-    of the relaxed state).
+    of the relaxed state). Near the equilibrium Π's cubic term along dz can nearly vanish or
+    cancel against the quartic one (measured: rates 1.0, 2.5, 2.8 on one mesh, 2.2 on
+    another), so Π's second remainder is the even one (rate 4).
     """
     if energy == "paper":
         load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {
@@ -89,7 +91,8 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
     else:
         fg.relax()
         assert fg.inverted_cells() == 0
-        assert_taylor_rates(taylor_rates(fg, 7, wscale=5e-3, scale=1e-4, around_state=True))
+        assert_taylor_rates(taylor_rates(fg, 7, wscale=5e-3, scale=1e-4, around_state=True,
+                                         symmetric=True), symmetric=True)
         assert np.isfinite(fg.energy())
     fg.destroy()
 

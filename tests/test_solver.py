@@ -77,13 +77,16 @@ def _random_z(fg, rng, scale, wscale):
     return v
 
 
-def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False):
-    """Convergence rates of the Taylor remainders of Π and r_z at a random state.
+def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False, h0=4e-3,
+                 symmetric=False):
+    """Taylor remainders of Π and r_z at a random state, for h halving from `h0`.
 
-    Returns the rates of |Π(z+h dz) − Π − h r·dz| (2), |… − ½h² dz·K dz| (3) and
-    ‖r(z+h dz) − r − h K dz‖ (2) for h halving from 4e-3. The state's matrix dofs are random
-    of size `scale`, its particle unknowns of size `wscale` (rotations in rad), added to the
-    current state if `around_state`.
+    Returns |Π(z+h dz) − Π − h r·dz| (rate 2), |… − ½h² dz·K dz| (rate 3) and
+    ‖r(z+h dz) − r − h K dz‖ (rate 2). With `symmetric` the second is the even remainder
+    |Π(z+h dz) + Π(z−h dz) − 2Π − h² dz·K dz| (rate 4), free of the cubic term, which near
+    an equilibrium can nearly vanish or cancel against the quartic one. The state's matrix
+    dofs are random of size `scale`, its particle unknowns of size `wscale` (rotations in
+    rad), added to the current state if `around_state`.
     """
     rng = np.random.default_rng(fg.comm.rank + seed)
     z0 = _random_z(fg, rng, scale, wscale)
@@ -100,14 +103,20 @@ def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False):
     g, H = r0.dot(dz), Adz.dot(dz)
     zz, rh = z0.duplicate(), z0.duplicate()
     rem1, rem2, remr = [], [], []
-    for h in (4e-3, 2e-3, 1e-3, 5e-4):
+    for h in h0 * 0.5 ** np.arange(4):
         z0.copy(zz)
         zz.axpy(h, dz)
         fg.set_state(zz)
         E = fg.energy()
         rem1.append(abs(E - E0 - h * g))
-        rem2.append(abs(E - E0 - h * g - 0.5 * h * h * H))
         fg.residual(rh)
+        if symmetric:
+            z0.copy(zz)
+            zz.axpy(-h, dz)
+            fg.set_state(zz)
+            rem2.append(abs(E + fg.energy() - 2 * E0 - h * h * H))
+        else:
+            rem2.append(abs(E - E0 - h * g - 0.5 * h * h * H))
         rh.axpy(-1.0, r0)
         rh.axpy(-h, Adz)
         remr.append(rh.norm())
@@ -116,20 +125,22 @@ def taylor_rates(fg, seed, wscale=0.3, scale=0.01, around_state=False):
     return np.array(rem1), np.array(rem2), np.array(remr)
 
 
-def assert_taylor_rates(remainders):
+def assert_taylor_rates(remainders, symmetric=False):
     """The rates approach 2, 3, 2 as h → 0; the first halving may still be pre-asymptotic.
 
     The energy's second remainder is O(h³) with the coefficient Π‴(dz, dz, dz)/6, which for
     some random states and meshes nearly vanishes: then it sits at h⁴ or round-off and its
     rate says nothing. So a halving also passes where that remainder is below 1e-4 of the
     first one (½h² dzᵀK dz is matched to 1e-4; an error in K that small is caught by the
-    residual's remainder, whose rate judges K directly).
+    residual's remainder, whose rate judges K directly). `symmetric`: the even remainder of
+    `taylor_rates`, rate 4.
     """
     rem1, rem2, remr = remainders
     r1, r2, rr = (np.log2(r[:-1] / r[1:]) for r in (rem1, rem2, remr))
     assert np.all(r1[1:] > 1.9), r1
     tiny = rem2[1:] <= 1e-4 * rem1[1:]
-    assert np.all((r2[1:] > 2.8) | tiny[1:]) and (r2[0] > 2.3 or tiny[0]), (r2, rem2 / rem1)
+    late, first = (3.7, 3.2) if symmetric else (2.8, 2.3)
+    assert np.all((r2[1:] > late) | tiny[1:]) and (r2[0] > first or tiny[0]), (r2, rem2 / rem1)
     assert np.all(rr[1:] > 1.9), rr
 
 
