@@ -19,19 +19,19 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure
+from figures_common import FIELDS_COV, by_field, every, field_figure
 
-from ferrofem.curves import plateau_ratio
+from ferrofem.curves import Estimate, below, plateau_ratio
 
 
 def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers."""
     ratios = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
-    ok = [r < 1 / 3 for r in ratios.values() if np.isfinite(r)]
-    known = any(np.isfinite(ratios[b]) for b in fields[1:])  # a field, not zero's alone
+    # "every field": a PASS needs them all; one clearly without a plateau FAILs already
+    verdicts = [below(Estimate([r]), 1 / 3) for r in ratios.values() if np.isfinite(r)]
+    missing = any(not np.isfinite(r) for r in ratios.values())
     demo.check("the plateau remains at every parallel field (slope ratio < 1/3)",
-               bool(all(ok)) if known else None,
-               by_field(ratios))
+               every(verdicts, missing), by_field(ratios))
     zero = table[(fields[0], "force")][0]
     apart, ok0 = {}, np.isfinite(zero.mean) & (zero.strain >= 0.1) & (zero.strain <= 0.5)
     for b in fields[1:]:
@@ -39,9 +39,9 @@ def checks(demo, table, fields):
         ok = ok0 & np.isfinite(lo.mean)
         apart[b] = (float(np.max(np.abs(lo.mean[ok] / zero.mean[ok] - 1))) if ok.any()
                     else float("nan"))
-    told = [d for d in apart.values() if np.isfinite(d)]
+    told = [bool(d < 0.1) for d in apart.values() if np.isfinite(d)]
     demo.check("the forces at every field within 10 % of zero field's over 10–50 %",
-               bool(max(told) < 0.1) if told else None,
+               every(told, len(told) < len(apart)),
                "largest relative difference " + by_field(apart))
     top = table[(fields[-1], "force")][0]
     ok = np.isfinite(zero.mean) & np.isfinite(top.mean)

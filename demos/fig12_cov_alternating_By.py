@@ -36,19 +36,36 @@ def checks(demo, table, fields):
     ok = np.isfinite(lo.mean)
     if ok.any() and lo.strain[ok].max() >= 0.1:
         s0, s1 = lo.mean[0], float(np.interp(0.1, lo.strain[ok], lo.mean[ok]))
-        demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", bool(s1 > s0),
-                   f"S_m {s0:.3f} -> {s1:.3f} at 10 %")
+        demo.check(f"S_m grows with strain at B_y = {fields[-1]:g} (by > {ORDER_RESOLUTION} "
+                   "over 10 %)", resolved(s1 - s0),
+                   f"S_m {s0:.4f} -> {s1:.4f} at 10 %")
     else:
         demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", None, "10 % not reached")
     check_s_r_minimum(demo, table[(fields[0], "S_r")][0], table[(fields[-1], "S_r")][0],
                       fields[-1])
 
 
+#: An order parameter's change counts when larger than this: the S_m of one 16-particle
+#: sample moved by 0.006 between two runs that ended their field ramps in neighbouring
+#: minima (demos/README.md, "Reproducibility on one mesh").
+ORDER_RESOLUTION = 0.01
+
+
+def resolved(change: float) -> bool | None:
+    """True if `change` > `ORDER_RESOLUTION`, False if below −it, None between (or NaN)."""
+    if not np.isfinite(change):
+        return None
+    if change > ORDER_RESOLUTION:
+        return True
+    return False if change < -ORDER_RESOLUTION else None
+
+
 def check_s_r_minimum(demo, zero, strong, b):
     """S_r's minimum at a lower strain under the field, and S_r higher beyond the minimum.
 
     "Beyond the minimum": the strains from zero field's minimum on (the later of the two
-    where the check passes); there the mean of each loading curve on the grid.
+    where the check passes); there the mean of each loading curve on the grid, higher by
+    more than `ORDER_RESOLUTION` (within it: a SKIP).
     """
     statement = (f"the S_r minimum at a lower strain at B_y = {b:g} than at 0, "
                  "S_r higher beyond it")
@@ -60,7 +77,8 @@ def check_s_r_minimum(demo, zero, strong, b):
     i0, i1 = int(np.argmin(s0)), int(np.argmin(s1))
     beyond = eps >= eps[i0]
     m0, m1 = float(s0[beyond].mean()), float(s1[beyond].mean())
-    demo.check(statement, bool(eps[i1] < eps[i0] and m1 > m0),
+    higher = resolved(m1 - m0)
+    demo.check(statement, False if (eps[i1] >= eps[i0] or higher is False) else higher,
                f"minimum at {100 * eps[i1]:.0f} % against {100 * eps[i0]:.0f} %; mean S_r "
                f"from {100 * eps[i0]:.0f} % on {m1:.3f} against {m0:.3f}")
 

@@ -443,6 +443,19 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     return demo.finish()
 
 
+def every(verdicts, missing: bool) -> bool | None:
+    """The verdict on a statement about every field (or member).
+
+    False if one verdict is False; True if all are True and none is `missing`; else None.
+    """
+    verdicts = list(verdicts)
+    if False in verdicts:
+        return False
+    if missing or not verdicts or None in verdicts:
+        return None
+    return True
+
+
 def by_field(values: dict) -> str:
     """'0: 0.079, 10: 0.382 (2, 4, 6, 8 B0 not computed)': the finite values per field.
 

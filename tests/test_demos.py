@@ -212,13 +212,18 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     fields = (0.0, 6.0, 10.0)
     table = {(0.0, "force"): _branch(strain, plateau), (6.0, "force"): _branch(strain, nan),
              (10.0, "force"): _branch(strain, stiff * (1 + 0.05 * (strain > 0.2)))}
-    results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, True], results
+    results = run(table, fields)  # 6 B0 missing: no verdict on "every field" ...
+    assert [r[0] for r in results] == [None, None, True], results
     assert results[1][1] == "largest relative difference 10: 0.050 (6 B0 not computed)"
+    table[(6.0, "force")] = _branch(strain, plateau * 1.02)  # ... until it is computed
+    assert [r[0] for r in run(table, fields)] == [True, True, True]
+    table[(6.0, "force")] = _branch(strain, nan)
     table[(10.0, "force")] = _branch(strain, stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
-    assert [r[0] for r in run(table, fields)] == [True, False, True]
+    assert [r[0] for r in run(table, fields)] == [None, False, True]  # one field FAILs "every"
+    table[(10.0, "force")] = _branch(strain, 400 * strain)  # no plateau at 10 B0
+    assert [r[0] for r in run(table, fields)][0] is False
     table[(10.0, "force")] = _branch(strain, plateau - 10 * (strain > 0.5))  # softer beyond
-    assert [r[0] for r in run(table, fields)] == [True, True, False]
+    assert [r[0] for r in run(table, fields)] == [None, None, False]
     table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
     assert [r[0] for r in run(table, fields)] == [None, None, None]
 
@@ -522,3 +527,22 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     assert results[4] is False and results[7] is False and results.count(False) == 2, results
     results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %
     assert results[5:7] == [None, None] and results[4] is True, results
+
+
+def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
+    """A change of S_m smaller than 0.01 is no verdict.
+
+    (The quick sample's 0.5018 → 0.5025 PASSed, a neighbouring minimum's run FAILed with
+    0.507 → 0.506.)
+    """
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
+    strain = np.linspace(0.0, 0.6, 61)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, 500 * strain),
+             (10.0, "S_m"): _branch(strain, 0.5018 + 0.007 * strain),
+             (0.0, "S_r"): _branch(strain, 0.2 + (strain - 0.33) ** 2),
+             (10.0, "S_r"): _branch(strain, 0.197 + (strain - 0.06) ** 2 * 0.05)}
+    results = run(table, (0.0, 10.0))
+    assert results[1][0] is None and results[1][1] == "S_m 0.5018 -> 0.5025 at 10 %"
+    table[(10.0, "S_m")] = _branch(strain, 0.507 - 0.2 * strain)  # falls by 0.02
+    assert run(table, (0.0, 10.0))[1][0] is False
