@@ -45,6 +45,30 @@ def _petsc_args(rest: list[str]) -> None:
         PETSc.Options().insertString(" ".join(rest))
 
 
+def _unused_petsc_options(rest: list[str]) -> list[str]:
+    """The command line's PETSc options that no PETSc object has read (typos, mostly).
+
+    PETSc marks an option used when an object queries it (PetscOptionsUsed, reached through
+    ctypes: petsc4py 3.18 does not expose it). Called after the run: options read only at a
+    solve (MUMPS controls at the first factorisation) count by then.
+    """
+    import ctypes
+
+    try:
+        lib = ctypes.CDLL("libpetsc_real.so.3.18")
+        used = lib.PetscOptionsUsed
+    except (OSError, AttributeError):  # another PETSc build: no check
+        return []
+    used.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.POINTER(ctypes.c_int)]
+    unused = []
+    for a in rest:
+        if a.startswith("-ferrofem_"):
+            flag = ctypes.c_int(0)
+            if used(None, a[1:].encode(), ctypes.byref(flag)) == 0 and not flag.value:
+                unused.append(a)
+    return unused
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -201,9 +225,24 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _command(args, rest: list[str], comm) -> int:
-    """Runs the parsed command `args.cmd`; returns the exit code."""
-    _petsc_args(rest)
+    """Runs the parsed command `args.cmd`; returns the exit code.
 
+    PETSc options of the command line that nothing read are named at the end (a misspelt
+    ``-ferrofem_snes_monitr`` would otherwise pass unnoticed).
+    """
+    _petsc_args(rest)
+    try:
+        return _dispatch(args, comm)
+    finally:
+        unused = _unused_petsc_options(rest) if args.cmd == "run" else []
+        if unused and comm.rank == 0:
+            print(f"ferrofem: warning: PETSc option(s) {' '.join(unused)} were not used by "
+                  "any solver (misspelt? PETSc ignores the options it does not know)",
+                  file=sys.stderr)
+
+
+def _dispatch(args, comm) -> int:
+    """`_command` after the PETSc options are in."""
     from .scene import SceneError, load_scene
 
     try:

@@ -310,3 +310,20 @@ def test_a_bad_output_path_ends_every_rank(tmp_path):
     assert run.returncode == 2, run.stderr[-3000:]
     assert run.stderr.count("is a file, not a directory") == 1, run.stderr[-3000:]
     assert time.perf_counter() - t0 < 60
+
+
+def test_an_unused_petsc_option_is_named(tmp_path, capsys):
+    """A misspelt PETSc option on the command line is named after the run; a used one not."""
+    from petsc4py import PETSc
+
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    try:
+        assert main(["run", str(scene), "--out", str(tmp_path / "out"), "--quiet",
+                     "-ferrofem_snes_monitr", "-ferrofem_snes_max_it", "30"]) == 0
+    finally:  # the options stay in PETSc's database: later tests must not see them
+        for name in ("ferrofem_snes_monitr", "ferrofem_snes_max_it"):
+            PETSc.Options().delValue(name)
+    err = capsys.readouterr().err
+    assert "-ferrofem_snes_monitr were not used" in err, err
+    assert "snes_max_it" not in err

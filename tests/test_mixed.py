@@ -154,3 +154,39 @@ def test_mixed_needs_p2():
     with pytest.raises(SceneError, match="mesh.formulation.*degree = 2"):
         scene_from_dict({"particle": [{"center": [5, 5, 5]}],
                          "mesh": {"formulation": "mixed", "degree": 1}})
+
+
+def test_a_mixed_stretch_resumes_to_the_same_steps(tmp_path):
+    """The mixed form's state is z alone: stopped after 2 steps and resumed, the same rows.
+
+    Two chains at ν = 0.4999, P2 with the condensed pressure and the log energy, to 2 % in
+    1 % steps; checkpoints every step. Every column but the wall time agrees to 1e-10
+    relative with the uninterrupted run's (the same operations from the same state).
+    """
+    from test_stretch import STEP_COLUMNS, read_steps, small_stretch
+
+    from ferrofem.protocol import run_stretch
+
+    sc = small_stretch(max_strain=0.02, step=0.01)
+    d = sc.to_dict()
+    d["matrix"]["poisson_ratio"] = 0.4999
+    d["matrix"]["energy"] = "log"
+    sc = sc.replace(matrix=d["matrix"], mesh={"size": 0.5, "far_size": 1.5, "degree": 2,
+                                              "formulation": "mixed"})
+    full = run_stretch(sc, tmp_path / "full", MPI.COMM_WORLD, checkpoint_every=1)
+    assert full["status"] == "completed"
+    part = run_stretch(sc, tmp_path / "part", MPI.COMM_WORLD, checkpoint_every=1,
+                       stop_after=2)
+    assert part["status"].startswith("interrupted")
+    again = run_stretch(sc, tmp_path / "part", MPI.COMM_WORLD, checkpoint_every=1,
+                        resume=True)
+    assert again["status"] == "completed"
+    a, b = read_steps(tmp_path / "full" / "steps.csv"), read_steps(tmp_path / "part" /
+                                                                   "steps.csv")
+    assert len(a) == len(b) == 5
+    for ra, rb in zip(a, b, strict=True):
+        for k in STEP_COLUMNS:
+            if k == "phase":
+                assert ra[k] == rb[k]
+            elif k != "wall_s":
+                assert float(rb[k]) == pytest.approx(float(ra[k]), rel=1e-10, abs=1e-13), k
