@@ -69,6 +69,20 @@ def _unused_petsc_options(rest: list[str]) -> list[str]:
     return unused
 
 
+def _after_a_stop(status: str) -> str:
+    """What to do after a stretch stopped with `status`.
+
+    A resume repeats the steps from the last checkpoint with the same options, so after a
+    solver failure it would stop again at the same strain: the options must change first.
+    """
+    if status.startswith("stopped"):
+        return ("--resume repeats the failing step with the same options: try PETSc "
+                "options on the command line (-ferrofem_..., not part of the scene) or "
+                "benchmarks/replay.py's solver variants on hard_steps/ first; docs/outputs.md, "
+                "'When a run fails'")
+    return "continue with --resume"
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -294,8 +308,8 @@ def _dispatch(args, comm) -> int:
                       f"{s['newton_its']} Newton iterations, {s['wall_s']:.1f} s")
             if not s["status"].startswith("completed"):
                 if comm.rank == 0:
-                    print(f"ferrofem: {s['status']} (everything up to there is in {args.out};"
-                          " continue with --resume)", file=sys.stderr)
+                    print(f"ferrofem: {s['status']} (everything up to there is in {args.out}; "
+                          f"{_after_a_stop(s['status'])})", file=sys.stderr)
                 return 1
             return 0
     except (SolveError, MeshError) as err:

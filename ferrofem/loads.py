@@ -108,6 +108,18 @@ def scene_constraints(scene, centers: np.ndarray, comm
     return cons, clamp_rows
 
 
+def gauge_particle(scene, centers: np.ndarray) -> int | None:
+    """The particle a floating sample is gauged by (`rigid.ParticleConstraints.add_gauge`).
+
+    None if the scene is not floating or has no particles. In a field, that particle holds
+    the sample's net magnetic torque, so the matrix around it is loaded by it.
+    """
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    if not scene.floating or not len(centers):
+        return None
+    return int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
+
+
 def stretch_constraints(scene, centers: np.ndarray, U: np.ndarray,
                         current: rigid.ParticleConstraints
                         ) -> tuple[rigid.ParticleConstraints, dict[str, int]]:

@@ -327,3 +327,12 @@ def test_an_unused_petsc_option_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "-ferrofem_snes_monitr were not used" in err, err
     assert "snes_max_it" not in err
+
+
+def test_the_advice_after_a_stop_does_not_send_the_user_round_in_circles():
+    """After a solver stop a resume repeats the step: the advice says to change options."""
+    from ferrofem.cli import _after_a_stop
+
+    stop = _after_a_stop("stopped: step size below 0.000625 at strain 0.4 (load): ...")
+    assert "repeats the failing step" in stop and "replay.py" in stop
+    assert _after_a_stop("interrupted after step 3 (stop_after)") == "continue with --resume"
