@@ -23,6 +23,9 @@ def _configure_logging(quiet: bool, logfile: str | None) -> None:
     h = logging.StreamHandler(sys.stderr)
     h.setLevel(level)
     h.setFormatter(logging.Formatter("%(asctime)s %(name)s: %(message)s", "%H:%M:%S"))
+    # the form compiler's first build of a form logs each compiler command on the root logger
+    # (distutils): debug detail, kept for the --log file, not the terminal
+    h.addFilter(lambda r: r.name != "root" or r.levelno >= logging.WARNING)
     root.addHandler(h)
     if logfile and comm.rank == 0:
         fh = logging.FileHandler(logfile)

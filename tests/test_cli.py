@@ -336,3 +336,23 @@ def test_the_advice_after_a_stop_does_not_send_the_user_round_in_circles():
     stop = _after_a_stop("stopped: step size below 0.000625 at strain 0.4 (load): ...")
     assert "repeats the failing step" in stop and "replay.py" in stop
     assert _after_a_stop("interrupted after step 3 (stop_after)") == "continue with --resume"
+
+
+def test_compiler_commands_stay_off_the_terminal(capsys):
+    """The form compiler's gcc lines (root logger, INFO) go to --log only; warnings show."""
+    import logging
+
+    from ferrofem.cli import _configure_logging
+
+    root = logging.getLogger()
+    saved = root.handlers[:], root.level
+    try:
+        _configure_logging(False, None)
+        root.info("x86_64-linux-gnu-gcc -shared ./libffcx_forms.o")
+        logging.getLogger("ferrofem.model").info("ferrogel: 2 particles")
+        root.warning("a root warning")
+    finally:
+        root.handlers[:] = saved[0]
+        root.setLevel(saved[1])
+    err = capsys.readouterr().err
+    assert "gcc" not in err and "ferrogel: 2 particles" in err and "a root warning" in err
