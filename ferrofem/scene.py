@@ -214,6 +214,9 @@ class Scene:
             )
         if self.floating:
             self._check_floating_balance()
+        elif self.matrix.outer == "free" and not (self.load.kind == "stretch"
+                                                  or self.load.clamped):
+            self._check_held_rigidly()
 
     def applied_loads(self) -> np.ndarray:
         """The applied particle forces and torques f (6N: F_p in F0, T_p in F0 R per particle)."""
@@ -255,6 +258,54 @@ class Scene:
                 f"{fmt(net[:3].tolist())} F0 and torque about the centroid "
                 f"{fmt(net[3:].tolist())} F0 R along a free rigid motion: there is no "
                 "equilibrium (balance them, prescribe a particle, or hold a face)")
+
+    def _check_held_rigidly(self) -> None:
+        """Face prescriptions (and particle ones) must leave no rigid motion of the sample free.
+
+        A motion they leave free has zero energy: K is singular, the inertia count would see
+        its round-off eigenvalues as saddles, and a floating sample's gauge is not added where
+        a face is held. Each prescribed component is imposed at the corners of its face; the
+        six rigid motions about the box centre must all move some prescribed component.
+        """
+        L = np.asarray(self.matrix.size, dtype=float)
+        x0 = L / 2
+
+        def modes_at(x):  # (3, 6): the displacement of each rigid motion at point x
+            m = np.zeros((3, 6))
+            m[:, :3] = np.eye(3)
+            for c in range(3):
+                m[:, 3 + c] = np.cross(np.eye(3)[c], x - x0)
+            return m
+
+        rows = []
+        for fl in self.load.face:
+            axis, side = "xyz".index(fl.face[0]), int(fl.face[1])
+            others = [a for a in range(3) if a != axis]
+            for i in (0, 1):
+                for j in (0, 1):
+                    x = np.zeros(3)
+                    x[axis] = side * L[axis]
+                    x[others[0]], x[others[1]] = i * L[others[0]], j * L[others[1]]
+                    m = modes_at(x)
+                    rows += [m[c] for c, v in enumerate((fl.ux, fl.uy, fl.uz)) if v is not None]
+        for pl in self.load.particle:
+            m = modes_at(np.asarray(self.particles[pl.index].center, dtype=float))
+            if pl.displacement is not None:
+                rows += list(m)
+            if pl.rotation is not None:
+                rows += list(np.hstack([np.zeros((3, 3)), np.eye(3)]))
+        A = np.array(rows).reshape(-1, 6)
+        _, sv, vt = np.linalg.svd(A)
+        free = vt[int(np.sum(sv > 1e-9 * max(sv.max(initial=0.0), 1.0))):]
+        if len(free):
+            names = ["translation along x", "translation along y", "translation along z",
+                     "rotation about x", "rotation about y", "rotation about z"]
+            said = [names[k] for k in range(6) if np.abs(free[:, k]).max() > 1e-9]
+            raise SceneError(
+                f"load.face: the prescribed faces leave {len(free)} rigid motion(s) of the "
+                f"sample free ({', '.join(said)}): it has no unique equilibrium. Prescribe "
+                "more components (e.g. the rollers uy = 0 on y0 and uz = 0 on z0), hold the "
+                'matrix (outer = "fixed") or prescribe a particle')
 
     # --- derived data -------------------------------------------------------------------------
 

@@ -52,9 +52,19 @@ def test_a_scene_without_particles_or_face_loads_is_refused(text):
     """An empty file, or a box with nothing in it and nothing prescribed, has nothing to do."""
     with pytest.raises(SceneError, match="nothing to simulate"):
         load_scene_string(text)
-    # a particle-less box with a prescribed face is a scene (the homogeneous block)
-    block = load_scene_string(text + '\n[[load.face]]\nface = "x1"\nux = 0.01\n')
-    assert block.particles == ()
+    # a particle-less box with a prescribed face is a scene (the homogeneous block); held
+    # by that face alone (outer = "free") it could still move rigidly: refused
+    held = text + '\n[[load.face]]\nface = "x1"\nux = 0.01\n'
+    if "fixed" in text:
+        assert load_scene_string(held).particles == ()
+    else:
+        with pytest.raises(SceneError, match=r"3 rigid motion\(s\) of the sample free "
+                                             r"\(translation along y, translation along z, "
+                                             r"rotation about x\)"):
+            load_scene_string(held)
+        rollers = held + ''.join(f'[[load.face]]\nface = "{f}"\nu{f[0]} = 0.0\n'
+                                 for f in ("x0", "y0", "z0"))
+        assert load_scene_string(rollers).particles == ()
 
 
 def test_lame_parameters():
@@ -262,7 +272,8 @@ def test_stretch_with_chain_is_valid():
 
 def test_pure_matrix_block_is_valid():
     """A scene without particles is valid."""
-    scene = load_scene_string('[load]\n[[load.face]]\nface = "x1"\nux = 0.5\n')
+    scene = load_scene_string('[load]\n[[load.face]]\nface = "x1"\nux = 0.5\n'
+                              '[[load.face]]\nface = "x0"\nux = 0.0\nuy = 0.0\nuz = 0.0\n')
     assert scene.particles == () and scene.load.face[0].ux == 0.5
 
 
