@@ -269,6 +269,11 @@ def _dispatch(args, comm) -> int:
             why = err if isinstance(err, SceneError) else f"{args.scene}: {err.strerror}"
             print(f"ferrofem: {why}", file=sys.stderr)
         return 2
+    if args.cmd == "run" and args.resume and scene.load.kind != "stretch":
+        if comm.rank == 0:  # (a relax run would clear the directory it was to resume)
+            print(f"ferrofem: --resume: {args.scene} is a {scene.load.kind} scene; only a "
+                  "stretch resumes", file=sys.stderr)
+        return 2
     if args.cmd == "study":
         return _study(scene, args)
     if args.cmd == "check":

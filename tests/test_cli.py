@@ -101,13 +101,20 @@ def test_magnetic_run_reports_moments_and_energies(tmp_path):
     assert s["energy_total"] == pytest.approx(total, rel=1e-12)
 
 
+STRETCH = PUSHED.split("[[load.particle]]")[0].replace(
+    "center = [4.0, 4.0, 4.0]", "center = [2.6, 4.0, 4.0]\n[[particle]]\n"
+    "center = [5.4, 4.0, 4.0]").replace('outer = "fixed"', 'outer = "free"') + (
+    '[load]\nkind = "stretch"\nmax_strain = 0.02\nstep = 0.01\n')
+
+
 def test_stretch_from_the_command_line(tmp_path, capsys):
-    """A tiny stretch: exit 0 and its files; --resume of an empty directory: exit 2, named."""
+    """A tiny stretch: exit 0 and its files; --resume of an empty directory: exit 2, named.
+
+    --resume with a relax scene is refused before it touches the directory (a relax run
+    would clear the stretch's outputs there).
+    """
     scene = tmp_path / "stretch.toml"
-    scene.write_text(PUSHED.split("[[load.particle]]")[0].replace(
-        "center = [4.0, 4.0, 4.0]", "center = [2.6, 4.0, 4.0]\n[[particle]]\n"
-        "center = [5.4, 4.0, 4.0]").replace('outer = "fixed"', 'outer = "free"')
-        + '[load]\nkind = "stretch"\nmax_strain = 0.02\nstep = 0.01\n')
+    scene.write_text(STRETCH)
     out = tmp_path / "out"
     log = tmp_path / "run.log"
     assert main(["run", str(scene), "--out", str(out), "--quiet", "--log", str(log)]) == 0
@@ -121,6 +128,12 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
     assert main(["run", str(scene), "--out", str(tmp_path / "empty"), "--resume",
                  "--quiet"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+    relax = tmp_path / "relax.toml"
+    relax.write_text(PUSHED)
+    before = sorted(p.name for p in out.iterdir())
+    assert main(["run", str(relax), "--out", str(out), "--resume", "--quiet"]) == 2
+    assert "only a stretch resumes" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == before
 
 
 SPHERE = PUSHED.split("[[load.particle]]")[0]  # the box, the sphere and the mesh
@@ -286,10 +299,15 @@ def test_an_empty_scene_is_refused_by_check(tmp_path, capsys):
 
 
 @pytest.mark.mpi
-def test_a_bad_output_path_ends_every_rank(tmp_path):
-    """`mpirun -n 2 ferrofem run SCENE --out FILE` exits 2 at once instead of hanging.
+@pytest.mark.parametrize("case, words", [
+    ("out is a file", "is a file, not a directory"),
+    ("out holds a run", "holds an earlier run"),
+    ("empty scene", "nothing to simulate"),
+    ("resume of another scene", "the scene differs")])
+def test_a_bad_output_path_ends_every_rank(tmp_path, case, words):
+    """`mpirun -n 2 ferrofem run …` with a problem rank 0 finds exits 2 at once, no hang.
 
-    Rank 0 finds the problem; every rank learns it before any collective work and stops.
+    Every rank learns it before any collective work and stops; the message is printed once.
     A timeout of 120 s (a start takes a few seconds) turns a hang into a failure.
     """
     mpirun = shutil.which("mpirun")
@@ -298,17 +316,32 @@ def test_a_bad_output_path_ends_every_rank(tmp_path):
     scene = tmp_path / "pushed.toml"
     scene.write_text(PUSHED)
     out = tmp_path / "out"
-    out.write_text("not a directory")
+    extra = []
+    if case == "out is a file":
+        out.write_text("not a directory")
+    elif case == "out holds a run":
+        out.mkdir()
+        (out / "summary.json").write_text("{}")
+    elif case == "empty scene":
+        scene.write_text("")
+    else:  # a checkpoint of another scene: refused before meshing, on both ranks
+        stretch = STRETCH.replace("max_strain = 0.02", "max_strain = 0.04")
+        scene.write_text(STRETCH)
+        (out / "checkpoint").mkdir(parents=True)
+        (out / "checkpoint" / "meta.json").write_text(json.dumps(
+            {"ranks": 2, "scene_hash": "0" * 16}))
+        (out / "scene.toml").write_text(stretch)
+        extra = ["--resume"]
     repo = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo),
                                                       os.environ.get("PYTHONPATH", "")]))
     cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-m",
-           "ferrofem", "run", str(scene), "--out", str(out)]
+           "ferrofem", "run", str(scene), "--out", str(out), *extra]
     t0 = time.perf_counter()
     run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
                          text=True, timeout=120)
     assert run.returncode == 2, run.stderr[-3000:]
-    assert run.stderr.count("is a file, not a directory") == 1, run.stderr[-3000:]
+    assert run.stderr.count(words) == 1, run.stderr[-3000:]
     assert time.perf_counter() - t0 < 60
 
 
