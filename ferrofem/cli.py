@@ -48,6 +48,16 @@ def _petsc_args(rest: list[str]) -> None:
         PETSc.Options().insertString(" ".join(rest))
 
 
+def _command_line_options(rest: list[str]) -> dict[str, str]:
+    """{name without -ferrofem_: value} of the command line's PETSc options ("" for flags)."""
+    out: dict[str, str] = {}
+    for i, a in enumerate(rest):
+        if a.startswith("-ferrofem_"):
+            nxt = rest[i + 1] if i + 1 < len(rest) else ""
+            out[a[len("-ferrofem_"):]] = "" if nxt.startswith("-") else nxt
+    return out
+
+
 def _unused_petsc_options(rest: list[str]) -> list[str]:
     """The command line's PETSc options that no PETSc object has read (typos, mostly).
 
@@ -248,6 +258,7 @@ def _command(args, rest: list[str], comm) -> int:
     ``-ferrofem_snes_monitr`` would otherwise pass unnoticed).
     """
     _petsc_args(rest)
+    args.petsc_rest = rest
     try:
         return _dispatch(args, comm)
     finally:
@@ -269,6 +280,17 @@ def _dispatch(args, comm) -> int:
             why = err if isinstance(err, SceneError) else f"{args.scene}: {err.strerror}"
             print(f"ferrofem: {why}", file=sys.stderr)
         return 2
+    if args.cmd in ("run", "study"):  # PETSc options PETSc refuses: before the mesh is built
+        from .linalg import petsc_options_problem
+
+        given = dict(scene.solver.petsc)
+        given.update(_command_line_options(args.petsc_rest))
+        problem = petsc_options_problem(given)
+        if problem is not None:
+            if comm.rank == 0:
+                print(f"ferrofem: PETSc options ([solver.petsc] or the command line): "
+                      f"{problem}", file=sys.stderr)
+            return 2
     if args.cmd == "run" and args.resume and scene.load.kind != "stretch":
         if comm.rank == 0:  # (a relax run would clear the directory it was to resume)
             print(f"ferrofem: --resume: {args.scene} is a {scene.load.kind} scene; only a "

@@ -237,6 +237,33 @@ class Shifted:
         self.B.destroy()
 
 
+def petsc_options_problem(options: dict[str, str]) -> str | None:
+    """What PETSc refuses in `options` (names without prefix), or None; before any work.
+
+    The options are set under a throwaway prefix and a serial SNES with its KSP, PC and line
+    search is set from them: an unknown type (error 86) or a malformed value raises there,
+    where it would otherwise stop a run after its mesh was built. The last line of PETSc's
+    message is returned (e.g. "Unable to find requested KSP type cgg").
+    """
+    prefix = "ferrofem_check_"
+    db = PETSc.Options()
+    names = [prefix + k for k in options]
+    for name, v in zip(names, options.values(), strict=True):
+        db.setValue(name, v)
+    snes = PETSc.SNES().create(PETSc.COMM_SELF)
+    try:
+        snes.setOptionsPrefix(prefix)
+        snes.setFromOptions()
+        return None
+    except PETSc.Error as err:
+        lines = [ln.split("] ", 1)[-1] for ln in str(err).splitlines() if ln.strip()]
+        return lines[-1] if lines else f"PETSc error {err.ierr}"
+    finally:
+        snes.destroy()
+        for name in names:
+            db.delValue(name)
+
+
 def default_petsc_options(linear: str, rtol: float, atol: float, max_it: int) -> dict[str, str]:
     """Return ferrofem's default PETSc options (without prefix) for a linear solver choice.
 

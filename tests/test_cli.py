@@ -389,3 +389,30 @@ def test_compiler_commands_stay_off_the_terminal(capsys):
         root.setLevel(saved[1])
     err = capsys.readouterr().err
     assert "gcc" not in err and "ferrogel: 2 particles" in err and "a root warning" in err
+
+
+@pytest.mark.parametrize("where", ["scene", "command line"])
+def test_a_petsc_option_petsc_refuses_stops_before_meshing(tmp_path, capsys, where):
+    """An unknown KSP type in [solver.petsc] or on the command line: exit 2, PETSc's reason.
+
+    (It raised petsc4py's error 86 after the mesh was built.)
+    """
+    scene = tmp_path / "pushed.toml"
+    extra = []
+    if where == "scene":
+        scene.write_text(PUSHED + '[solver.petsc]\nksp_type = "cgg"\n')
+    else:
+        scene.write_text(PUSHED)
+        extra = ["-ferrofem_ksp_type", "cgg"]
+    cache = Path(os.environ["FERROFEM_MESH_DIR"])
+    before = sorted(cache.glob("*.msh")) if cache.exists() else []
+    try:
+        code = main(["run", str(scene), "--out", str(tmp_path / "out"), "--quiet", *extra])
+    finally:
+        from petsc4py import PETSc
+
+        PETSc.Options().delValue("ferrofem_ksp_type")
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "Unable to find requested KSP type cgg" in err, err
+    assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before
