@@ -7,7 +7,10 @@
 # stress-strain curves for different external magnetic field strengths are almost identical
 # up to the end of the superelastic plateau. Beyond this point, higher field strengths
 # increase the stiffness": on loading, every field's force within 10 % of zero field's over
-# 10–50 %, and at the largest strain the largest field's force above zero field's.
+# 10–50 %, and at the largest strain the largest field's force above zero field's; panel d,
+# "S_r … is barely sensitive to a change in the external magnetic field strength": within
+# 0.05 of zero field's at every strain. A statement about every field needs them all: with
+# fields missing it is a SKIP unless a computed one already contradicts it.
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -22,6 +25,9 @@ import numpy as np
 from figures_common import FIELDS_COV, by_field, every, field_figure
 
 from ferrofem.curves import Estimate, below, plateau_ratio
+
+#: "barely sensitive": S_r within this of zero field's (its range on loading is 0.2–1).
+BARELY = 0.05
 
 
 def checks(demo, table, fields):
@@ -43,6 +49,18 @@ def checks(demo, table, fields):
     demo.check("the forces at every field within 10 % of zero field's over 10–50 %",
                every(told, len(told) < len(apart)),
                "largest relative difference " + by_field(apart))
+    # (d) "S_r … is barely sensitive to a change in the external magnetic field strength":
+    # the loading curve at each field within BARELY of zero field's at every strain
+    s0 = table[(fields[0], "S_r")][0]
+    off = {}
+    for b in fields[1:]:
+        lo = table[(b, "S_r")][0]
+        ok = np.isfinite(s0.mean) & np.isfinite(lo.mean)
+        off[b] = float(np.max(np.abs(lo.mean[ok] - s0.mean[ok]))) if ok.any() else np.nan
+    told = [bool(d < BARELY) for d in off.values() if np.isfinite(d)]
+    demo.check(f"S_r barely sensitive to the field (within {BARELY} of zero field's at every "
+               "strain, every field)", every(told, len(told) < len(off)),
+               "largest difference " + by_field(off))
     top = table[(fields[-1], "force")][0]
     ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
     statement = f"stiffer beyond the plateau: at the largest strain F(B_x = {fields[-1]:g}) > F(0)"

@@ -7,7 +7,9 @@
 # removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), S_m at
 # 10 % exceeds S_m at 0 for the largest field, and (panel d) "the minimum in S_r shifts to
 # lower strains when increasing the field strength and the overall value beyond the minimum
-# is increased": at the largest field against zero field, on loading.
+# is increased": at the largest field against zero field, on loading; (panel b) the two
+# polarities unstretched at the largest field, sharing n_y > 0 with opposite n_x. A change of
+# an order parameter counts above 0.01.
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -43,7 +45,25 @@ def checks(demo, table, fields):
         demo.check(f"S_m grows with strain at B_y = {fields[-1]:g}", None, "10 % not reached")
     check_s_r_minimum(demo, table[(fields[0], "S_r")][0], table[(fields[-1], "S_r")][0],
                       fields[-1])
+    # panel b: "two competing polarities for the magnetic moments, sharing a common
+    # y-component but with opposite x-components" (unstretched, at the largest field)
+    b = fields[-1]
+    statement = (f"two polarities at B_y = {b:g} unstretched: every moment with n_y > 0, "
+                 f"each sign of n_x in at least {POLARITY:.0%} of them")
+    st = demo.state("cov-alternating", 0.0, (0.0, b, 0.0)) if hasattr(demo, "state") else None
+    if st is None:
+        demo.check(statement, None, "no unstretched state")
+    else:
+        m = np.asarray(st["moments"])
+        n = m / np.linalg.norm(m, axis=1, keepdims=True)
+        up, plus, minus = (n[:, 1] > 0).mean(), (n[:, 0] > 0.1).mean(), (n[:, 0] < -0.1).mean()
+        demo.check(statement, bool(up == 1.0 and min(plus, minus) >= POLARITY),
+                   f"n_y > 0: {up:.0%}, n_x > 0.1: {plus:.0%}, n_x < −0.1: {minus:.0%}")
 
+
+#: Each polarity holds at least this fraction of the moments (the sample's chains alternate
+#: half and half).
+POLARITY = 0.3
 
 #: An order parameter's change counts when larger than this: the S_m of one 16-particle
 #: sample moved by 0.006 between two runs that ended their field ramps in neighbouring

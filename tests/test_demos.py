@@ -170,7 +170,7 @@ def test_a_field_check_judges_the_fields_it_has(monkeypatch):
              (10.0, "S_r"): _branch(strain, 0.3 + (strain - 0.06) ** 2)}
     results = run(table, (0.0, 2.0, 10.0))
     assert results[0] == (True, "0: 0.010, 10: 1.000 (2 B0 not computed)")
-    assert [r[0] for r in results] == [True, True, True], results
+    assert [r[0] for r in results] == [True, True, True, None], results  # no state: SKIP
     table[(0.0, "S_r")], table[(10.0, "S_r")] = table[(10.0, "S_r")], table[(0.0, "S_r")]
     results = run(table, (0.0, 2.0, 10.0))
     assert results[2] == (False, "minimum at 33 % against 6 %; mean S_r from 6 % on "
@@ -203,29 +203,39 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig08_force_checks_follow_the_paper(monkeypatch):
-    """Fig. 8a: the curves agree over the plateau, the largest field stiffer beyond it."""
+    """Fig. 8a, d: the curves agree over the plateau, stiffer beyond it; S_r barely sensitive.
+
+    A statement about every field needs every field.
+    """
     run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx")
     strain = np.linspace(0.0, 1.5, 151)
     plateau = _plateau(strain)
     stiff = plateau + np.where(strain > 0.5, 200 * (strain - 0.5), 0.0)
     nan = np.full(151, np.nan)
     fields = (0.0, 6.0, 10.0)
+    s_r = 1.0 - 0.5 * strain
     table = {(0.0, "force"): _branch(strain, plateau), (6.0, "force"): _branch(strain, nan),
-             (10.0, "force"): _branch(strain, stiff * (1 + 0.05 * (strain > 0.2)))}
+             (10.0, "force"): _branch(strain, stiff * (1 + 0.05 * (strain > 0.2))),
+             (0.0, "S_r"): _branch(strain, s_r), (6.0, "S_r"): _branch(strain, nan),
+             (10.0, "S_r"): _branch(strain, s_r + 0.03)}
     results = run(table, fields)  # 6 B0 missing: no verdict on "every field" ...
-    assert [r[0] for r in results] == [None, None, True], results
+    assert [r[0] for r in results] == [None, None, None, True], results
     assert results[1][1] == "largest relative difference 10: 0.050 (6 B0 not computed)"
     table[(6.0, "force")] = _branch(strain, plateau * 1.02)  # ... until it is computed
-    assert [r[0] for r in run(table, fields)] == [True, True, True]
+    table[(6.0, "S_r")] = _branch(strain, s_r - 0.01)
+    assert [r[0] for r in run(table, fields)] == [True, True, True, True]
+    table[(10.0, "S_r")] = _branch(strain, s_r - 0.2 * strain)  # 0.3 apart at 150 %
+    assert [r[0] for r in run(table, fields)][2] is False
     table[(6.0, "force")] = _branch(strain, nan)
     table[(10.0, "force")] = _branch(strain, stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
-    assert [r[0] for r in run(table, fields)] == [None, False, True]  # one field FAILs "every"
+    assert [r[0] for r in run(table, fields)][:2] == [None, False]  # one field FAILs "every"
     table[(10.0, "force")] = _branch(strain, 400 * strain)  # no plateau at 10 B0
     assert [r[0] for r in run(table, fields)][0] is False
     table[(10.0, "force")] = _branch(strain, plateau - 10 * (strain > 0.5))  # softer beyond
-    assert [r[0] for r in run(table, fields)] == [None, None, False]
+    assert [r[0] for r in run(table, fields)][3] is False
     table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
-    assert [r[0] for r in run(table, fields)] == [None, None, None]
+    table[(10.0, "S_r")] = _branch(strain, nan)
+    assert [r[0] for r in run(table, fields)] == [None, None, None, None]
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
@@ -546,3 +556,20 @@ def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
     assert results[1][0] is None and results[1][1] == "S_m 0.5018 -> 0.5025 at 10 %"
     table[(10.0, "S_m")] = _branch(strain, 0.507 - 0.2 * strain)  # falls by 0.02
     assert run(table, (0.0, 10.0))[1][0] is False
+
+
+def test_fig12_two_polarities_unstretched(monkeypatch):
+    """Panel b: n_y > 0 for all, half with n_x > 0 and half with n_x < 0; one polarity FAILs."""
+    moments = {"m": np.array([[0.7, 0.7, 0.0], [-0.7, 0.7, 0.0]] * 8)}
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By",
+                        state=lambda system, strain, field: {"moments": moments["m"]})
+    strain = np.linspace(0.0, 0.6, 61)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, 500 * strain),
+             (10.0, "S_m"): _branch(strain, 0.3 + strain),
+             (0.0, "S_r"): _branch(strain, 0.2 + (strain - 0.33) ** 2),
+             (10.0, "S_r"): _branch(strain, 0.3 + (strain - 0.06) ** 2)}
+    assert run(table, (0.0, 10.0))[3] == (True, "n_y > 0: 100%, n_x > 0.1: 50%, "
+                                                "n_x < −0.1: 50%")
+    moments["m"] = np.array([[0.7, 0.7, 0.0]] * 16)  # one polarity only
+    assert run(table, (0.0, 10.0))[3][0] is False
