@@ -4,7 +4,9 @@
 # The paper: the particles whose anchored moments point against the field are turned by
 # it, distort their chains and their neighbours, and the detachment mechanism is mostly
 # deactivated: the plateau is gone at B_x = 6 B0 (snapshot: B_x = 6 at 30 %). Checked: a
-# plateau at zero field, none at B_x = 6 (slope ratio ≥ 1/3).
+# plateau at zero field; at 2 B0 barely a change; at 4 B0 the steep start and the plateau
+# less pronounced; none at 6 B0 (slope ratio ≥ 1/3); S_r about unchanged up to 4 B0 and
+# significantly lower at 6 B0 (`checks` gives the numbers).
 #
 # Run: `python demos/fig09_cov_alternating_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -16,20 +18,86 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, field_figure
+from figures_common import FIELDS_COV, by_field, every, field_figure
 
-from ferrofem.curves import plateau_ratio
+from ferrofem.curves import Estimate, below, mean_slope, plateau_ratio
+
+#: "barely changes": forces within this (relative) of zero field's over 0–50 %, S_m and S_r
+#: within SAME_ORDER; "less pronounced": the initial slope lower by more than the one-seed
+#: tolerance (15 %), the slope ratio higher.
+SAME_FORCE = 0.1
+SAME_ORDER = 0.05
+#: "significantly decreases": S_r more than this below zero field's somewhere on loading.
+DROP = 0.1
+
+
+def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
+    """Largest difference of `column` at field b from zero field's over `window` (NaN: none)."""
+    z, lo = table[(zero, column)][0], table[(b, column)][0]
+    ok = (np.isfinite(z.mean) & np.isfinite(lo.mean) & (z.strain >= window[0] - 1e-12)
+          & (z.strain <= window[1] + 1e-12))
+    if relative:
+        ok &= z.strain > 0.0  # (zero force at zero strain)
+    if not ok.any():
+        return float("nan")
+    d = lo.mean[ok] - z.mean[ok]
+    return float(np.max(np.abs(d / z.mean[ok]) if relative else np.abs(d)))
 
 
 def checks(demo, table, fields):
-    """The paper's statements for this figure, in numbers."""
-    r0 = plateau_ratio(table[(fields[0], "force")][0])
-    demo.check("a plateau at zero field", bool(r0 < 1 / 3) if np.isfinite(r0) else None,
-               f"ratio {r0:.3f}")
+    """The paper's statements for this figure, in numbers (Sec. III B, Fig. 9 caption).
+
+    2 B0: "the behavior barely changes" (forces within 10 % over 0–50 %, S_m "still very
+    similar", within 0.05); 4 B0: "the steep increase at low strains as well as the
+    superelastic plateau become less pronounced" (initial slope lower beyond 15 %, slope
+    ratio higher); from 6 B0: "the superelastic features vanish altogether" (ratio ≥ 1/3);
+    S_r "not influenced strongly as long as B_x ≲ 4 B0" (within 0.05 at 2 and 4 B0), beyond
+    "it significantly decreases" (more than 0.1 below zero field's somewhere at 6 B0). A
+    field without a member makes its statement a SKIP.
+    """
+    zero = fields[0]
+    r = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
+    demo.check("a plateau at zero field", bool(r[zero] < 1 / 3) if np.isfinite(r[zero])
+               else None, f"ratio {r[zero]:.3f}")
+    have = [b for b in fields if np.isfinite(table[(b, "force")][0].mean).any()]
+
+    def missing(b):
+        return f"{b:g} B0 not computed"
+
+    if 2.0 in fields:
+        d, dm = (_apart(table, 2.0, zero, "force"),
+                 _apart(table, 2.0, zero, "S_m", relative=False))
+        demo.check(f"at B_x = 2 the behaviour barely changes (forces within {SAME_FORCE:.0%} "
+                   f"of zero field's over 0–50 %, S_m within {SAME_ORDER})",
+                   bool(d < SAME_FORCE and dm < SAME_ORDER) if 2.0 in have else None,
+                   f"forces {d:.3f} apart, S_m {dm:.3f}" if 2.0 in have else missing(2.0))
+    if 4.0 in fields:
+        k = {b: Estimate([mean_slope(table[(b, "force")][0], 0.0, 0.02)]) for b in (zero, 4.0)}
+        ok = None
+        if 4.0 in have:
+            lower = below(k[4.0], k[zero])
+            ok = False if lower is False or r[4.0] <= r[zero] else lower
+        demo.check("at B_x = 4 the steep start and the plateau less pronounced (initial slope "
+                   "lower, slope ratio higher)", ok,
+                   f"initial slope {k[zero]:.4g} -> {k[4.0]:.4g} F0, ratio {r[zero]:.3f} -> "
+                   f"{r[4.0]:.3f}" if 4.0 in have else missing(4.0))
     b = 6.0 if 6.0 in fields else fields[-1]
-    r6 = plateau_ratio(table[(b, "force")][0])
     demo.check(f"the plateau is gone at B_x = {b:g} (slope ratio >= 1/3)",
-               bool(r6 >= 1 / 3) if np.isfinite(r6) else None, f"ratio {r6:.3f}")
+               bool(r[b] >= 1 / 3) if np.isfinite(r[b]) else None, f"ratio {r[b]:.3f}")
+    weak = [x for x in (2.0, 4.0) if x in fields]
+    if weak:
+        d = {x: _apart(table, x, zero, "S_r", window=(0.0, 1.5), relative=False) for x in weak}
+        told = [bool(v < SAME_ORDER) for v in d.values() if np.isfinite(v)]
+        demo.check(f"S_r not influenced strongly up to B_x = 4 (within {SAME_ORDER} of zero "
+                   "field's)", every(told, len(told) < len(d)),
+                   "largest difference " + by_field(d))
+    if 6.0 in fields:
+        z, lo = table[(zero, "S_r")][0], table[(6.0, "S_r")][0]
+        ok = np.isfinite(z.mean) & np.isfinite(lo.mean)
+        fall = float(np.max(z.mean[ok] - lo.mean[ok])) if ok.any() else float("nan")
+        demo.check(f"S_r significantly lower at B_x = 6 (by > {DROP} somewhere)",
+                   bool(fall > DROP) if ok.any() else None,
+                   f"largest fall below zero field's {fall:.3f}" if ok.any() else missing(6.0))
 
 
 def main(argv=None) -> int:

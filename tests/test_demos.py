@@ -573,3 +573,32 @@ def test_fig12_two_polarities_unstretched(monkeypatch):
                                                 "n_x < −0.1: 50%")
     moments["m"] = np.array([[0.7, 0.7, 0.0]] * 16)  # one polarity only
     assert run(table, (0.0, 10.0))[3][0] is False
+
+
+def test_fig09_checks_follow_the_paper(monkeypatch):
+    """Fig. 9: 2 B0 barely changes, 4 B0 less pronounced, 6 B0 no plateau, S_r as stated."""
+    run = _field_checks(monkeypatch, "fig09_cov_alternating_Bx")
+    strain = np.linspace(0.0, 1.5, 151)
+    nan = np.full(151, np.nan)
+    s_r = 1.0 - 0.4 * strain
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (2.0, "force"): _branch(strain, _plateau(strain) * 1.03),
+             (4.0, "force"): _branch(strain, np.where(strain < 0.1, 600 * strain,
+                                                      60 + 60 * (strain - 0.1))),
+             (6.0, "force"): _branch(strain, 300 * strain),
+             (0.0, "S_m"): _branch(strain, 0.9 - 0.2 * strain),
+             (2.0, "S_m"): _branch(strain, 0.89 - 0.2 * strain),
+             (0.0, "S_r"): _branch(strain, s_r), (2.0, "S_r"): _branch(strain, s_r - 0.02),
+             (4.0, "S_r"): _branch(strain, s_r - 0.03), (6.0, "S_r"): _branch(strain, s_r - 0.2)}
+    fields = (0.0, 2.0, 4.0, 6.0)
+    assert [r[0] for r in run(table, fields)] == [True] * 6
+    table[(2.0, "force")] = _branch(strain, _plateau(strain) * 1.3)  # changes by 30 %
+    table[(4.0, "force")] = table[(0.0, "force")]  # not less pronounced
+    table[(6.0, "force")] = table[(0.0, "force")]  # the plateau remains
+    table[(4.0, "S_r")] = _branch(strain, s_r - 0.2)
+    table[(6.0, "S_r")] = table[(0.0, "S_r")]
+    assert [r[0] for r in run(table, fields)] == [True, False, False, False, False, False]
+    for b in (2.0, 4.0):  # not computed: no verdict
+        table[(b, "force")], table[(b, "S_r")] = _branch(strain, nan), _branch(strain, nan)
+    table[(2.0, "S_m")] = _branch(strain, nan)
+    assert [r[0] for r in run(table, fields)][1:3] == [None, None]
