@@ -171,6 +171,7 @@ class _Frames:
         mesh = u.function_space.mesh
         gdeg = mesh.geometry.cmap.degree
         self.u, self.mesh, self.comm = u, mesh, mesh.comm
+        self.stopped = False  # set when a frame could not be written
         if u.function_space.ufl_element().degree() != gdeg:
             W = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", gdeg))
             self.out = dolfinx.fem.Function(W, name="displacement")
@@ -202,11 +203,21 @@ class _Frames:
         self.out.interpolate(self.u)
         return self.out
 
-    def stop_warning(self, t: float, why: str) -> None:
-        if self.comm.rank == 0:
-            log.warning("matrix series stopped at t = %g: the displacement cannot be evaluated "
-                        "at the nodes of a distorted curved cell (%s); the steps and states are "
-                        "written on (geometry_order = 1 avoids it)", t, why)
+    def ready(self, t: float) -> bool:
+        """Whether the frame of time t can be written (collective).
+
+        The first failure stops the frames for good, with a warning.
+        """
+        if self.stopped:
+            return False
+        why = self.problem()
+        if why is not None:
+            self.stopped = True
+            if self.comm.rank == 0:
+                log.warning("matrix series stopped at t = %g: the displacement cannot be "
+                            "evaluated at the nodes of a distorted curved cell (%s); the steps "
+                            "and states are written on (geometry_order = 1 avoids it)", t, why)
+        return not self.stopped
 
 
 class MatrixWriter:
@@ -217,20 +228,18 @@ class MatrixWriter:
 
     def __init__(self, path: Path, u: dolfinx.fem.Function):
         self.frames = _Frames(u)
-        self.stopped = False  # set when a frame could not be written
         self.file = dolfinx.io.XDMFFile(self.frames.comm, str(path), "w")
         self.file.write_mesh(self.frames.mesh)
 
+    @property
+    def stopped(self) -> bool:
+        """Whether a frame could not be written (the file ends before it)."""
+        return self.frames.stopped
+
     def write(self, t: float) -> None:
         """Append the current displacement at time t (collective; skipped once stopped)."""
-        if self.stopped:
-            return
-        why = self.frames.problem()
-        if why is not None:
-            self.stopped = True
-            self.frames.stop_warning(t, why)
-            return
-        self.file.write_function(self.frames.function(), t)
+        if self.frames.ready(t):
+            self.file.write_function(self.frames.function(), t)
 
     def close(self) -> None:
         """Close the file (collective)."""
@@ -259,7 +268,6 @@ class MatrixSeries:
     def __init__(self, out: Path, u: dolfinx.fem.Function, resume_step: int | None = None):
         self.frames = _Frames(u)
         self.comm = self.frames.comm
-        self.stopped = False
         self.index = Path(out) / "matrix_series.xdmf"
         self.dir = Path(out) / "matrix_series"
         self.list = self.dir / "frames.json"
@@ -291,14 +299,14 @@ class MatrixSeries:
                                         ("Topology", "Geometry"), self.dir.name)
             self._write_index()
 
+    @property
+    def stopped(self) -> bool:
+        """Whether a frame could not be written (the series ends before it)."""
+        return self.frames.stopped
+
     def write(self, step: int) -> None:
         """Add the current displacement as the frame of `step` (collective)."""
-        if self.stopped:
-            return
-        why = self.frames.problem()
-        if why is not None:
-            self.stopped = True
-            self.frames.stop_warning(step, why)
+        if not self.frames.ready(step):
             return
         name = f"frame_{step:05d}"
         tmp = self.dir / f".{name}.xdmf"

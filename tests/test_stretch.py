@@ -351,13 +351,32 @@ def test_near_incompressible_limit_converges_stable(tmp_path):
     assert column(rows, "force")[2] > 0
 
 
+def _kill_after(cmd, out, lines: int) -> None:
+    """Start `cmd`; SIGKILL it once out/steps.csv has `lines` lines (header included).
+
+    Asserts that it was still running when killed: a real interruption.
+    """
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        p = out / "steps.csv"
+        if p.exists() and len(p.read_text().splitlines()) >= lines:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+
 @pytest.mark.slow
 def test_killed_run_resumes_to_the_same_steps(tmp_path):
     """A real interruption: `ferrofem run` killed (SIGKILL) mid-run, then --resume."""
-    import signal
     import subprocess
     import sys
-    import time
 
     sc = small_stretch(max_strain=0.1, step=0.0125)
     scene = tmp_path / "s.toml"
@@ -366,16 +385,7 @@ def test_killed_run_resumes_to_the_same_steps(tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "ferrofem.cli", "run", str(scene), "--out", str(out),
            "--quiet", "--checkpoint-every", "2"]
-    proc = subprocess.Popen(cmd)
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        p = out / "steps.csv"
-        if p.exists() and len(p.read_text().splitlines()) >= 8:
-            break
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL  # it was still running: a real interruption
+    _kill_after(cmd, out, 8)
     assert len(read_steps(out / "steps.csv")) < len(read_steps(out_full / "steps.csv"))
     assert subprocess.run(cmd + ["--resume"]).returncode == 0
     a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
@@ -713,10 +723,8 @@ def test_killed_run_keeps_its_matrix_series_and_resume_continues_it(tmp_path):
     recomputed by the resumed run (which reproduces the run) and equal the killed run's
     frames; the series ends with one frame per accepted step, 0 … the last.
     """
-    import signal
     import subprocess
     import sys
-    import time
 
     sc = small_stretch(max_strain=0.1, step=0.0125)
     scene = tmp_path / "s.toml"
@@ -724,16 +732,7 @@ def test_killed_run_keeps_its_matrix_series_and_resume_continues_it(tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "ferrofem.cli", "run", str(scene), "--out", str(out),
            "--quiet", "--checkpoint-every", "3", "--matrix-every", "1"]
-    proc = subprocess.Popen(cmd)
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        p = out / "steps.csv"
-        if p.exists() and len(p.read_text().splitlines()) >= 9:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL  # it was still running: a real interruption
+    _kill_after(cmd, out, 9)
     before = _series_frames(out)
     assert len(before) >= 7 and sorted(before) == list(range(len(before)))
     assert subprocess.run(cmd + ["--resume"]).returncode == 0
