@@ -663,6 +663,38 @@ def _stats_from_file(path: Path, scene_hash: str) -> dict[str, Any]:
             raise mesh_error("read", scene_hash, f"{path}: {exc}") from exc
 
 
+def _cached(path: Path, scene_hash: str, in_cache: bool) -> MeshInfo | None:
+    """The statistics of an existing .msh file, or None where the cache's must be rebuilt.
+
+    The sidecar's content hash must match the file: a cache file changed after it was built
+    is rebuilt with a warning (None); a run's own mesh (an explicit path, which checkpoints
+    were written on) is refused instead. Sidecars older than the hash get it; a file without
+    a sidecar is read for its statistics.
+    """
+    stats = _read_sidecar(path, scene_hash)
+    if stats is not None:
+        digest = _content_hash(path)
+        if stats.get("msh_sha256") is None:  # a sidecar older than the content hash
+            _write_sidecar(path, scene_hash, stats, path.stat().st_size, digest)
+        elif stats["msh_sha256"] != digest:
+            what = (f"mesh file {path} was changed after it was built (its content differs "
+                    f"from the one its sidecar {_sidecar(path).name} records, at the same "
+                    "size)")
+            if not in_cache:  # rebuilt it would be another mesh than the run's
+                raise MeshError(f"{what}: restore it, or rebuild it with `ferrofem mesh SCENE "
+                                f"--force` (scene {scene_hash}) and start the run again")
+            logger.warning("%s: rebuilding it", what)
+            return None
+    if stats is None:
+        logger.info("mesh %s has no valid sidecar; reading statistics from the file", path)
+        msh_bytes = path.stat().st_size
+        stats = _stats_from_file(path, scene_hash)
+        stats.setdefault("build_seconds", float("nan"))
+        _write_sidecar(path, scene_hash, stats, msh_bytes)
+    logger.info("using cached mesh %s", path)
+    return _info_from_stats(path, stats, cached=True)
+
+
 def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
                force: bool = False) -> MeshInfo:
     """Build the matrix mesh of ``scene`` with gmsh, or reuse the cached file.
@@ -687,30 +719,14 @@ def build_mesh(scene: Any, path: str | os.PathLike | None = None, *,
     import gmsh
 
     scene_hash = scene.geometry_hash()
+    in_cache = path is None
     path = Path(path) if path is not None else mesh_file(scene)
     if path.suffix != ".msh":
         raise MeshError(f"mesh file {path} must end in .msh (scene {scene_hash})")
     if path.exists() and not force:
-        stats = _read_sidecar(path, scene_hash)
-        if stats is not None:
-            digest = _content_hash(path)
-            if stats.get("msh_sha256") is None:  # a sidecar older than the content hash
-                _write_sidecar(path, scene_hash, stats, path.stat().st_size, digest)
-            elif stats["msh_sha256"] != digest:
-                raise MeshError(
-                    f"mesh file {path} was changed after it was built (its content differs "
-                    f"from the one its sidecar {_sidecar(path).name} records, at the same "
-                    f"size): rebuild it with `ferrofem mesh SCENE --force` (scene "
-                    f"{scene_hash}), or delete it")
-        if stats is None:
-            logger.info("mesh %s has no valid sidecar; reading statistics from the file", path)
-            msh_bytes = path.stat().st_size
-            stats = _stats_from_file(path, scene_hash)
-            stats.setdefault("build_seconds", float("nan"))
-            _write_sidecar(path, scene_hash, stats, msh_bytes)
-        info = _info_from_stats(path, stats, cached=True)
-        logger.info("using cached mesh %s", path)
-        return info
+        info = _cached(path, scene_hash, in_cache)
+        if info is not None:
+            return info
 
     path.parent.mkdir(parents=True, exist_ok=True)
     size, centers = _scene_arrays(scene)

@@ -272,11 +272,13 @@ def test_cache(mesh_dir):
     assert mesh_file(finer) != path
 
 
-def test_cache_refuses_a_changed_file_of_the_same_size(mesh_dir):
-    """A cached .msh changed after it was built (same size) is refused, naming the remedy.
+def test_cache_rebuilds_a_changed_file_of_the_same_size(mesh_dir, tmp_path, caplog):
+    """A cached .msh changed after it was built (same size) is rebuilt with a warning.
 
     (A size check alone used it: nodes moved by 0.9 R gave clamp forces 8–17 % off and the
-    stale quality figure.) A sidecar from before the content hash is upgraded, not refused.
+    stale quality figure.) A run's own copy (an explicit path) is refused instead, naming the
+    remedy: rebuilt, it would be another mesh than its checkpoints'. A sidecar from before
+    the content hash is upgraded.
     """
     scene = make_scene((4.0, 4.0, 4.0), [(2.0, 2.0, 2.0)], 0.7)
     path = build_mesh(scene).path
@@ -287,13 +289,18 @@ def test_cache_refuses_a_changed_file_of_the_same_size(mesh_dir):
     side.write_text(json.dumps(old))
     assert build_mesh(scene).cached  # upgraded: the hash is added
     assert len(json.loads(side.read_text())["msh_sha256"]) == 64
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF  # in the binary node or element block
-    path.write_bytes(bytes(data))
-    with pytest.raises(MeshError, match=r"changed after it was built.*ferrofem mesh SCENE --force"):
-        build_mesh(scene)
-    assert not build_mesh(scene, force=True).cached
+    own = tmp_path / "own.msh"
+    build_mesh(scene, own)
+    for p in (path, own):
+        data = bytearray(p.read_bytes())
+        data[len(data) // 2] ^= 0xFF  # in the binary node or element block
+        p.write_bytes(bytes(data))
+    with caplog.at_level("WARNING", logger="ferrofem.meshing"):
+        assert not build_mesh(scene).cached  # rebuilt
+    assert "changed after it was built" in caplog.text
     assert build_mesh(scene).cached
+    with pytest.raises(MeshError, match=r"changed after it was built.*ferrofem mesh SCENE --force"):
+        build_mesh(scene, own)
 
 
 def test_explicit_path(tmp_path):
