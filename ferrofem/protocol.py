@@ -58,6 +58,7 @@ from .errors import SolveError
 from .ferrogel import Ferrogel
 from .options import SolverOptions
 from .records import ATTEMPT_COLUMNS, STEP_COLUMNS, RunRecords
+from .run import held_faces, write_state
 
 __all__ = ["ATTEMPT_COLUMNS", "STEP_COLUMNS", "Progress", "ResumeError", "StretchRun",
            "run_stretch"]
@@ -99,6 +100,7 @@ class StretchRun:
         self.rank = comm.rank
         self.t0 = time.perf_counter()
         self.records = RunRecords(self.out, comm)
+        self._held = held_faces(scene)  # the faces whose reactions each step records
 
     def resumed(self, fg: Ferrogel) -> Progress:
         """Restore `fg` to the run's last checkpoint and return its progress (`--resume`)."""
@@ -144,6 +146,9 @@ class StretchRun:
         """Record an accepted state; `counts` are fg.counts at the start of its step."""
         row = self._record(fg, prog, phase, its, stab, counts, chord_its)
         self.records.write_step(row)
+        if self._held:  # the supports' forces on the matrix (collective)
+            r = fg.face_reactions()
+            self.records.write_face_reactions(prog.step, {f: r[f] for f in self._held})
         self.records.save_state(fg, prog.step, prog.strain)
         if prog.step % self.matrix_every == 0:
             self._matrix.write(prog.step)
@@ -210,8 +215,6 @@ class StretchRun:
             fg.destroy()
             raise
         if hasattr(self, "_prog"):  # the last accepted state (a failed step restores it)
-            from .run import write_state
-
             summary["final"] = write_state(fg, self.out, {"step": self._prog.step,
                                                           "strain": self._prog.strain})
         summary["status"] = status

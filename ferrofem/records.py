@@ -71,6 +71,26 @@ class RunRecords:
             f.flush()
             os.fsync(f.fileno())
 
+    def write_face_reactions(self, step: int, reactions: dict) -> None:
+        """Append the held faces' reactions of an accepted step to face_reactions.csv (rank 0).
+
+        Args:
+            step: the step's number.
+            reactions: {face: (fx, fy, fz)} in F0, the held faces only.
+        """
+        if self.rank != 0 or not reactions:
+            return
+        path = self.path("face_reactions.csv")
+        new = not path.exists()
+        with open(path, "a") as f:
+            if new:
+                f.write(",".join(["step"] + [f"{face}_{c}" for face in reactions
+                                             for c in ("fx", "fy", "fz")]) + "\n")
+            f.write(",".join([str(step)] + [repr(float(v)) for r in reactions.values()
+                                            for v in r]) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
     def write_attempt(self, row: dict) -> None:
         """Append a failed attempt to attempts.csv (rank 0; the reason quoted as CSV)."""
         if self.rank != 0:
@@ -161,7 +181,7 @@ class RunRecords:
 
     def drop_beyond(self, step: int) -> None:
         """Rank 0: move the rows of steps after `step` to NAME_superseded.csv (a resume)."""
-        for name in ("steps.csv", "attempts.csv"):
+        for name in ("steps.csv", "attempts.csv", "face_reactions.csv"):
             path = self.path(name)
             if not path.exists():
                 continue
@@ -173,7 +193,7 @@ class RunRecords:
                 continue
             self.set_aside(name, rows[0], dropped)
             buf = StringIO()
-            # (the line ends the file's writer uses: "\n" for steps, csv's for attempts)
-            end = "\n" if name == "steps.csv" else "\r\n"
+            # (the line ends the file's writer uses: csv's for attempts, "\n" for the others)
+            end = "\r\n" if name == "attempts.csv" else "\n"
             csv.writer(buf, lineterminator=end).writerows(keep)
             io.atomic_write_text(path, buf.getvalue())

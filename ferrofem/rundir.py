@@ -10,7 +10,8 @@ from pathlib import Path
 
 #: The files and folders a run writes in its directory (relax and stretch, docs/outputs.md).
 RUN_FILES = ("scene.toml", "summary.json", "steps.csv", "attempts.csv", "steps_superseded.csv",
-             "attempts_superseded.csv", "particles.pvd", "particles.csv", "particles.vtk",
+             "attempts_superseded.csv", "face_reactions.csv",
+             "face_reactions_superseded.csv", "particles.pvd", "particles.csv", "particles.vtk",
              "matrix.xdmf", "matrix.h5", "matrix_series.xdmf", "matrix_series.h5")
 RUN_FOLDERS = ("states", "particles_series", "checkpoint", "mesh", "matrix_series",
                "hard_steps")

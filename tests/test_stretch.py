@@ -741,3 +741,33 @@ def test_killed_run_keeps_its_matrix_series_and_resume_continues_it(tmp_path):
     assert sorted(after) == [int(r["step"]) for r in steps]
     for k, u in before.items():
         assert np.allclose(after[k], u, rtol=1e-9, atol=1e-12), k
+
+
+def test_a_stretch_records_the_reactions_of_held_faces(tmp_path):
+    """With outer = "fixed", face_reactions.csv has each step's force on each face.
+
+    Zero at the unstretched start, pulled by the clamps on loading, the same on unloading at
+    the same strain (unmag is reversible, 1e-7), and a resume sets the rows after its
+    checkpoint aside with the other records.
+    """
+    sc = small_stretch(max_strain=0.05, step=0.025)
+    d = sc.to_dict()
+    d["matrix"]["outer"] = "fixed"
+    sc = sc.replace(matrix=d["matrix"])
+    s, out = run(tmp_path, "held", sc, checkpoint_every=2)
+    assert s["status"] == "completed" and sorted(s["final"]["face_reactions"]) == sorted(
+        ["x0", "x1", "y0", "y1", "z0", "z1"])
+    with open(out / "face_reactions.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [0, 1, 2, 3, 4]
+    R = np.array([[float(v) for k, v in r.items() if k != "step"] for r in rows])
+    assert R.shape == (5, 18)
+    assert np.abs(R[0]).max() < 1e-9 and np.abs(R[1]).max() > 1e-3
+    assert np.allclose(R[1], R[3], rtol=1e-7, atol=1e-9 * np.abs(R[1]).max())
+    part, out2 = run(tmp_path, "part", sc, checkpoint_every=2, stop_after=3)
+    again, _ = run(tmp_path, "part", sc, checkpoint_every=2, resume=True)
+    with open(out2 / "face_reactions.csv") as f:
+        R2 = np.array([[float(v) for k, v in r.items() if k != "step"]
+                       for r in csv.DictReader(f)])
+    assert R2.shape == R.shape and np.allclose(R2, R, rtol=1e-10, atol=1e-14)
+    assert (out2 / "face_reactions_superseded.csv").exists()
