@@ -20,7 +20,7 @@ import sys
 import numpy as np
 from figures_common import FIELDS_COV, by_field, every, field_figure
 
-from ferrofem.curves import Estimate, below, mean_slope, plateau_ratio
+from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 
 #: "barely changes": forces within this (relative) of zero field's over 0–50 %, S_m and S_r
 #: within SAME_ORDER; "less pronounced": the initial slope lower by more than the one-seed
@@ -83,7 +83,7 @@ def checks(demo, table, fields):
                    f"{r[4.0]:.3f}" if 4.0 in have else missing(4.0))
     b = 6.0 if 6.0 in fields else fields[-1]
     demo.check(f"the plateau is gone at B_x = {b:g} (slope ratio >= 1/3)",
-               bool(r[b] >= 1 / 3) if np.isfinite(r[b]) else None, f"ratio {r[b]:.3f}")
+               above(Estimate([r[b]]), 1 / 3), f"ratio {r[b]:.3f}")
     weak = [x for x in (2.0, 4.0) if x in fields]
     if weak:
         d = {x: _apart(table, x, zero, "S_r", window=(0.0, 1.5), relative=False) for x in weak}

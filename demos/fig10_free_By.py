@@ -25,17 +25,26 @@ import sys
 import numpy as np
 from figures_common import FIELDS_FREE, field_figure
 
-from ferrofem.curves import mean_slope, minimum_at, order_drop, plateau_ratio
+from ferrofem.curves import (
+    Estimate,
+    above,
+    below,
+    mean_slope,
+    minimum_at,
+    order_drop,
+    plateau_ratio,
+)
 
 
 def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers."""
     k0, k1 = (mean_slope(table[(b, "force")][0], 0.0, 0.02) for b in (fields[0], fields[-1]))
-    demo.check(f"the initial slope is lower at B_y = {fields[-1]:g} than at 0", bool(k1 < k0),
+    demo.check(f"the initial slope is lower at B_y = {fields[-1]:g} than at 0",
+               below(Estimate([k1]), Estimate([k0])),
                f"{k0:.4g} -> {k1:.4g} F0")
     r = plateau_ratio(table[(fields[-1], "force")][0])
     demo.check(f"no plateau at B_y = {fields[-1]:g} (slope ratio >= 1/3)",
-               bool(r >= 1 / 3) if np.isfinite(r) else None, f"ratio {r:.3f}")
+               above(Estimate([r]), 1 / 3), f"ratio {r:.3f}")
     lo, hi = fields[0], fields[-1]
     for name in ("S_m_tilde", "S_r_tilde"):
         d0, d1 = (order_drop(table[(b, name)][0]) for b in (lo, hi))
