@@ -602,3 +602,40 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
         table[(b, "force")], table[(b, "S_r")] = _branch(strain, nan), _branch(strain, nan)
     table[(2.0, "S_m")] = _branch(strain, nan)
     assert [r[0] for r in run(table, fields)][1:3] == [None, None]
+
+
+def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
+    """Fig. 2 (free): a straight head-to-tail chain PASSes; a flipped or tilted moment FAILs.
+
+    Two chains far apart (200 R: the other chain's field turns a moment by < 1e-4°) of
+    opposite senses PASS "chains aligned oppositely occur"; one chain alone is a SKIP there.
+    """
+    import importlib
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("fig02_snapshots_equilibrated")
+    results = []
+
+    from types import SimpleNamespace
+
+    demo = SimpleNamespace(check=lambda st, passed, detail: results.append(passed))
+
+    def state(moments, centers):
+        c = np.asarray(centers, dtype=float)
+        return {"centers": c, "U": np.zeros_like(c), "moments": np.asarray(moments, float)}
+
+    chain = [[2.0 + 2.5 * k, 3.0, 3.0] for k in range(4)]
+    module.free_checks(demo, state([[1.0, 0, 0]] * 4, chain))
+    assert results == [True, True, True, None]
+    results.clear()
+    flipped = [[1.0, 0, 0], [-1.0, 0, 0], [1.0, 0, 0], [1.0, 0, 0]]
+    module.free_checks(demo, state(flipped, chain))
+    assert results[1:3] == [False, False]
+    results.clear()
+    tilted = [[1.0, 0, 0], [0.8, 0.6, 0], [1.0, 0, 0], [1.0, 0, 0]]
+    module.free_checks(demo, state(tilted, chain))
+    assert results[:2] == [False, False]
+    results.clear()
+    other = [[x, 203.0, 3.0] for x, _, _ in chain]
+    module.free_checks(demo, state([[1.0, 0, 0]] * 4 + [[-1.0, 0, 0]] * 4, chain + other))
+    assert results == [True, True, True, True]
