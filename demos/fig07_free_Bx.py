@@ -27,7 +27,7 @@ import sys
 import numpy as np
 from figures_common import FIELDS_FREE, field_figure
 
-from ferrofem.curves import curve_distance, drawdown, hysteresis_area, order_drop, plateau_ratio
+from ferrofem.curves import curve_distance, drawdown, order_drop, plateau_ratio, relative_hysteresis
 
 
 def checks(demo, table, fields):
@@ -36,10 +36,11 @@ def checks(demo, table, fields):
     r = plateau_ratio(table[(hi, "force")][0])
     demo.check(f"the plateau remains at B_x = {hi:g} (slope ratio < 1/3)",
                bool(r < 1 / 3) if np.isfinite(r) else None, f"ratio {r:.3f}")
-    a0, a1 = (hysteresis_area(*table[(b, "force")]) for b in (lo, hi))
-    demo.check(f"less hysteresis at B_x = {hi:g} than at {lo:g} (flips hindered)",
+    a0, a1 = (relative_hysteresis(*table[(b, "force")]) for b in (lo, hi))
+    demo.check(f"less hysteresis at B_x = {hi:g} than at {lo:g} (flips hindered; loops "
+               "relative to the loading work)",
                bool(a1 < a0) if np.isfinite(a0) and np.isfinite(a1) else None,
-               f"areas {a0:.4g} -> {a1:.4g}")
+               f"{a0:.4g} -> {a1:.4g}")
     f0, f1 = table[(lo, "force")][0], table[(hi, "force")][0]
     d0, d1 = drawdown(f0), drawdown(f1)
     statement = f"the dip is removed at B_x = {hi:g} (under a quarter of zero field's)"
@@ -61,6 +62,22 @@ def checks(demo, table, fields):
     demo.check(f"S̃_m's minimum removed at B_x = {hi:g} (its fall under half of zero field's)",
                bool(m1 < m0 / 2) if np.isfinite(m0) and np.isfinite(m1) else None,
                f"start minus smallest {m1:.3f} against {m0:.3f}")
+    # "already a small external magnetic field of B_x = 1 B0 removes the dip …, flattens the
+    # superelastic plateau, and also reduces the hysteresis considerably"
+    one = 1.0
+    have = one in fields and np.isfinite(table[(one, "force")][0].mean).any()
+    d_one = drawdown(table[(one, "force")][0]) if have else float("nan")
+    demo.check(f"already at B_x = {one:g} the dip is removed (under a quarter of zero field's)",
+               (bool(d_one < d0 / 4) if d0 >= 0.01 * np.nanmax(f0.mean) else None)
+               if have and np.isfinite(d0) else None,
+               f"{d_one:.3g} against {d0:.3g} F0" if have else f"{one:g} B0 not computed")
+    h0 = relative_hysteresis(*table[(lo, "force")])
+    h_one = relative_hysteresis(*table[(one, "force")]) if have else float("nan")
+    demo.check(f"already at B_x = {one:g} the hysteresis considerably reduced (under half of "
+               "zero field's, relative to the loading work)",
+               bool(h_one < h0 / 2) if have and np.isfinite(h0) and np.isfinite(h_one)
+               else None,
+               f"{h_one:.3g} against {h0:.3g}" if have else f"{one:g} B0 not computed")
 
 
 def main(argv=None) -> int:

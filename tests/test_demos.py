@@ -255,14 +255,21 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
              (0.0, "S_m_tilde"): _branch(strain, 0.9 - 0.7 * np.sin(np.pi * strain / 0.6)),
              (3.0, "S_m_tilde"): _branch(strain, 0.95 - 0.1 * strain)}
     results = run(table, (0.0, 3.0))
-    assert [r[0] for r in results] == [True, True, True, True, True], results
+    # (1 B0 is not among the fields: its two statements are SKIPs naming it)
+    assert [r[0] for r in results] == [True, True, True, True, True, None, None], results
+    assert results[5][1] == "1 B0 not computed"
     softer = cov + 1 - 40 * np.maximum(strain - 0.5, 0) / 0.1  # beyond the plateau: no matter
     table[(3.0, "force")] = _cycle(strain, softer, softer)
     assert run(table, (0.0, 3.0))[3][0] is True
+    table[(1.0, "force")] = _cycle(strain, cov, cov - 0.5)  # no dip, a narrow loop
+    table[(1.0, "S_m_tilde")] = table[(3.0, "S_m_tilde")]
+    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:] == [True, True]
+    table[(1.0, "force")] = _cycle(strain, dip, dip - 5)  # the zero field's dip and loop
+    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:] == [False, False]
     table[(3.0, "force")] = _cycle(strain, dip + 1, dip - 5)  # the dip and a wider loop
     table[(3.0, "S_m_tilde")] = table[(0.0, "S_m_tilde")]
     results = run(table, (0.0, 3.0))
-    assert [r[0] for r in results] == [True, False, False, False, False], results
+    assert [r[0] for r in results][:5] == [True, False, False, False, False], results
     table[(0.0, "force")] = _cycle(strain, cov, cov)  # zero field without a dip: no verdict
     assert run(table, (0.0, 3.0))[2][0] is None
     reference["cov"] = _cycle(strain, np.full(61, np.nan), np.full(61, np.nan))
