@@ -3,12 +3,14 @@
 #
 # Cremer, Löwen and Menzel (2016), Fig. 3: the clamp force F (in F0 = E R²) against the
 # strain ΔL/L0 for *free*, *cov⇉*, *cov⇆* and *unmag*, loading solid and unloading dotted.
-# The paper's statements (Sec. III A) checked here, each with a margin: twice the standard
-# error over the seeds, or 15 % of the value for a single seed (`ferrofem.curves.Estimate`);
+# The paper's statements (Sec. III A) checked here, each with a margin: the 95 % interval
+# over the seeds (Student's t), or 15 % of the value for a single seed (`ferrofem.curves.Estimate`);
 # a statement that holds within the margin only is a SKIP that says so.
 #
-# 1. "all systems show an almost identically steep increase": the initial slopes (0–2 %) of
-#    free, cov⇉ and cov⇆ within 25 % of their mean;
+# 1. "in the beginning, all systems show an almost identically steep increase": the initial
+#    slopes (0–2 %) of free, cov⇉ and cov⇆ within 25 % of their mean (the paragraph is about
+#    "the three systems" it stretches; unmag is the separate reference of the figure, a
+#    quarter as steep);
 # 2. "from ≈ 10 % up to ≈ 50 % a pronounced superelastic plateau": the mean slope over
 #    10–50 % below a third of the initial slope, for the magnetised systems; not for unmag;
 # 3. "in cov⇉ and cov⇆ the plateau is almost completely flat": below a tenth of it;
@@ -80,19 +82,22 @@ def checks(demo, table, members, top: float) -> None:
     can_plateau = top >= 0.3
 
     def ratio(lo, un):
-        return mean_slope(lo, PLATEAU[0], b) / mean_slope(lo, *INITIAL)
+        k = mean_slope(lo, *INITIAL)
+        return mean_slope(lo, PLATEAU[0], b) / k if k else float("nan")
 
     r = {s: _per_member(members[s], ratio) for s in SYSTEMS}
+    short = "" if can_plateau else f"; the protocol ends at {top:.0%}"
     for s in MAGNETISED:
         demo.check(f"{LABELS[s]}: superelastic plateau (slope over {PLATEAU[0]:g}–{b:g} < "
                    "initial/3)", below(r[s], 1 / 3) if can_plateau else None,
-                   f"slope ratio {r[s]:.3g}")
+                   f"slope ratio {r[s]:.3g}{short}")
     demo.check(f"unmag has no superelastic plateau (slope over {PLATEAU[0]:g}–{b:g} ≥ "
                "initial/3)", above(r["unmag"], 1 / 3) if can_plateau else None,
-               f"slope ratio {r['unmag']:.3g}")
+               f"slope ratio {r['unmag']:.3g}{short}")
     for s in ("cov-aligned", "cov-alternating"):
         demo.check(f"{LABELS[s]}: the plateau is almost completely flat (slope ratio < 0.1)",
-                   below(r[s], 0.1) if can_plateau else None, f"slope ratio {r[s]:.3g}")
+                   below(r[s], 0.1) if can_plateau else None,
+                   f"slope ratio {r[s]:.3g}{short}")
 
     def dip(lo, un):
         part = curves.window(lo, PLATEAU[0], min(0.6, top))
@@ -101,7 +106,7 @@ def checks(demo, table, members, top: float) -> None:
     d = _per_member(members["free"], dip)
     demo.check(f"free: a regime of negative slope (the force falls by > {DIP:.0%} of its "
                "maximum in 10–60 %)", above(d, DIP) if can_plateau else None,
-               f"largest fall {d:.3g} of the maximum")
+               f"largest fall {d:.3g} of the maximum{short}")
 
     h = {s: _per_member(members[s], curves.relative_hysteresis) for s in SYSTEMS}
     detail = ", ".join(f"{LABELS[s]} {h[s]:.2g}" for s in SYSTEMS) + " of the loading work"

@@ -70,7 +70,8 @@ def checks(demo, states, top: float) -> None:
     ok = curves.inside(r, 1 / SIMILAR, SIMILAR) if top >= 1.0 else None
     demo.check(f"unmag at 100 %: rotations similar to cov⇉'s and cov⇆'s although unmagnetised "
                f"(mean angles within a factor {SIMILAR:g})", ok,
-               f"unmag {angle['unmag']:.3g}°, cov {cov:.3g}°: ratio {r:.3g}")
+               f"unmag {angle['unmag']:.3g}°, cov {cov:.3g}°: ratio {r:.3g}"
+               + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
 
 
 def main(argv=None) -> int:

@@ -3,7 +3,7 @@
 #
 # Paper Eq. 4: the largest eigenvalue of Q = (1/N) Σ (3/2 n̂⊗n̂ − ½ I) for the moment
 # directions (S_m; for unmag the particle axes) and the nearest-neighbour vectors (S_r).
-# The paper's statements checked here (margins as in Fig. 3: twice the seeds' standard error,
+# The paper's statements checked here (margins as in Fig. 3: the seeds' 95 % interval,
 # 15 % of the value for one seed):
 # (a) unmag, cov⇉ and cov⇆ keep high magnetic order at low strain (S_m close to 1 up to
 #     30 %; cov⇆ close to its less ordered start, and always below cov⇉);
@@ -72,17 +72,20 @@ def checks(demo, table, members, top: float) -> None:
                f"smallest gap {gap.min():.3f} at {alt.strain[both][int(np.argmin(gap))]:.2f}"
                if both.any() else "no common strains")
     # (b) the onsets of the decline
-    on = {s: Estimate([curves.onset(lo, ONSET_DROP) for lo, _ in members[(s, "S_m")]])
-          for s in ONSET}
+    on = {s: curves.onset_estimate([curves.onset(lo, ONSET_DROP)
+                                    for lo, _ in members[(s, "S_m")]], top) for s in ONSET}
     for s, (a, b) in ONSET.items():
+        beyond = on[s].lower is not None
+        where = f"beyond {top:.0%}" if beyond else f"at {on[s]:.3g} strain"
         demo.check(f"{LABELS[s]}: S_m declines from ≈ {(a + b) / 2:.0%} (falls {ONSET_DROP} "
                    f"below its start at {a:.0%}–{b:.0%})",
                    curves.inside(on[s], a, b) if top >= b else None,
-                   f"at {on[s]:.3g} strain" if top >= b else f"the protocol ends at {top:.0%}")
+                   where if top >= b else f"{where}; the protocol ends at {top:.0%}")
     later = [curves.above(on[s], on["unmag"]) for s in ("cov-aligned", "cov-alternating")]
     demo.check("S_m declines later in cov⇉ and cov⇆ than in unmag",
                False if False in later else (True if all(later) else None),
-               ", ".join(f"{LABELS[s]} {on[s]:.3g}" for s in ONSET))
+               ", ".join(f"{LABELS[s]} " + (f"beyond {top:.0%}" if on[s].lower is not None
+                                             else f"{on[s]:.3g}") for s in ONSET))
     # (c) the free system
     mins = {s: float(np.nanmin(table[(s, "S_m")][0].mean, initial=np.nan)) for s in SYSTEMS}
     demo.check("free has the lowest S_m (flip events)",
@@ -91,7 +94,8 @@ def checks(demo, table, members, top: float) -> None:
                ", ".join(f"{LABELS[s]} {v:.3f}" for s, v in mins.items()))
     rec = Estimate([curves.recovery(lo) for lo, _ in members[("free", "S_m")]])
     demo.check("free: S_m recovers after its minimum (its last value > 0.05 above it)",
-               curves.above(rec, 0.05) if top >= 0.6 else None, f"rise {rec:.3g}")
+               curves.above(rec, 0.05) if top >= 0.6 else None,
+               f"rise {rec:.3g}" + ("" if top >= 0.6 else f"; the protocol ends at {top:.0%}"))
     # (d) S_r's minimum
     where = {s: minimum_at(table[(s, "S_r")][0]) for s in SYSTEMS}
     later = all(where[s] > where["unmag"] for s in SYSTEMS if s != "unmag")

@@ -35,9 +35,11 @@ def checks(demo, table, fields):
     ratios = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
     # "every field": a PASS needs them all; one clearly without a plateau FAILs already
     verdicts = [below(Estimate([r]), 1 / 3) for r in ratios.values() if np.isfinite(r)]
-    missing = any(not np.isfinite(r) for r in ratios.values())
+    paper = getattr(demo, "paper_fields", fields)  # the mode may run a subset of them
+    absent = [b for b in paper if b not in fields]
+    missing = bool(absent) or any(not np.isfinite(r) for r in ratios.values())
     demo.check("the plateau remains at every parallel field (slope ratio < 1/3)",
-               every(verdicts, missing), by_field(ratios))
+               every(verdicts, missing), by_field({**ratios, **dict.fromkeys(absent, np.nan)}))
     zero = table[(fields[0], "force")][0]
     apart, ok0 = {}, np.isfinite(zero.mean) & (zero.strain >= 0.1) & (zero.strain <= 0.5)
     for b in fields[1:]:
@@ -47,8 +49,9 @@ def checks(demo, table, fields):
                     else float("nan"))
     told = [bool(d < 0.1) for d in apart.values() if np.isfinite(d)]
     demo.check("the forces at every field within 10 % of zero field's over 10–50 %",
-               every(told, len(told) < len(apart)),
-               "largest relative difference " + by_field(apart))
+               every(told, len(told) < len(apart) or bool(absent)),
+               "largest relative difference " + by_field({**apart,
+                                                          **dict.fromkeys(absent, np.nan)}))
     # (d) "S_r … is barely sensitive to a change in the external magnetic field strength":
     # the loading curve at each field within BARELY of zero field's at every strain
     s0 = table[(fields[0], "S_r")][0]
@@ -59,8 +62,8 @@ def checks(demo, table, fields):
         off[b] = float(np.max(np.abs(lo.mean[ok] - s0.mean[ok]))) if ok.any() else np.nan
     told = [bool(d < BARELY) for d in off.values() if np.isfinite(d)]
     demo.check(f"S_r barely sensitive to the field (within {BARELY} of zero field's at every "
-               "strain, every field)", every(told, len(told) < len(off)),
-               "largest difference " + by_field(off))
+               "strain, every field)", every(told, len(told) < len(off) or bool(absent)),
+               "largest difference " + by_field({**off, **dict.fromkeys(absent, np.nan)}))
     top = table[(fields[-1], "force")][0]
     ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
     statement = f"stiffer beyond the plateau: at the largest strain F(B_x = {fields[-1]:g}) > F(0)"

@@ -44,6 +44,15 @@ def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
     return float(np.max(np.abs(d / z.mean[ok]) if relative else np.abs(d)))
 
 
+def _no_data(like):
+    """A branch on the grid of `like` without data."""
+    from types import SimpleNamespace
+
+    nan = np.full(len(like.strain), np.nan)
+    return SimpleNamespace(strain=like.strain, mean=nan, std=nan,
+                           count=np.zeros(len(like.strain), dtype=int))
+
+
 def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers (Sec. III B, Fig. 9 caption).
 
@@ -56,22 +65,28 @@ def checks(demo, table, fields):
     field without a member makes its statement a SKIP.
     """
     zero = fields[0]
-    r = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
+    paper = getattr(demo, "paper_fields", fields)  # the mode may run a subset of them
+    r = {b: plateau_ratio(table[(b, "force")][0]) if b in fields else np.nan for b in paper}
     demo.check("a plateau at zero field", bool(r[zero] < 1 / 3) if np.isfinite(r[zero])
                else None, f"ratio {r[zero]:.3f}")
     have = [b for b in fields if np.isfinite(table[(b, "force")][0].mean).any()]
+    table = dict(table)  # the paper's fields the mode does not run: no data
+    nan_branch = _no_data(table[(zero, "force")][0])
+    for b in paper:
+        for c in ("force", "S_m", "S_r"):
+            table.setdefault((b, c), (nan_branch, nan_branch))
 
     def missing(b):
         return f"{b:g} B0 not computed"
 
-    if 2.0 in fields:
+    if 2.0 in paper:
         d, dm = (_apart(table, 2.0, zero, "force"),
                  _apart(table, 2.0, zero, "S_m", relative=False))
         demo.check(f"at B_x = 2 the behaviour barely changes (forces within {SAME_FORCE:.0%} "
                    f"of zero field's over 0–50 %, S_m within {SAME_ORDER})",
                    bool(d < SAME_FORCE and dm < SAME_ORDER) if 2.0 in have else None,
                    f"forces {d:.3f} apart, S_m {dm:.3f}" if 2.0 in have else missing(2.0))
-    if 4.0 in fields:
+    if 4.0 in paper:
         k = {b: Estimate([mean_slope(table[(b, "force")][0], 0.0, 0.02)]) for b in (zero, 4.0)}
         ok = None
         if 4.0 in have:
@@ -84,14 +99,14 @@ def checks(demo, table, fields):
     b = 6.0 if 6.0 in fields else fields[-1]
     demo.check(f"the plateau is gone at B_x = {b:g} (slope ratio >= 1/3)",
                above(Estimate([r[b]]), 1 / 3), f"ratio {r[b]:.3f}")
-    weak = [x for x in (2.0, 4.0) if x in fields]
+    weak = [x for x in (2.0, 4.0) if x in paper]
     if weak:
         d = {x: _apart(table, x, zero, "S_r", window=(0.0, 1.5), relative=False) for x in weak}
         told = [bool(v < SAME_ORDER) for v in d.values() if np.isfinite(v)]
         demo.check(f"S_r not influenced strongly up to B_x = 4 (within {SAME_ORDER} of zero "
                    "field's)", every(told, len(told) < len(d)),
                    "largest difference " + by_field(d))
-    if 6.0 in fields:
+    if 6.0 in paper:
         z, lo = table[(zero, "S_r")][0], table[(6.0, "S_r")][0]
         ok = np.isfinite(z.mean) & np.isfinite(lo.mean)
         fall = float(np.max(z.mean[ok] - lo.mean[ok])) if ok.any() else float("nan")

@@ -380,10 +380,12 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     the largest field that has one, and the title says so), (c) magnetic and (d) structural
     order against strain per field (S̃ for free, as the paper, S for the cov systems).
     `checks(demo, table, fields)` checks the paper's statements. In quick and tiny modes the
-    field list is the `quick_fields` subset.
+    field list is the `quick_fields` subset; `demo.paper_fields` keeps the paper's, for the
+    statements about every field (a field the mode does not run is missing for them).
     """
     args = parser(doc).parse_args(argv)
     demo = Demo(figure, args)
+    demo.paper_fields = tuple(fields)  # what "every field" means, whatever the mode runs
     if demo.mode.name == "tiny":  # zero and the weakest nonzero field: cheap, no flips
         fields = (fields[0], fields[1])
     elif demo.mode.name == "quick":

@@ -205,7 +205,7 @@ class Checkpoints:
         try:
             meta = json.loads((final / "meta.json").read_text())
             ranks, saved_hash = int(meta["ranks"]), meta["scene_hash"]
-        except (ValueError, KeyError, TypeError) as err:
+        except (OSError, ValueError, KeyError, TypeError) as err:
             return f"--resume: {final / 'meta.json'} is unreadable ({err}){restart}"
         if saved_hash != self.scene.scene_hash():
             try:

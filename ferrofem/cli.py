@@ -121,12 +121,16 @@ def _output_problem(out: Path, resume: bool, log_file: str | None,
             return (f"--out {out}: {parent} is a file, not a directory" if parent != out
                     else f"--out {out}: is a file, not a directory")
     if resume and not (out / "checkpoint" / "meta.json").is_file():
-        return (f"--resume: no checkpoint in {out / 'checkpoint'} (start without --resume, "
-                "or give the directory of the run to continue)")
+        again = ("start it again with --overwrite" if out.is_dir() and holds_run(out)
+                 else "start without --resume")
+        return (f"--resume: no checkpoint in {out / 'checkpoint'} ({again}, or give the "
+                "directory of the run to continue)")
     found = None if resume or overwrite or not out.is_dir() else holds_run(out)
     if found is not None:
-        return (f"--out {out}: holds an earlier run ({found}); continue it with --resume, "
-                "replace it with --overwrite, or choose another directory")
+        cont = ("continue it with --resume, " if (out / "checkpoint" / "meta.json").is_file()
+                else "")
+        return (f"--out {out}: holds an earlier run ({found}); {cont}replace it with "
+                "--overwrite, or choose another directory")
     existing = next(p for p in [out, *out.parents] if p.exists())
     if not os.access(existing, os.W_OK | os.X_OK):
         return f"--out {out}: {existing} is not writable"
@@ -226,6 +230,10 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--log", metavar="FILE", help="also log (debug level) to FILE")
     args, rest = ap.parse_known_args(argv)
     comm = MPI.COMM_WORLD
+    if args.cmd == "run" and args.resume and args.overwrite:
+        if comm.rank == 0:
+            print("ferrofem: --resume and --overwrite exclude each other", file=sys.stderr)
+        return 2
     if args.cmd == "run":  # before any work, and the same answer on every rank
         # rank 0's finding on every rank, so that every rank stops and none waits
         problem = comm.bcast(
@@ -234,10 +242,6 @@ def main(argv: list[str] | None = None) -> int:
         if problem is not None:
             if comm.rank == 0:
                 print(f"ferrofem: {problem}", file=sys.stderr)
-            return 2
-        if args.resume and args.overwrite:
-            if comm.rank == 0:
-                print("ferrofem: --resume and --overwrite exclude each other", file=sys.stderr)
             return 2
     root = logging.getLogger()
     saved_handlers, saved_level = root.handlers[:], root.level
@@ -259,10 +263,11 @@ def _command(args, rest: list[str], comm) -> int:
     """
     _petsc_args(rest)
     args.petsc_rest = rest
+    args.solved = False  # set once the run reaches its solvers
     try:
         return _dispatch(args, comm)
     finally:
-        unused = _unused_petsc_options(rest) if args.cmd == "run" else []
+        unused = _unused_petsc_options(rest) if args.solved else []
         if unused and comm.rank == 0:
             print(f"ferrofem: warning: PETSc option(s) {' '.join(unused)} were not used by "
                   "any solver (misspelt? PETSc ignores the options it does not know)",
@@ -317,6 +322,7 @@ def _dispatch(args, comm) -> int:
     from .meshing import MeshError
     from .run import run_relax
 
+    args.solved = True
     try:
         if scene.load.kind == "relax":
             s = run_relax(scene, args.out, comm)
@@ -394,4 +400,4 @@ def _study(scene, args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_command()

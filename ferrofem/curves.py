@@ -133,7 +133,8 @@ def relative_hysteresis(loading, unloading) -> float:
     The same measure for every system, so that "considerable hysteresis" is one rule
     (`CONSIDERABLE_HYSTERESIS`), not an absolute area that scales with the forces.
     """
-    return hysteresis_area(loading, unloading) / loading_work(loading)
+    return float(np.float64(hysteresis_area(loading, unloading)) / loading_work(loading)) \
+        if loading_work(loading) != 0 else float("nan")
 
 
 def window(loading, a: float, b: float):
@@ -160,21 +161,25 @@ ONE_SEED_TOLERANCE = 0.15
 class Estimate:
     """A measure over the members of an ensemble: its mean, an error margin and n.
 
-    The margin is twice the standard error of the mean over n ≥ 2 members, or, for one
-    member, `ONE_SEED_TOLERANCE` times its magnitude (a stated tolerance). NaN values
-    (members that did not reach the strains) do not count; none left gives NaN.
+    The margin is the 95 % confidence interval of the mean over n ≥ 2 members (Student's t
+    times the standard error: two seeds that happen to agree do not decide what one cannot),
+    or, for one member, `ONE_SEED_TOLERANCE` times its magnitude (a stated tolerance). NaN
+    values (members that did not reach the strains) do not count; none left gives NaN.
     """
 
     def __init__(self, values, tolerance: float = ONE_SEED_TOLERANCE):
         v = np.asarray([x for x in np.atleast_1d(values) if np.isfinite(x)], dtype=float)
         self.n = int(v.size)
+        self.lower = None  # set by `onset_estimate`: the value lies beyond this bound
         if self.n == 0:
             self.value = self.error = float("nan")
         elif self.n == 1:
             self.value, self.error = float(v[0]), tolerance * abs(float(v[0]))
-        else:
+        else:  # the 95 % interval of the mean: Student's t (12.7, 4.3, 3.2, 2.8 at n = 2…5)
+            from scipy.stats import t
+
             self.value = float(v.mean())
-            self.error = 2.0 * float(v.std(ddof=1)) / np.sqrt(self.n)
+            self.error = float(t.ppf(0.975, self.n - 1)) * float(v.std(ddof=1)) / np.sqrt(self.n)
 
     def __format__(self, spec: str) -> str:
         spec = spec or ".4g"
@@ -186,6 +191,8 @@ class Estimate:
 
 def _interval(x) -> tuple[float, float]:
     if isinstance(x, Estimate):
+        if x.lower is not None:  # an onset beyond the strains reached
+            return x.lower, float("inf")
         return x.value - x.error, x.value + x.error
     return float(x), float(x)
 
@@ -197,7 +204,7 @@ def below(x, limit) -> bool | None:
     """
     xlo, xhi = _interval(x)
     llo, lhi = _interval(limit)
-    if not all(np.isfinite(v) for v in (xlo, xhi, llo, lhi)):
+    if any(np.isnan(v) for v in (xlo, xhi, llo, lhi)):
         return None
     if xhi < llo:
         return True
@@ -222,6 +229,8 @@ def within(values: dict, tolerance: float) -> tuple[bool | None, str]:
         missing = sorted(set(values) - set(vals))
         return None, "not computed: " + ", ".join(map(str, missing)) if missing else "one only"
     mean = float(np.mean([v.value for v in vals.values()]))
+    if mean == 0:
+        return None, "the mean is 0"
     dev = {k: abs(v.value / mean - 1.0) for k, v in vals.items()}
     err = {k: v.error / abs(mean) for k, v in vals.items()}
     detail = ", ".join(f"{k} {v:.4g}" for k, v in vals.items()) + \
@@ -239,7 +248,7 @@ def inside(x, lo: float, hi: float) -> bool | None:
     None where the margin straddles a bound, or with NaN.
     """
     a, b = _interval(x)
-    if not (np.isfinite(a) and np.isfinite(b)):
+    if np.isnan(a) or np.isnan(b):
         return None
     if lo <= a and b <= hi:
         return True
@@ -251,14 +260,31 @@ def inside(x, lo: float, hi: float) -> bool | None:
 def onset(loading, drop: float = 0.05) -> float:
     """The first strain where an order parameter has fallen `drop` below its start.
 
-    NaN without data or if it never falls that far on the strains the branch has.
+    NaN without data; +inf if it never falls that far on the strains the branch has (the
+    onset lies beyond them: see `onset_estimate`).
     """
     ok = np.isfinite(loading.mean)
     if not ok.any():
         return float("nan")
     v, e = loading.mean[ok], loading.strain[ok]
     below_start = v < v[0] - drop
-    return float(e[np.argmax(below_start)]) if below_start.any() else float("nan")
+    return float(e[np.argmax(below_start)]) if below_start.any() else float("inf")
+
+
+def onset_estimate(onsets, top: float) -> Estimate:
+    """An `Estimate` of onsets (`onset`) where some may lie beyond the strains reached.
+
+    A member that did not decline up to `top` counts as declining beyond it: if one did,
+    the estimate is the interval (top, +inf) — value +inf, so that `above` a bound below
+    `top` is True and `inside` a band ending at or below `top` is False.
+    """
+    onsets = [x for x in onsets if not np.isnan(x)]
+    if any(np.isinf(x) for x in onsets):
+        e = Estimate([])
+        e.n, e.value, e.error = len(onsets), float("inf"), float("inf")
+        e.lower = top + 1e-9  # (strictly beyond: not within a band that ends at top)
+        return e
+    return Estimate(onsets)
 
 
 def recovery(loading) -> float:

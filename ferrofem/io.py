@@ -279,15 +279,19 @@ class MatrixSeries:
             elif self.list.exists():
                 try:
                     entries = json.loads(self.list.read_text())["frames"]
-                except (ValueError, KeyError) as err:
+                    for e in entries:
+                        if e["step"] > resume_step:
+                            (self.dir / e["file"]).unlink(missing_ok=True)
+                    entries = [e for e in entries if e["step"] <= resume_step]
+                except (OSError, ValueError, KeyError, TypeError) as err:
                     log.warning("matrix series: %s is unreadable (%s); it starts again",
                                 self.list, err)
-                for e in entries:
-                    if e["step"] > resume_step:
-                        (self.dir / e["file"]).unlink(missing_ok=True)
-                entries = [e for e in entries if e["step"] <= resume_step]
+                    entries = []
             self.dir.mkdir(parents=True, exist_ok=True)
-            segment = len(list(self.dir.glob("mesh_*.xdmf")))
+            # one past the highest: a kept frame's mesh file is never written over
+            done = [int(p.stem.split("_")[1]) for p in self.dir.glob("mesh_*.xdmf")
+                    if p.stem.split("_")[1].isdigit()]
+            segment = max(done, default=-1) + 1
         self.entries = entries
         self.segment = self.comm.bcast(segment, root=0)
         self.mesh_name = f"mesh_{self.segment}"

@@ -117,7 +117,7 @@ def gauge_particle(scene, centers: np.ndarray) -> int | None:
     centers = np.asarray(centers, dtype=float).reshape(-1, 3)
     if not scene.floating or not len(centers):
         return None
-    return int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
+    return rigid.gauge_anchor(centers)
 
 
 def stretch_constraints(scene, centers: np.ndarray, U: np.ndarray,

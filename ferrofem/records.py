@@ -40,7 +40,7 @@ class RunRecords:
         """
         for name in RUN_FILES:
             self.path(name).unlink(missing_ok=True)
-        for old in self.out.glob("matrix_series_resumed_*"):  # (an older version's files)
+        for old in self.out.glob("matrix_series_resumed_*"):  # (the one-file series format)
             old.unlink()
         for name in RUN_FOLDERS:
             shutil.rmtree(self.path(name), ignore_errors=True)

@@ -167,7 +167,7 @@ class ParticleConstraints:
         V = rigid_modes(centers)
         CV = self.dense() @ V
         rank = np.linalg.matrix_rank(CV) if CV.size else 0
-        anchor = int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
+        anchor = gauge_anchor(centers)
         added = []
         for j in range(6):
             if rank == 6:
@@ -179,6 +179,12 @@ class ParticleConstraints:
                                       f"gauge: particle {anchor} {what} = 0"))
                 CV, rank = trial, rank + 1
         return added
+
+
+def gauge_anchor(centers: np.ndarray) -> int:
+    """The particle a floating sample is gauged by: the one nearest the centroid."""
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    return int(np.argmin(np.linalg.norm(centers - centers.mean(axis=0), axis=1)))
 
 
 def rigid_modes(centers: np.ndarray) -> np.ndarray:

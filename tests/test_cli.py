@@ -253,6 +253,13 @@ def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
                             "matrix.xdmf", "matrix.h5", "notes.txt"]), names
     assert json.loads((out / "summary.json").read_text())["status"] == "converged"
     assert main(["run", str(scene), "--out", str(out), "--resume", "--overwrite"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+    # a run without a checkpoint (a relax run): the advice is --overwrite, not --resume
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--overwrite" in err and "--resume" not in err, err
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--resume"]) == 2
+    assert "start it again with --overwrite" in capsys.readouterr().err
 
 
 def test_a_bad_scene_names_its_path_once(tmp_path, capsys):
@@ -347,7 +354,14 @@ def test_a_bad_output_path_ends_every_rank(tmp_path, case, words):
 
 def test_an_unused_petsc_option_is_named(tmp_path, capsys):
     """A misspelt PETSc option on the command line is named after the run; a used one not."""
+    import ctypes
+
     from petsc4py import PETSc
+
+    try:
+        ctypes.CDLL("libpetsc_real.so.3.18")
+    except OSError:
+        pytest.skip("the check reads Debian's libpetsc_real.so.3.18 (another PETSc build)")
 
     scene = tmp_path / "pushed.toml"
     scene.write_text(PUSHED)
@@ -395,7 +409,7 @@ def test_compiler_commands_stay_off_the_terminal(capsys):
 def test_a_petsc_option_petsc_refuses_stops_before_meshing(tmp_path, capsys, where):
     """An unknown KSP type in [solver.petsc] or on the command line: exit 2, PETSc's reason.
 
-    (It raised petsc4py's error 86 after the mesh was built.)
+    Before any mesh is built, with no second message about unused options.
     """
     scene = tmp_path / "pushed.toml"
     extra = []
@@ -415,4 +429,5 @@ def test_a_petsc_option_petsc_refuses_stops_before_meshing(tmp_path, capsys, whe
     assert code == 2
     err = capsys.readouterr().err
     assert "Unable to find requested KSP type cgg" in err, err
+    assert "were not used" not in err  # one message: no solver ran
     assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before

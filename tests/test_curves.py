@@ -81,7 +81,7 @@ def test_minimum_at_and_order_drop():
 
 
 def test_estimates_decide_only_beyond_their_margins():
-    """Mean ± twice the standard error over seeds; one seed: ± 15 % of its value.
+    """Mean ± its 95 % interval (Student's t) over seeds; one seed: ± 15 % of its value.
 
     below/above/inside give True or False only when the margin clears the bound, None
     within it or with NaN; within() judges agreement of several estimates the same way.
@@ -90,7 +90,8 @@ def test_estimates_decide_only_beyond_their_margins():
 
     e = Estimate([1.0, 1.2, 0.8, 1.0])
     assert e.n == 4 and e.value == pytest.approx(1.0)
-    assert e.error == pytest.approx(2 * np.std([1.0, 1.2, 0.8, 1.0], ddof=1) / 2)
+    # the 95 % interval of the mean of 4: t(0.975, 3) = 3.182 standard errors
+    assert e.error == pytest.approx(3.1824463 * np.std([1.0, 1.2, 0.8, 1.0], ddof=1) / 2)
     one = Estimate([2.0])
     assert one.error == pytest.approx(0.3)
     assert np.isnan(Estimate([np.nan]).value)
@@ -112,6 +113,7 @@ def test_onset_and_recovery_of_an_order_parameter():
     e = np.linspace(0.0, 1.0, 101)
     S = np.where(e < 0.4, 1.0, 1.0 - (e - 0.4))
     assert onset(branch(e, S), 0.05) == pytest.approx(0.46)
-    assert np.isnan(onset(branch(e, np.ones(101)), 0.05))
+    assert onset(branch(e, np.ones(101)), 0.05) == np.inf  # beyond the strains it has
+    assert np.isnan(onset(branch(e, np.full(101, np.nan)), 0.05))
     dip = np.where(e < 0.5, 1 - e, 0.5 + 0.2 * (e - 0.5))
     assert recovery(branch(e, dip)) == pytest.approx(0.1)

@@ -544,14 +544,18 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     assert results[4] is False and results[7] is False and results.count(False) == 2, results
     results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %
     assert results[5:7] == [None, None] and results[4] is True, results
+    # cov⇉ not declining at all up to 60 %: its onset lies beyond, outside ≈ 50 %, and after
+    # unmag's (a member that has not declined counts, it is not "no data")
+    table, members = tables(0.3)
+    short = np.linspace(0.0, 0.6, 61)
+    flat = [_cycle(short, 0.98 + 0 * short, 0.98 + 0 * short)] * 3
+    members[("cov-aligned", "S_m")] = flat
+    results = run(table, members, 0.6)
+    assert results[5] is False and results[7] is True, results
 
 
 def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
-    """A change of S_m smaller than 0.01 is no verdict.
-
-    (The quick sample's 0.5018 → 0.5025 PASSed, a neighbouring minimum's run FAILed with
-    0.507 → 0.506.)
-    """
+    """A change of S_m smaller than 0.01 (`ORDER_RESOLUTION`) is no verdict either way."""
     run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
     strain = np.linspace(0.0, 0.6, 61)
     table = {(0.0, "force"): _branch(strain, _plateau(strain)),

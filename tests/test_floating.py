@@ -154,8 +154,8 @@ def test_inverted_cells_at_the_gauge_in_a_field_are_blamed_on_the_gauge():
     """The advice for inverted cells next to a floating sample's gauge in a field.
 
     The gauge particle holds the net magnetic torque alone, so cells beside it invert under a
-    strong field whatever the mesh (a free chain in B_y = 30 B0 stalled so, and converged in
-    5 s with outer = "fixed"): the message names the gauge and the remedy, not the mesh.
+    strong field whatever the mesh (with outer = "fixed" the same scene converges): the
+    message names the gauge and the remedy, not the mesh.
     Elsewhere, or without a field, the advice is the mesh's.
     """
     from types import SimpleNamespace
@@ -167,7 +167,9 @@ def test_inverted_cells_at_the_gauge_in_a_field_are_blamed_on_the_gauge():
         return NonlinearSolver._inversion_advice(SimpleNamespace(model=model), where)
 
     sc = floating_pair(field=(0.0, 30.0, 0.0))
-    gauge = int(np.argmin(np.linalg.norm(sc.centers - sc.centers.mean(axis=0), axis=1)))
+    from ferrofem.rigid import gauge_anchor
+
+    gauge = gauge_anchor(sc.centers)
     beside = [np.array(sc.centers[gauge]) + [1.2, 0.0, 0.0]]
     assert "gauge" in advice(sc, beside) and 'outer = "fixed"' in advice(sc, beside)
     assert "refine the mesh" in advice(sc, [np.array([9.5, 9.5, 9.5])])

@@ -275,10 +275,9 @@ def test_cache(mesh_dir):
 def test_cache_rebuilds_a_changed_file_of_the_same_size(mesh_dir, tmp_path, caplog):
     """A cached .msh changed after it was built (same size) is rebuilt with a warning.
 
-    (A size check alone used it: nodes moved by 0.9 R gave clamp forces 8–17 % off and the
-    stale quality figure.) A run's own copy (an explicit path) is refused instead, naming the
-    remedy: rebuilt, it would be another mesh than its checkpoints'. A sidecar from before
-    the content hash is upgraded.
+    A check by size alone would use it. A run's own copy (an explicit path) is refused
+    instead, naming the remedy: rebuilt, it would be another mesh than its checkpoints'. A
+    sidecar from before the content hash is upgraded.
     """
     scene = make_scene((4.0, 4.0, 4.0), [(2.0, 2.0, 2.0)], 0.7)
     path = build_mesh(scene).path

@@ -75,8 +75,7 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
     that no cell comes near J = 0 (a rotation of 0.05 rad against an unmoved matrix nearly
     inverts the cells at the surface, and whether one inverts then depends on the last digits
     of the relaxed state). Near the equilibrium Π's cubic term along dz can nearly vanish or
-    cancel against the quartic one (measured: rates 1.0, 2.5, 2.8 on one mesh, 2.2 on
-    another), so Π's second remainder is the even one (rate 4).
+    cancel against the quartic one, so Π's second remainder is the even one (rate 4).
     """
     if energy == "paper":
         load0 = {"torque": [0.1, 0.0, 0.2]} if outer == "fixed" else {
