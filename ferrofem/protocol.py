@@ -389,11 +389,18 @@ class StretchRun:
                     self._fail_attempt(fg, prog, target, h, t_try, counts, err, control,
                                        h_min)
                     continue
-            fg.drop(before)
             prog.step += 1
-            prog.strain = target
+            prev_strain, prog.strain = prog.strain, target
             its = rec.iterations
-            self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
+            try:
+                self._accept(fg, prog, prog.phase, its, stab, counts, rec.chord_iterations)
+            except SolveError:  # a state not fit to record: the run stops at the one before
+                fg.restore(before)
+                fg.drop(before)
+                prog.step -= 1
+                prog.strain = prev_strain
+                raise
+            fg.drop(before)
             if self.keep_hard and (its > o.keep_hard_newton or failed):
                 self.checkpoints.keep_hard_step(prog, its, failed)  # before the next checkpoint
             if not failed:

@@ -771,3 +771,27 @@ def test_a_stretch_records_the_reactions_of_held_faces(tmp_path):
                        for r in csv.DictReader(f)])
     assert R2.shape == R.shape and np.allclose(R2, R, rtol=1e-10, atol=1e-14)
     assert (out2 / "face_reactions_superseded.csv").exists()
+
+
+def test_a_state_unfit_to_record_stops_the_run_at_the_one_before(tmp_path, monkeypatch):
+    """A step whose observables are not finite is not recorded, nor left as the final state.
+
+    min_det_F is made NaN at the third accepted state: the run stops with the reason, its
+    records end with step 1, and the final particles are step 1's.
+    """
+    from ferrofem.outputs import StateOutputs
+
+    real, calls = StateOutputs.min_det_F, {"n": 0}
+
+    def flaky(self):
+        calls["n"] += 1
+        return float("nan") if calls["n"] == 3 else real(self)
+
+    monkeypatch.setattr(StateOutputs, "min_det_F", flaky)
+    s, out = run(tmp_path, "nan", small_stretch(), check_stability=False)
+    assert s["status"].startswith("stopped") and "non-finite observable" in s["status"]
+    assert [r["step"] for r in read_steps(out / "steps.csv")] == ["0", "1"]
+    assert s["final"]["step"] == 1
+    with np.load(out / "states" / "step_00001.npz") as z:
+        table = np.loadtxt(out / "particles.csv", delimiter=",", skiprows=1)
+        assert np.allclose(table[:, 4:7], z["U"], rtol=1e-9, atol=1e-12)
