@@ -35,8 +35,7 @@ def checks(demo, table, fields):
     ratios = {b: plateau_ratio(table[(b, "force")][0]) for b in fields}
     # "every field": a PASS needs them all; one clearly without a plateau FAILs already
     verdicts = [below(Estimate([r]), 1 / 3) for r in ratios.values() if np.isfinite(r)]
-    paper = getattr(demo, "paper_fields", fields)  # the mode may run a subset of them
-    absent = [b for b in paper if b not in fields]
+    absent = [b for b in demo.paper_fields if b not in fields]  # the mode runs a subset
     missing = bool(absent) or any(not np.isfinite(r) for r in ratios.values())
     demo.check("the plateau remains at every parallel field (slope ratio < 1/3)",
                every(verdicts, missing), by_field({**ratios, **dict.fromkeys(absent, np.nan)}))

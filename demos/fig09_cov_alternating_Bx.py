@@ -44,15 +44,6 @@ def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
     return float(np.max(np.abs(d / z.mean[ok]) if relative else np.abs(d)))
 
 
-def _no_data(like):
-    """A branch on the grid of `like` without data."""
-    from types import SimpleNamespace
-
-    nan = np.full(len(like.strain), np.nan)
-    return SimpleNamespace(strain=like.strain, mean=nan, std=nan,
-                           count=np.zeros(len(like.strain), dtype=int))
-
-
 def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers (Sec. III B, Fig. 9 caption).
 
@@ -65,16 +56,11 @@ def checks(demo, table, fields):
     field without a member makes its statement a SKIP.
     """
     zero = fields[0]
-    paper = getattr(demo, "paper_fields", fields)  # the mode may run a subset of them
+    paper = demo.paper_fields  # the mode may run a subset; `table` has them all
     r = {b: plateau_ratio(table[(b, "force")][0]) if b in fields else np.nan for b in paper}
     demo.check("a plateau at zero field", bool(r[zero] < 1 / 3) if np.isfinite(r[zero])
                else None, f"ratio {r[zero]:.3f}")
     have = [b for b in fields if np.isfinite(table[(b, "force")][0].mean).any()]
-    table = dict(table)  # the paper's fields the mode does not run: no data
-    nan_branch = _no_data(table[(zero, "force")][0])
-    for b in paper:
-        for c in ("force", "S_m", "S_r"):
-            table.setdefault((b, c), (nan_branch, nan_branch))
 
     def missing(b):
         return f"{b:g} B0 not computed"

@@ -56,7 +56,7 @@ def checks(demo, table, fields):
     b = fields[-1]
     statement = (f"two polarities at B_y = {b:g} unstretched: every moment with n_y > 0, "
                  f"each sign of n_x in at least {POLARITY:.0%} of them")
-    st = demo.state("cov-alternating", 0.0, (0.0, b, 0.0)) if hasattr(demo, "state") else None
+    st = demo.state("cov-alternating", 0.0, (0.0, b, 0.0))
     if st is None:
         demo.check(statement, None, "no unstretched state")
     else:

@@ -195,8 +195,7 @@ class Demo:
         NaN branches.
         """
         grid = self.grid() if grid is None else grid
-        nan = np.full(len(grid), np.nan)
-        none = ensemble.Averaged(grid, nan, nan, np.zeros(len(grid), dtype=int))
+        none = ensemble.Averaged.none(grid)
         return [ensemble.average([d], column, grid) if (d / "steps.csv").exists()
                 else (none, none) for d in self.dirs(system, field)]
 
@@ -381,7 +380,8 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     order against strain per field (S̃ for free, as the paper, S for the cov systems).
     `checks(demo, table, fields)` checks the paper's statements. In quick and tiny modes the
     field list is the `quick_fields` subset; `demo.paper_fields` keeps the paper's, for the
-    statements about every field (a field the mode does not run is missing for them).
+    statements about every field, and `table` has a branch without data for each field the
+    mode does not run.
     """
     args = parser(doc).parse_args(argv)
     demo = Demo(figure, args)
@@ -404,6 +404,10 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
              for c in ("force", *order)}
     demo.save_curves(f"{figure}_curves", {f"B{axis}={b:g} {c}": v
                                           for (b, c), v in table.items()})
+    none = ensemble.Averaged.none(grid)  # the paper's fields this mode does not run
+    for b in demo.paper_fields:
+        for c in ("force", *order):
+            table.setdefault((b, c), (none, none))
     plt = pyplot()
     cmap = plt.get_cmap("viridis")
     fig = plt.figure(figsize=(10, 7.5))

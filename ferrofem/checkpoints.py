@@ -229,22 +229,16 @@ class Checkpoints:
         return None
 
     def load(self, fg) -> Progress:
-        """Restore `fg` to the checkpoint; its progress. Refuses one that does not fit."""
+        """Restore `fg` to the checkpoint; its progress. Refuses one that does not fit.
+
+        Call `precheck` first (before `fg` is built): it checks what needs no mesh (the
+        checkpoint's files, scene, rank count); here the mesh and its partition.
+        """
         from .magnetics import CovMagnetics
 
         final = self.path("checkpoint")
-        meta = None
-        if self.rank == 0 and (final / "meta.json").exists():
-            meta = json.loads((final / "meta.json").read_text())
+        meta = json.loads((final / "meta.json").read_text()) if self.rank == 0 else None
         meta = self.comm.bcast(meta, root=0)
-        if meta is None:
-            raise ResumeError(f"--resume: no checkpoint in {final}")
-        if meta["scene_hash"] != self.scene.scene_hash():
-            raise ResumeError("--resume: the checkpoint belongs to a different scene "
-                               f"(hash {meta['scene_hash']} vs {self.scene.scene_hash()})")
-        if meta["ranks"] != self.comm.size:
-            raise ResumeError(f"--resume: checkpoint written on {meta['ranks']} ranks; "
-                               f"resume with mpirun -n {meta['ranks']}")
         if "mesh" in meta and meta["mesh"] != self.mesh_stats(fg):
             raise ResumeError(
                 f"--resume: the checkpoint was written on another mesh ({meta['mesh']}) than "

@@ -133,8 +133,8 @@ def relative_hysteresis(loading, unloading) -> float:
     The same measure for every system, so that "considerable hysteresis" is one rule
     (`CONSIDERABLE_HYSTERESIS`), not an absolute area that scales with the forces.
     """
-    return float(np.float64(hysteresis_area(loading, unloading)) / loading_work(loading)) \
-        if loading_work(loading) != 0 else float("nan")
+    work = loading_work(loading)
+    return hysteresis_area(loading, unloading) / work if work != 0 else float("nan")
 
 
 def window(loading, a: float, b: float):

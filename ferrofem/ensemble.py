@@ -431,6 +431,12 @@ class Averaged:
     std: np.ndarray
     count: np.ndarray
 
+    @classmethod
+    def none(cls, grid: np.ndarray) -> Averaged:
+        """A branch on `grid` without data (no member reached any strain)."""
+        nan = np.full(len(grid), np.nan)
+        return cls(np.asarray(grid), nan, nan, np.zeros(len(grid), dtype=int))
+
 
 def average(dirs: list[Path], column: str = "force", grid: np.ndarray | None = None,
             cycle: int = 1) -> tuple[Averaged, Averaged]:

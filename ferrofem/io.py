@@ -338,9 +338,6 @@ class MatrixSeries:
             '    <Grid Name="displacement" GridType="Collection" CollectionType="Temporal">\n'
             + "".join(grids) + "    </Grid>\n  </Domain>\n</Xdmf>\n"))
 
-    def close(self) -> None:
-        """Nothing stays open between frames (kept for the writers' common interface)."""
-
 
 def _grid_parts(path: Path, tags: tuple[str, ...], folder: str, h5: str | None = None) -> str:
     """The XML of the children `tags` of the first uniform grid of a dolfinx XDMF file.

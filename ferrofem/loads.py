@@ -120,6 +120,22 @@ def gauge_particle(scene, centers: np.ndarray) -> int | None:
     return rigid.gauge_anchor(centers)
 
 
+def inversion_advice(scene, centers: np.ndarray, where) -> str:
+    """What to do about inverted cells at the reference points `where`.
+
+    Next to the gauge particle of a floating sample in a field the cause is the gauge (it
+    holds the sample's net magnetic torque alone), not the mesh.
+    """
+    p = gauge_particle(scene, centers)
+    near = p is not None and any(np.linalg.norm(np.asarray(x) - centers[p]) < 2.0
+                                 for x in where)
+    if near and np.any(scene.magnetics.field) and scene.magnetics.coupling != "unmag":
+        return (f"they are next to particle {p}, the gauge of this floating sample, which "
+                "holds the sample's net magnetic torque in the field: hold the matrix "
+                'instead (matrix.outer = "fixed", a [[load.face]] or clamps)')
+    return "refine the mesh there or reduce the load"
+
+
 def stretch_constraints(scene, centers: np.ndarray, U: np.ndarray,
                         current: rigid.ParticleConstraints
                         ) -> tuple[rigid.ParticleConstraints, dict[str, int]]:

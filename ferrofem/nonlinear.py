@@ -181,30 +181,14 @@ class NonlinearSolver:
                 log.debug("accepted with %d inverted cells (solver.allow_inverted)", n_inv)
             elif n_inv:
                 pts = "; ".join(np.array2string(p, precision=3) for p in where)
+                advice = loads.inversion_advice(m.scene, m.centers, where)
                 bad = (f"{n_inv} inverted cells (det F <= 0) in the converged state, e.g. at "
-                       f"reference points {pts}: {self._inversion_advice(where)}")
+                       f"reference points {pts}: {advice}")
         if bad is not None:
             self._back_to(z_start, refs_start)
             raise SolveError(bad, reason, its)
         m.rebase_moments()
         return rec
-
-    def _inversion_advice(self, where) -> str:
-        """What to do about inverted cells at the reference points `where`.
-
-        Next to the gauge particle of a floating sample in a field the cause is the gauge
-        (it holds the sample's net magnetic torque alone), not the mesh.
-        """
-        m = self.model
-        sc = m.scene
-        p = loads.gauge_particle(sc, m.centers)
-        near = p is not None and any(np.linalg.norm(np.asarray(x) - m.centers[p]) < 2.0
-                                     for x in where)
-        if near and np.any(sc.magnetics.field) and sc.magnetics.coupling != "unmag":
-            return (f"they are next to particle {p}, the gauge of this floating sample, which "
-                    "holds the sample's net magnetic torque in the field: hold the matrix "
-                    'instead (matrix.outer = "fixed", a [[load.face]] or clamps)')
-        return "refine the mesh there or reduce the load"
 
     def _back_to(self, z_start: PETSc.Vec, refs_start: list) -> None:
         m = self.model

@@ -119,8 +119,17 @@ def _field_checks(monkeypatch, name, **demo):
 
     def run(table, fields):
         results = []
+        # as `field_figure` gives them: the paper's fields are the ones run, no state unless
+        # given, and the fields without a branch have none with data
+        attrs = {"paper_fields": tuple(fields), "state": lambda system, strain, field: None,
+                 **demo}
+        full = dict(table)
+        like = next(iter(table.values()))[0]
+        for b in attrs["paper_fields"]:
+            for c in ("force", "S_m", "S_r", "S_m_tilde", "S_r_tilde"):
+                full.setdefault((b, c), _branch(like.strain, np.full(len(like.strain), np.nan)))
         module.checks(SimpleNamespace(check=lambda statement, passed, detail:
-                                      results.append((passed, detail)), **demo), table, fields)
+                                      results.append((passed, detail)), **attrs), full, fields)
         return results
 
     return run

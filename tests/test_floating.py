@@ -158,13 +158,10 @@ def test_inverted_cells_at_the_gauge_in_a_field_are_blamed_on_the_gauge():
     message names the gauge and the remedy, not the mesh.
     Elsewhere, or without a field, the advice is the mesh's.
     """
-    from types import SimpleNamespace
-
-    from ferrofem.nonlinear import NonlinearSolver
+    from ferrofem.loads import inversion_advice
 
     def advice(scene, where):
-        model = SimpleNamespace(scene=scene, centers=np.array(scene.centers))
-        return NonlinearSolver._inversion_advice(SimpleNamespace(model=model), where)
+        return inversion_advice(scene, np.array(scene.centers), where)
 
     sc = floating_pair(field=(0.0, 30.0, 0.0))
     from ferrofem.rigid import gauge_anchor

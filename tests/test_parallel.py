@@ -222,6 +222,7 @@ def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_fac
     w.write(1)
     assert w.stopped
     w.write(2)  # skipped on every rank
-    w.close()
+    if writer == "MatrixWriter":  # (the series keeps no file open between frames)
+        w.close()
     if writer == "MatrixSeries" and world.rank == 0:  # frame 0 only
         assert [e["step"] for e in w.entries] == [0]
