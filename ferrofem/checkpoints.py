@@ -94,6 +94,9 @@ class Checkpoints:
             tmp.mkdir()
         self.comm.barrier()
         np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
+        mult = fg.multipliers()
+        if mult is not None:  # ν = ½: the cell pressures are part of the state
+            np.save(tmp / f"pressure_rank{self.rank}.npy", mult)
         from .magnetics import FreeMoments
 
         terms = []
@@ -264,6 +267,12 @@ class Checkpoints:
         for i, v in enumerate(meta["constraints_rhs"]):
             fg.constraints.set_rhs(i, v)
         fg.set_field(np.array(meta["field"]))
+        if fg.multipliers() is not None:
+            f = final / f"pressure_rank{self.rank}.npy"
+            if not f.exists():
+                raise ResumeError(f"--resume: {f} is missing (the cell pressures of a ν = 0.5 "
+                                  "run); start the run afresh (--overwrite)")
+            fg.set_multipliers(np.load(f))
         arr = np.load(final / f"z_rank{self.rank}.npy")
         fg.z.getArray()[:] = arr
         fg.z.assemble()

@@ -29,6 +29,22 @@ discrete inf–sup condition (Boffi, Brezzi & Fortin, *Mixed Finite Element Meth
 Applications*, Springer 2013, Sec. 8.4 in 2D; the 3D case is checked here against the exact
 rigid-sphere solutions at ν = 0.4999: tests/test_mixed.py), so the displacement converges
 uniformly in ν; the condensed stiffness grows like λ, which the direct solver absorbs.
+
+At ν = ½ exactly (λ = ∞; `incompressible`) the cells' volumes are constraints, δ̄_e = 0, with
+the cell pressures p_e as their Lagrange multipliers. The forms then evaluate the augmented
+Lagrangian (Hestenes, J. Optim. Theory Appl. 4, 303 (1969); Powell 1969; for incompressible
+elasticity Glowinski & Le Tallec, *Augmented Lagrangian and Operator-Splitting Methods in
+Nonlinear Mechanics*, SIAM 1989, Ch. 4)
+
+    Π_e(u; p) = ∫ ψ₀(F) dX + Σ_e |e| (p_e δ̄_e + κ/2 δ̄_e²),       κ = `AL_PENALTY` μ,
+
+a displacement-only, symmetric functional at fixed p, minimised by the same solvers. The
+nonlinear solve (`ferrofem.nonlinear`) then updates p_e ← p_e + κ δ̄_e (Uzawa's iteration)
+and minimises again until max |δ̄_e| ≤ ``solver.volume_tol``, the updates accelerated
+by Anderson mixing (`ferrofem.nonlinear`). At a constrained minimum the
+Hessian of the augmented functional is positive definite for κ large enough (Finsler's
+lemma: K₀ is positive on the constraints' tangent space, κ GᵀG on its complement), so the
+stability check counts its inertia as for ν < ½.
 """
 
 from __future__ import annotations
@@ -46,6 +62,13 @@ import numpy as np
 from . import elasticity
 
 FORMULATIONS = ("displacement", "mixed")
+
+#: κ/μ of the augmented Lagrangian at ν = ½. Each multiplier update contracts max |δ̄| by
+#: about κ-fold; a larger κ contracts faster but raises the residual's round-off floor with
+#: the condensed stiffness: on the rigid sphere in its shell (tests/test_mixed.py) κ = 1e3 μ
+#: took 4 updates (×0.05 each) and 3.9 s, κ = 1e4 μ 2 updates and 18 s, the solves stalling
+#: at round-off (benchmarks/RESULTS.md, "Incompressible: ν = 0.5")
+AL_PENALTY = 1.0e3
 
 
 class DisplacementForms:
@@ -71,7 +94,9 @@ class DisplacementForms:
         self.v = ufl.TestFunction(V)
         self.du = ufl.TrialFunction(V)
         self.mu = dolfinx.fem.Constant(mesh, PETSc.ScalarType(E / (2 * (1 + nu))))
-        self.lam_value = E * nu / ((1 + nu) * (1 - 2 * nu))
+        #: ν = ½: the cell volumes are constraints (mixed form only; `MeanDilatationForms`)
+        self.incompressible = nu >= 0.5
+        self.lam_value = np.inf if self.incompressible else E * nu / ((1 + nu) * (1 - 2 * nu))
         self.lam = dolfinx.fem.Constant(mesh, PETSc.ScalarType(self.lam_value))
         deg = V.ufl_element().degree()
         q = qdegree if qdegree is not None else elasticity.quadrature_degree(
@@ -79,6 +104,8 @@ class DisplacementForms:
         self.dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
         self.F = ufl.Identity(3) + ufl.grad(self.u)
         self._kw = {"jit_params": jit_params or {}}
+        if self.incompressible and self.formulation != "mixed":
+            raise ValueError("ν = 0.5 needs the mixed formulation (mesh.formulation = \"mixed\")")
         self.volume = self.comm.allreduce(
             dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * ufl.dx(domain=mesh))), op=MPI.SUM)
         self._build()
@@ -115,6 +142,22 @@ class DisplacementForms:
 
     def add_condensed(self, K: PETSc.Mat) -> None:
         """Add what the UFL Jacobian form leaves out (nothing here) to the assembled K."""
+
+    # ------------------------------------------------------------------ multipliers (ν = ½)
+    def multipliers(self) -> np.ndarray | None:
+        """A copy of the cell pressures p_e (owned cells), or None without constraints."""
+        return None
+
+    def set_multipliers(self, p: np.ndarray | None) -> None:
+        """Set the cell pressures from `multipliers` (None: nothing to set)."""
+
+    def volume_violation(self) -> float:
+        """max_e |δ̄_e| over all ranks at the current u (0 without constraints)."""
+        return 0.0
+
+    def multiplier_step(self) -> np.ndarray | None:
+        """Uzawa's step κ δ̄_e at the current u (owned cells), or None without constraints."""
+        return None
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
@@ -153,6 +196,8 @@ class MeanDilatationForms(DisplacementForms):
         self.G = dolfinx.fem.petsc.create_matrix(self._G_form)
         self._DG = self._Kvol = None
         self._dvec = self.G.createVecLeft()
+        self.kappa = AL_PENALTY * float(self.mu.value)
+        self.p_mult = np.zeros(n_cells) if self.incompressible else None
 
     def _cell_mean(self, form) -> np.ndarray:
         b = self._dmean
@@ -168,8 +213,15 @@ class MeanDilatationForms(DisplacementForms):
     def _volume_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """U, U′, U″ at the cells' δ̄ (owned cells); sets the pressure coefficient p̄ = U′."""
         Jbar = self._cell_mean(self._J_form) if self._J_form is not None else None
-        U, dU, d2U = elasticity.volume_energy_np(self.mean_dilatation(), self.lam_value,
-                                                 self.energy_kind, Jbar)
+        delta = self.mean_dilatation()
+        if self.incompressible:  # the augmented Lagrangian p δ̄ + κ/2 δ̄²
+            p, k = self.p_mult, self.kappa
+            U, dU, d2U = p * delta + k / 2 * delta**2, p + k * delta, np.full_like(delta, k)
+            if Jbar is not None:  # the log energy: no cell of non-positive volume
+                U = np.where(Jbar > 0, U, np.nan)
+        else:
+            U, dU, d2U = elasticity.volume_energy_np(delta, self.lam_value, self.energy_kind,
+                                                     Jbar)
         n = self.cell_volume.size
         self.pbar.x.array[:n] = dU
         self.pbar.x.scatter_forward()
@@ -212,6 +264,29 @@ class MeanDilatationForms(DisplacementForms):
         else:
             self.G.transposeMatMult(self._DG, result=self._Kvol)
         K.axpy(1.0, self._Kvol, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+
+    def multipliers(self) -> np.ndarray | None:
+        """A copy of the cell pressures p_e (owned cells), or None below ν = ½."""
+        return None if self.p_mult is None else self.p_mult.copy()
+
+    def set_multipliers(self, p: np.ndarray | None) -> None:
+        """Set the cell pressures (owned cells) from `multipliers`."""
+        if self.p_mult is not None and p is not None:
+            if p.shape != self.p_mult.shape:
+                raise ValueError(f"{p.size} cell pressures for {self.p_mult.size} owned cells")
+            self.p_mult[:] = p
+
+    def volume_violation(self) -> float:
+        """max_e |δ̄_e| over all ranks at the current u (0 below ν = ½)."""
+        if self.p_mult is None:
+            return 0.0
+        d = self.mean_dilatation()
+        local = float(np.max(np.abs(d))) if d.size else 0.0
+        return self.comm.allreduce(local, op=MPI.MAX)
+
+    def multiplier_step(self) -> np.ndarray | None:
+        """Uzawa's step κ δ̄_e at the current u (owned cells; module docstring)."""
+        return None if self.p_mult is None else self.kappa * self.mean_dilatation()
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""

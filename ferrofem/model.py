@@ -276,10 +276,15 @@ class DisplacementModel(StateOutputs):
 
     # ------------------------------------------------------------------ kept factorisation
     def _state_key(self) -> tuple:
-        """What K_z depends on besides z: loads, field, term references (compared exactly)."""
+        """What K_z depends on besides z (compared exactly).
+
+        The loads, the field, the terms' references and the cell pressures (ν = ½).
+        """
         dv, d = self.load_state()
         refs = [None if r is None else np.asarray(r).tobytes() for r in self.term_refs()]
-        return (dv.tobytes(), d.tobytes(), self.field.tobytes(), tuple(refs))
+        mult = self.multipliers()
+        return (dv.tobytes(), d.tobytes(), self.field.tobytes(), tuple(refs),
+                None if mult is None else mult.tobytes())
 
     def factorise(self) -> PETSc.KSP:
         """Factorise K_z at the current state (LDLᵀ, MUMPS) and keep the factorisation.
@@ -446,13 +451,37 @@ class DisplacementModel(StateOutputs):
             if ref is not None:
                 t.set_reference(ref)
 
+    def multipliers(self) -> np.ndarray | None:
+        """The cell pressures at ν = ½ (owned cells; part of the state), else None."""
+        return self.forms.multipliers()
+
+    def set_multipliers(self, p: np.ndarray | None) -> None:
+        """Set the cell pressures from `multipliers` (the state z is not moved)."""
+        self.forms.set_multipliers(p)
+
+    def volume_violation(self) -> float:
+        """The largest |δ̄_e| at the current state at ν = ½; 0 otherwise (global)."""
+        return self.forms.volume_violation()
+
+    def multiplier_step(self) -> np.ndarray | None:
+        """Uzawa's step of the cell pressures at the current state (ν = ½), else None."""
+        return self.forms.multiplier_step()
+
+    def multiplier_weights(self) -> np.ndarray:
+        """The weights of the cell pressures in inner products: the owned cells' volumes."""
+        return self.forms.cell_volume
+
     def snapshot(self) -> dict:
-        """Return a copy of the whole state: z, applied loads and the terms' references."""
+        """Return a copy of the whole state.
+
+        z, the applied loads, the field, the terms' references and the cell pressures (ν = ½).
+        """
         return {"z": self.z.copy(), "load": self.load_state(), "field": self.field.copy(),
-                "refs": self.term_refs()}
+                "refs": self.term_refs(), "mult": self.multipliers()}
 
     def restore(self, snap: dict) -> None:
         """Return to a `snapshot` (the snapshot stays valid; `drop` frees it)."""
+        self.set_multipliers(snap.get("mult"))
         self.set_term_refs(snap["refs"])
         self.set_load(*snap["load"])
         self.set_field(snap["field"])

@@ -13,6 +13,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -110,19 +111,110 @@ class NonlinearSolver:
             descend: the long descent first (ramp stages; direct solver): from `qn`, or
                 from H₀ factorised at the start (K_z, or K_z + σI if indefinite).
 
-        On failure the state at the start of the solve is restored.
+        At ν = ½ the minimisation alternates with Uzawa's update of the cell pressures
+        (`ferrofem.formulations`) until every cell keeps its volume to ``solver.volume_tol``;
+        the re-minimisations after an update are chord iterations with `chord`, or with a
+        factorisation at the first minimum.
+
+        On failure the state at the start of the solve is restored (and the cell pressures).
         """
         m = self.model
         self.newton.ensure()
         t0 = time.perf_counter()
         n0 = dict(m.counts)
         z_start = m.z.copy()
+        p_start, refs_start = m.multipliers(), m.term_refs()
         try:
-            return self._solve(chord, max_it, qn, method, descend, t0, n0, z_start)
+            rec = self._solve(chord, max_it, qn, method, descend, t0, n0, z_start)
+            if p_start is not None:
+                rec = self._hold_volumes(rec, chord, max_it, method, t0, n0, z_start,
+                                         p_start, refs_start)
+            return rec
         finally:
             z_start.destroy()
 
-    def _solve(self, chord, max_it, qn, method, descend, t0, n0, z_start) -> SolveRecord:
+    def _hold_volumes(self, rec, chord, max_it, method, t0, n0, z_start, p_start,
+                      refs_start) -> SolveRecord:
+        """Uzawa's iteration at ν = ½ after the first minimum `rec` (`solve`).
+
+        The cell pressures p are a fixed point of p ↦ p + κ δ̄(u*(p)), u*(p) the minimum at
+        p. Plain Uzawa contracts the volume error by 1/(1 + κ s) per update for each
+        eigenvalue s of the pressure Schur complement; the few small ones make it slow
+        (0.68 per update on two chains at h 0.5). Anderson mixing over the last
+        `uzawa_memory` updates (Walker & Ni, SIAM J. Numer. Anal. 49, 1715 (2011)) removes
+        them as GMRES would (benchmarks/RESULTS.md, "Incompressible: ν = 0.5").
+        """
+        m, o = self.model, self.opts
+        recs = [rec]
+        # the re-minimisations stop where the first one's relative tolerance does: their own
+        # start (a pressure update's small residual) would put the goal below round-off
+        r_ref = rec.residual_norms[0] if rec.residual_norms else None
+        w = m.multiplier_weights()
+        comm = m.comm
+
+        def dot(a, b):
+            return comm.allreduce(float(np.sum(w * a * b)), op=MPI.SUM)
+
+        violation = m.volume_violation()
+        log.debug("first minimum: max |δ̄| %.3e", violation)
+        updates = 0
+        dP: list[np.ndarray] = []
+        dF: list[np.ndarray] = []
+        p_old = f_old = None
+        while violation > o.volume_tol:
+            if updates == o.uzawa_max_it:
+                m.set_multipliers(p_start)
+                self._back_to(z_start, refs_start)
+                raise SolveError(
+                    f"the cell volumes were not held after {updates} pressure updates: max "
+                    f"|δ̄| = {violation:.3e} > solver.volume_tol = {o.volume_tol:g}",
+                    PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT, sum(r.iterations for r in recs))
+            p, f = m.multipliers(), m.multiplier_step()
+            if p_old is not None:
+                dP.append(p - p_old)
+                dF.append(f - f_old)
+                del dP[:-o.uzawa_memory], dF[:-o.uzawa_memory]
+            p_old, f_old = p, f
+            p_new = p + f
+            if dF:
+                G = np.array([[dot(a, b) for b in dF] for a in dF])
+                rhs = np.array([dot(a, f) for a in dF])
+                gamma = np.linalg.lstsq(G, rhs, rcond=1e-12)[0]
+                for g, a, b in zip(gamma, dP, dF, strict=True):
+                    p_new -= g * (a + b)
+            m.set_multipliers(p_new)
+            updates += 1
+            if updates == 1 and method != "fire" and o.linear == "direct":
+                chord = m.factorise()  # near the first minimum
+            try:
+                recs.append(self._solve(chord, max_it, None, method, False, t0, n0, z_start,
+                                        r_ref))
+            except SolveError as err:
+                m.set_multipliers(p_start)
+                self._back_to(z_start, refs_start)
+                raise SolveError(f"after {updates} cell-pressure updates (max |δ̄| "
+                                 f"{violation:.3e}): {err}", err.reason, err.iterations) from err
+            violation = m.volume_violation()
+            log.debug("pressure update %d: max |δ̄| %.3e", updates, violation)
+        log.debug("volumes held to %.2e after %d pressure updates", violation, updates)
+        if len(recs) == 1:
+            return rec
+        last = recs[-1]
+        merged = SolveRecord(last.reason, sum(r.iterations for r in recs),
+                             [n for r in recs for n in r.residual_norms], last.seconds,
+                             last.residuals, last.jacobians,
+                             sum(r.chord_iterations for r in recs))
+        del self.records[-len(recs):]
+        self.records.append(merged)
+        return merged
+
+    def _solve(self, chord, max_it, qn, method, descend, t0, n0, z_start,
+               r_ref: float | None = None) -> SolveRecord:
+        """One minimisation by stages.
+
+        `r_ref`: the residual the relative tolerance refers to (a re-minimisation after a
+        pressure update: the first minimisation's start).
+        """
         m, o = self.model, self.opts
         refs_start = m.term_refs()  # moment references move with `rebase_moments`
         chord_its = 0
@@ -133,6 +225,8 @@ class NonlinearSolver:
         else:
             reason, r_first = None, None
             tol = self.tolerances()
+            if r_ref is not None:
+                tol = (tol[0], max(tol[1], tol[0] * r_ref))
             if chord is not None and o.chord_max_it > 0:
                 # with L-BFGS, the kept factorisation (a verified minimum's: positive
                 # definite) stays its H₀ instead of being refreshed where the chord stalls

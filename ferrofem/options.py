@@ -36,6 +36,12 @@ class SolverOptions:
     fire_max_steps: int = 200000
     allow_inverted: bool = False
     petsc: tuple[tuple[str, str], ...] = ()
+    volume_tol: float = 1e-10  # ν = ½: max |δ̄_e| a solve accepts (`ferrofem.formulations`)
+
+    # --- the multiplier updates at ν = ½ (`NonlinearSolver.solve`)
+    #: pressure updates per solve before it fails, and the updates Anderson mixing combines
+    uzawa_max_it: int = 30
+    uzawa_memory: int = 5
 
     # --- Newton (`ferrofem.newton`)
     #: inside the quadratic basin, ‖r‖ ≤ polish_basin ‖f‖₁ (ℓ1 norm of the nodal forces),
@@ -138,7 +144,8 @@ class SolverOptions:
         base = {"method": sc.method, "linear": sc.linear, "rtol": sc.rtol, "atol": sc.atol,
                 "max_it": sc.max_it, "chord_max_it": sc.chord_max_it,
                 "fire_dt_max": sc.fire_dt_max, "fire_max_steps": sc.fire_max_steps,
-                "allow_inverted": sc.allow_inverted, "petsc": tuple(sc.petsc)}
+                "allow_inverted": sc.allow_inverted, "petsc": tuple(sc.petsc),
+                "volume_tol": sc.volume_tol}
         if sc.lbfgs_max_it is not None:
             base["lbfgs_max_it"] = sc.lbfgs_max_it
         unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}

@@ -71,7 +71,7 @@ _CHAIN_TOL = 1e-9
 _MATCH_TOL = 1e-6
 #: (section, key): default of keys added later, left out of `Scene.scene_hash` at the default.
 _HASH_OMIT_AT_DEFAULT = {("magnetics", "apply_field"): "ramp", ("matrix", "energy"): "paper",
-                         ("mesh", "formulation"): "displacement"}
+                         ("mesh", "formulation"): "displacement", ("solver", "volume_tol"): 1e-10}
 
 
 # --- the scene ------------------------------------------------------------------------------
@@ -113,6 +113,10 @@ class Scene:
             value = getattr(self, name)
             if value is not None or name != "chains":
                 object.__setattr__(self, name, build_section(cls, value, name))
+        if self.matrix.poisson_ratio >= 0.5 and self.mesh.formulation != "mixed":
+            raise SceneError(
+                "matrix.poisson_ratio = 0.5 needs mesh.formulation = \"mixed\" (with degree = "
+                "2): the displacement formulation's volume term λ/2 (J − 1)² is infinite there")
         object.__setattr__(self, "particles", table_array(Particle)(self.particles, "particle"))
         if self.chains is not None:
             generated = generate_chains(self.chains, self.matrix.size)

@@ -159,7 +159,8 @@ class Matrix:
 
     Attributes:
         size: Box edge lengths (Lx, Ly, Lz) in R.
-        poisson_ratio: Poisson ratio ν, -1 < ν < 0.5.
+        poisson_ratio: Poisson ratio ν, -1 < ν ≤ 0.5; ν = 0.5 (incompressible) needs
+            ``mesh.formulation = "mixed"``.
         youngs_modulus: Young's modulus E, the unit of stress.
         outer: Boundary condition on the box faces, "free" (traction free) or "fixed".
         energy: The stored energy: "paper" (the paper's Eq. 1, finite at J → 0) or "log"
@@ -177,13 +178,7 @@ class Matrix:
         check(min(self.size) > 0, "matrix.size", self.size, "edge lengths must be positive")
         nu = self.poisson_ratio
         check(nu > -1, "matrix.poisson_ratio", nu, "must be > -1")
-        check(
-            nu < 0.5,
-            "matrix.poisson_ratio",
-            nu,
-            "must be < 0.5 (ν = 0.5 needs a pressure multiplier; mesh.formulation = \"mixed\" "
-            "is locking-free up to 0.4999)",
-        )
+        check(nu <= 0.5, "matrix.poisson_ratio", nu, "must be <= 0.5")
         check(self.youngs_modulus > 0, "matrix.youngs_modulus", self.youngs_modulus, "must be > 0")
 
     @property
@@ -195,6 +190,8 @@ class Matrix:
     def lam(self) -> float:
         """First Lamé parameter λ = E ν / ((1 + ν)(1 - 2ν))."""
         nu = self.poisson_ratio
+        if nu >= 0.5:
+            return math.inf
         return self.youngs_modulus * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
 
 
@@ -479,6 +476,9 @@ class Solver:
             positive definite; no chord refreshes then); each costs a triangular solve and a
             residual. Also in the saddle escape. Unset: the default of `SolverOptions.lbfgs_max_it`;
             0: chord refreshes and Newton, as before.
+        volume_tol: At ν = 0.5 (mixed form), the largest cell volume change |δ̄_e| a solve
+            accepts: the cell pressures are updated and the state re-minimised until it holds
+            (docs/theory.md, "Incompressible: ν = 0.5").
     """
 
     petsc: tuple[tuple[str, str], ...] = ()
@@ -492,6 +492,7 @@ class Solver:
     allow_inverted: bool = False
     chord_max_it: int = 50
     lbfgs_max_it: int | None = None  # (None: not in the scene hash; the default applies)
+    volume_tol: float = 1e-10
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
@@ -502,6 +503,7 @@ class Solver:
         check(self.chord_max_it >= 0, "solver.chord_max_it", self.chord_max_it, "must be >= 0")
         check(self.lbfgs_max_it is None or self.lbfgs_max_it >= 0, "solver.lbfgs_max_it",
                self.lbfgs_max_it, "must be >= 0")
+        check(self.volume_tol > 0, "solver.volume_tol", self.volume_tol, "must be > 0")
         check(self.fire_max_steps >= 1, "solver.fire_max_steps", self.fire_max_steps,
                "must be >= 1")
         check(
@@ -556,7 +558,7 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
              "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool,
-             "chord_max_it": _int, "lbfgs_max_it": _optional(_int)},
+             "chord_max_it": _int, "lbfgs_max_it": _optional(_int), "volume_tol": _float},
 }
 # fmt: on
 

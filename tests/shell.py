@@ -21,13 +21,14 @@ from ferrofem.meshing import FACE_TAGS, MATRIX_TAG, MeshInfo, particle_tag
 from ferrofem.scene import scene_from_dict
 
 
-def shell_scene(b, nu, degree, size, far_size, order, **load):
+def shell_scene(b, nu, degree, size, far_size, order, formulation="displacement",
+                energy="paper", **load):
     """Return a scene whose single particle sits at the centre of the shell's bounding box."""
     return scene_from_dict({
-        "matrix": {"size": [2 * b] * 3, "poisson_ratio": nu, "outer": "fixed"},
+        "matrix": {"size": [2 * b] * 3, "poisson_ratio": nu, "outer": "fixed", "energy": energy},
         "particle": [{"center": [b, b, b]}],
         "mesh": {"size": size, "far_size": far_size, "degree": degree, "geometry_order": order,
-                 "grading_distance": b - 1},
+                 "grading_distance": b - 1, "formulation": formulation},
         "load": {"particle": [{"index": 0, **load}]},
         "solver": {"rtol": 1e-11, "atol": 1e-12},
     })

@@ -30,8 +30,8 @@ def with_options(sc, formulation="mixed", energy="paper", degree=2):
 
 
 def shell_reactions(nu, formulation, energy="paper", size=0.3, far=1.0):
-    sc = shell_scene(B, nu, 2, size, far, 2, displacement=[U, 0, 0], rotation=[0, 0, THETA])
-    sc = with_options(sc, formulation, energy)
+    sc = shell_scene(B, nu, 2, size, far, 2, formulation, energy, displacement=[U, 0, 0],
+                     rotation=[0, 0, THETA])
     fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
     fg.relax()
     F, T = fg.particle_reactions()
@@ -50,6 +50,41 @@ def test_sphere_nearly_incompressible_within_one_percent(energy):
     assert rT == pytest.approx(1.0, abs=0.01)
 
 
+@pytest.mark.parametrize("energy", ["paper", "log"])
+def test_sphere_incompressible_within_one_percent(energy):
+    """ν = 0.5 exactly: cell volumes held by multipliers (augmented Lagrangian, Uzawa).
+
+    The exact solution at ν = ½ is the Stokes-like limit F∞ = 6πμaU; measured +0.05 % /
+    +0.55 % at size 0.3, as at ν = 0.4999. Every cell keeps its volume to solver.volume_tol.
+    """
+    from ferrofem.options import SolverOptions
+
+    sc = shell_scene(B, 0.5, 2, 0.3, 1.0, 2, "mixed", energy, displacement=[U, 0, 0],
+                     rotation=[0, 0, THETA])
+    fg = Ferrogel(sc, MPI.COMM_WORLD, mesh=shell_mesh(sc))
+    assert fg.forms.incompressible and np.all(fg.multipliers() == 0)
+    fg.relax()
+    F, T = fg.particle_reactions()
+    mu, k = sc.matrix.mu, 1 / B
+    assert stokes_like_force(0.5, U, mu) == pytest.approx(6 * np.pi * mu * U, rel=1e-14)
+    rF = F[0, 0] / (stokes_like_force(0.5, U, mu) * translation_factor(k, 0.5))
+    rT = T[0, 2] / (8 * np.pi * mu * THETA / (1 - k**3))
+    assert rF == pytest.approx(1.0, abs=0.01)
+    assert rT == pytest.approx(1.0, abs=0.01)
+    assert fg.volume_violation() <= SolverOptions().volume_tol
+    # the pressures carry the load: p ~ μ U/a near the sphere, not zero
+    assert np.abs(fg.multipliers()).max() > 1e-2 * mu * U
+    fg.destroy()
+
+
+def test_incompressible_needs_the_mixed_formulation():
+    with pytest.raises(SceneError, match="poisson_ratio = 0.5 needs mesh.formulation"):
+        scene_from_dict({"particle": [{"center": [5, 5, 5]}], "matrix": {"poisson_ratio": 0.5}})
+    with pytest.raises(SceneError, match="matrix.poisson_ratio.*<= 0.5"):
+        scene_from_dict({"particle": [{"center": [5, 5, 5]}], "matrix": {"poisson_ratio": 0.51},
+                         "mesh": {"formulation": "mixed", "degree": 2}})
+
+
 def test_mixed_and_displacement_agree_without_locking():
     """At ν = 0.3 both converge to the exact solution.
 
@@ -60,6 +95,24 @@ def test_mixed_and_displacement_agree_without_locking():
     disp = np.array(shell_reactions(0.3, "displacement"))
     assert np.abs(mixed - disp).max() < 0.01, (mixed, disp)
     assert np.abs(mixed - 1).max() < 0.01, mixed
+
+
+def test_taylor_incompressible_energy_residual_jacobian():
+    """ν = ½: the augmented Lagrangian Π(u; p) at fixed, non-zero cell pressures p.
+
+    Its residual and Jacobian (with the terms p ∂²J and κ Gᵀ G) are those of the functional
+    the solvers minimise between two pressure updates: rates 2, 3 and 2 at |θ| ~ 0.5.
+    """
+    sc = two_particle_scene(outer="fixed", torque=[0.1, 0.0, 0.2])
+    d = sc.to_dict()
+    sc = sc.replace(matrix={**d["matrix"], "poisson_ratio": 0.5},
+                    mesh={**d["mesh"], "degree": 2, "formulation": "mixed"})
+    fg = Ferrogel(sc, MPI.COMM_WORLD)
+    p = fg.multipliers()
+    p[:] = np.random.default_rng(5).normal(scale=0.1, size=p.size)
+    fg.set_multipliers(p)
+    assert_taylor_rates(taylor_rates(fg, 7))
+    fg.destroy()
 
 
 @pytest.mark.parametrize("energy", ["paper", "log"])
@@ -96,9 +149,9 @@ def test_taylor_mixed_energy_residual_jacobian(outer, energy):
     fg.destroy()
 
 
-def free_pair(field):
+def free_pair(field, nu=0.4999):
     return scene_from_dict({
-        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": 0.4999, "outer": "fixed"},
+        "matrix": {"size": [9.0, 6.0, 6.0], "poisson_ratio": nu, "outer": "fixed"},
         "particle": [{"center": [3.2, 3.0, 3.0]}, {"center": [5.8, 3.0, 3.0]}],
         "magnetics": {"coupling": "free", "moment": 1.0, "field": list(field), "initial": "x"},
         "mesh": {"size": 0.5, "far_size": 1.0, "degree": 2, "formulation": "mixed"},
@@ -106,15 +159,17 @@ def free_pair(field):
     })
 
 
-def test_mixed_minimum_is_not_flagged_and_saddle_is_escaped():
-    """As tests/test_stability.py's saddle, at ν = 0.4999 in mixed form.
+@pytest.mark.parametrize("nu", [0.4999, 0.5])
+def test_mixed_minimum_is_not_flagged_and_saddle_is_escaped(nu):
+    """As tests/test_stability.py's saddle, at ν = 0.4999 and 0.5 in mixed form.
 
     Moments along +x in B = −2 x̂ are a saddle with 4 negative eigenvalues (2 tangent
     directions per moment); the escape ends in a minimum with the moments along the field,
     and the zero-field equilibrium is a minimum (the condensed system is displacement-only,
-    so the inertia counts directly).
+    so the inertia counts directly; at ν = 0.5 it is the augmented Lagrangian's Hessian, whose
+    penalty κ GᵀG makes it positive off the volume constraints).
     """
-    fg = Ferrogel(free_pair((0.0, 0.0, 0.0)), MPI.COMM_WORLD)
+    fg = Ferrogel(free_pair((0.0, 0.0, 0.0), nu), MPI.COMM_WORLD)
     fg.equilibrate()
     ine = stability.inertia(fg)
     assert ine.stable and ine.negative == 0 and ine.zero == 0, ine
@@ -155,12 +210,14 @@ def test_mixed_needs_p2():
                          "mesh": {"formulation": "mixed", "degree": 1}})
 
 
-def test_a_mixed_stretch_resumes_to_the_same_steps(tmp_path):
-    """The mixed form's state is z alone: stopped after 2 steps and resumed, the same rows.
+@pytest.mark.parametrize("nu, energy", [(0.4999, "log"), (0.5, "paper")])
+def test_a_mixed_stretch_resumes_to_the_same_steps(tmp_path, nu, energy):
+    """Stopped after 2 steps and resumed: the same rows.
 
-    Two chains at ν = 0.4999, P2 with the condensed pressure and the log energy, to 2 % in
-    1 % steps; checkpoints every step. Every column but the wall time agrees to 1e-10
-    relative with the uninterrupted run's (the same operations from the same state).
+    Two chains, P2 with the condensed pressure, to 2 % in 1 % steps; checkpoints every step.
+    At ν = 0.4999 the state is z alone; at ν = 0.5 the cell pressures are part of it (saved
+    per rank). Every column but the wall time agrees to 1e-10 relative with the
+    uninterrupted run's (the same operations from the same state).
     """
     from test_stretch import STEP_COLUMNS, read_steps, small_stretch
 
@@ -168,8 +225,8 @@ def test_a_mixed_stretch_resumes_to_the_same_steps(tmp_path):
 
     sc = small_stretch(max_strain=0.02, step=0.01)
     d = sc.to_dict()
-    d["matrix"]["poisson_ratio"] = 0.4999
-    d["matrix"]["energy"] = "log"
+    d["matrix"]["poisson_ratio"] = nu
+    d["matrix"]["energy"] = energy
     sc = sc.replace(matrix=d["matrix"], mesh={"size": 0.5, "far_size": 1.5, "degree": 2,
                                               "formulation": "mixed"})
     full = run_stretch(sc, tmp_path / "full", MPI.COMM_WORLD, checkpoint_every=1)

@@ -23,16 +23,18 @@ from ferrofem.scene import scene_from_dict
 pytestmark = pytest.mark.mpi
 
 
-def scene(degree, coupling="unmag", formulation="displacement"):
+def scene(degree, coupling="unmag", formulation="displacement", nu=0.45):
     return scene_from_dict({
         "magnetics": {"coupling": coupling, "moment": 1.0, "field": [0.0, 0.3, 0.0]},
-        "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": 0.45},
+        "matrix": {"size": [11.0, 7.6, 6.0], "poisson_ratio": nu},
         "particle": [{"center": [x, y, 3.0]} for y in (2.5, 5.1) for x in (3.0, 5.5, 8.0)],
         "mesh": {"size": 0.5, "far_size": 1.0, "degree": degree, "formulation": formulation},
         "load": {"clamped": True, "clamp_displacement": [-0.05, 0.08],
                  "particle": [{"index": 1, "torque": [0.05, 0.0, 0.02]},
                               {"index": 4, "force": [0.0, 0.01, -0.02]}]},
-        "solver": {"rtol": 1e-12, "atol": 1e-13},
+        # ν = 0.5: the augmented Lagrangian's round-off floor (~1.5e-13 here) lies above
+        # 1e-13, so both solves stop at 1e-11 relative instead
+        "solver": {"rtol": 1e-12, "atol": 1e-13} if nu < 0.5 else {"rtol": 1e-11, "atol": 1e-12},
     })
 
 
@@ -46,14 +48,17 @@ def solve(sc, comm):
     return F, T, U, rot, e
 
 
-@pytest.mark.parametrize("degree, coupling, formulation", [
-    (1, "unmag", "displacement"), (2, "unmag", "displacement"), (1, "cov-aligned", "displacement"),
-    (1, "free", "displacement"), (1, "cov-alternating", "displacement"), (2, "free", "mixed")])
-def test_serial_and_parallel_agree(degree, coupling, formulation):
+@pytest.mark.parametrize("degree, coupling, formulation, nu", [
+    (1, "unmag", "displacement", 0.45), (2, "unmag", "displacement", 0.45),
+    (1, "cov-aligned", "displacement", 0.45), (1, "free", "displacement", 0.45),
+    (1, "cov-alternating", "displacement", 0.45), (2, "free", "mixed", 0.45),
+    (2, "cov-aligned", "mixed", 0.5)])
+def test_serial_and_parallel_agree(degree, coupling, formulation, nu):
+    """ν = 0.5: the cell pressures are updated on each rank's own cells (Uzawa)."""
     world = MPI.COMM_WORLD
     if world.size == 1:
         pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    sc = scene(degree, coupling, formulation)
+    sc = scene(degree, coupling, formulation, nu)
     par = solve(sc, world)
     ser = solve(sc, MPI.COMM_SELF)
     names = ("force", "torque", "translation", "rotation", "energy")

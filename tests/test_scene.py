@@ -291,7 +291,8 @@ BAD_SCENES = [
     ("[[particle]]\ncenter = [0.5, 5.2, 5.2]\n", r"particle\[0\].*outside the box.*x0"),
     ("[[particle]]\ncenter = [5.0, 5.2, 30.0]\n", r"particle\[0\].*outside the box.*z1"),
     ("[[particle]]\ncenter = [5.0, 1.1, 5.2]\n", r"particle\[0\].*too close to wall y0"),
-    ("[matrix]\npoisson_ratio = 0.5\n", r"matrix.poisson_ratio = 0.5: must be < 0.5"),
+    ("[matrix]\npoisson_ratio = 0.5\n", "matrix.poisson_ratio = 0.5 needs mesh.formulation"),
+    ("[matrix]\npoisson_ratio = 0.6\n", r"matrix.poisson_ratio = 0.6: must be <= 0.5"),
     ("[matrix]\npoisson_ratio = -1.0\n", "matrix.poisson_ratio"),
     ("[matrix]\nyoungs_modulus = 0\n", "matrix.youngs_modulus = 0: must be > 0"),
     ("[matrix]\nsize = [10.0, -1.0, 10.0]\n", "matrix.size"),
@@ -408,7 +409,7 @@ def test_scene_hash():
 
 
 def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
-    """Keys added later (apply_field, energy, formulation) leave the hash at their defaults."""
+    """Keys added later (apply_field, energy, formulation, volume_tol): default, same hash."""
     from ferrofem.scene import _hash
 
     scene = load_scene_string(chain_toml(3))
@@ -416,6 +417,7 @@ def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
     assert d["magnetics"].pop("apply_field") == "ramp"
     assert d["matrix"].pop("energy") == "paper"
     assert d["mesh"].pop("formulation") == "displacement"
+    assert d["solver"].pop("volume_tol") == 1e-10
     assert "gap_size" not in d["mesh"]
     assert scene.scene_hash() == _hash(d)
     mixed = scene.replace(mesh={**scene.to_dict()["mesh"], "degree": 2,
