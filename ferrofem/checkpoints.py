@@ -223,12 +223,15 @@ class Checkpoints:
         if ranks != self.comm.size:
             return (f"--resume: checkpoint written on {ranks} ranks; resume with mpirun -n "
                     f"{ranks}")
+        # ν = ½: the cell pressures are part of the state (`write`)
+        kinds = ("z", "pressure") if self.scene.matrix.poisson_ratio >= 0.5 else ("z",)
         for r in range(ranks):
-            f = final / f"z_rank{r}.npy"
-            try:
-                np.load(f, mmap_mode="r")  # reads the header, checks the length
-            except (OSError, ValueError) as err:
-                return f"--resume: {f} is unreadable ({err}){restart}"
+            for kind in kinds:
+                f = final / f"{kind}_rank{r}.npy"
+                try:
+                    np.load(f, mmap_mode="r")  # reads the header, checks the length
+                except (OSError, ValueError) as err:
+                    return f"--resume: {f} is unreadable ({err}){restart}"
         return None
 
     def load(self, fg) -> Progress:
@@ -267,12 +270,8 @@ class Checkpoints:
         for i, v in enumerate(meta["constraints_rhs"]):
             fg.constraints.set_rhs(i, v)
         fg.set_field(np.array(meta["field"]))
-        if fg.multipliers() is not None:
-            f = final / f"pressure_rank{self.rank}.npy"
-            if not f.exists():
-                raise ResumeError(f"--resume: {f} is missing (the cell pressures of a ν = 0.5 "
-                                  "run); start the run afresh (--overwrite)")
-            fg.set_multipliers(np.load(f))
+        if fg.multipliers() is not None:  # (`precheck` found the file readable)
+            fg.set_multipliers(np.load(final / f"pressure_rank{self.rank}.npy"))
         arr = np.load(final / f"z_rank{self.rank}.npy")
         fg.z.getArray()[:] = arr
         fg.z.assemble()

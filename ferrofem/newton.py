@@ -209,8 +209,8 @@ class Newton:
                   self.phase, norm)
 
     # ------------------------------------------------------------------ the solve
-    def run(self, norms: list[float], r_first: float | None = None, budget: int | None = None
-            ) -> tuple[int, int]:
+    def run(self, norms: list[float], r_first: float | None = None, budget: int | None = None,
+            r_ref: float | None = None) -> tuple[int, int]:
         """Newton from the model's z in phases 1–3; return (reason, iterations).
 
         Args:
@@ -218,6 +218,8 @@ class Newton:
             r_first: the residual the solve started from, if other stages came first (the
                 relative tolerance refers to it).
             budget: at most this many iterations in phase 1 (all its shifted retries).
+            r_ref: a larger residual the relative tolerance refers to instead (a
+                re-minimisation after a pressure update: `NonlinearSolver.solve`).
         """
         m, o = self.model, self.opts
         snes = self.ensure()
@@ -225,7 +227,7 @@ class Newton:
             norms.clear()
         self.norms = norms
         self.chord_its = len(norms) - 1 if r_first is not None else 0
-        self.r_first = r_first
+        self.r_first = r_first if r_ref is None else max(r_ref, r_first or 0.0)
         self.r_phase2 = np.inf
         self.r_last = np.inf
         # phase 1: energy line search; where the Newton direction is no descent direction

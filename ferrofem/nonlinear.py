@@ -170,7 +170,7 @@ class NonlinearSolver:
                     f"|δ̄| = {violation:.3e} > solver.volume_tol = {o.volume_tol:g}",
                     PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT, sum(r.iterations for r in recs))
             p, f = m.multipliers(), m.multiplier_step()
-            if p_old is not None:
+            if p_old is not None and o.uzawa_memory > 0:
                 dP.append(p - p_old)
                 dF.append(f - f_old)
                 del dP[:-o.uzawa_memory], dF[:-o.uzawa_memory]
@@ -184,16 +184,18 @@ class NonlinearSolver:
                     p_new -= g * (a + b)
             m.set_multipliers(p_new)
             updates += 1
-            if updates == 1 and method != "fire" and o.linear == "direct":
-                chord = m.factorise()  # near the first minimum
             try:
+                if (updates == 1 and (method or o.method) != "fire" and o.linear == "direct"
+                        and o.chord_max_it > 0):
+                    chord = m.factorise()  # near the first minimum
                 recs.append(self._solve(chord, max_it, None, method, False, t0, n0, z_start,
                                         r_ref))
             except SolveError as err:
                 m.set_multipliers(p_start)
                 self._back_to(z_start, refs_start)
+                its = sum(r.iterations for r in recs) + err.iterations
                 raise SolveError(f"after {updates} cell-pressure updates (max |δ̄| "
-                                 f"{violation:.3e}): {err}", err.reason, err.iterations) from err
+                                 f"{violation:.3e}): {err}", err.reason, its) from err
             violation = m.volume_violation()
             log.debug("pressure update %d: max |δ̄| %.3e", updates, violation)
         log.debug("volumes held to %.2e after %d pressure updates", violation, updates)
@@ -221,7 +223,7 @@ class NonlinearSolver:
         method = method or o.method
         norms = self.norms
         if method == "fire":
-            reason, its = self._fire()
+            reason, its = self._fire(r_ref)
         else:
             reason, r_first = None, None
             tol = self.tolerances()
@@ -248,7 +250,7 @@ class NonlinearSolver:
                     res = self.lbfgs.descent(None, norms, tol, r_first)
                     reason, chord_its = res.reason, res.iterations
             if reason is None:
-                reason, its = self.newton.run(norms, r_first, max_it)
+                reason, its = self.newton.run(norms, r_first, max_it, r_ref)
             else:
                 its = 0
         m.set_state(m.z)
@@ -290,10 +292,15 @@ class NonlinearSolver:
         z_start.copy(m.z)
         m.set_state(m.z)
 
-    def _fire(self) -> tuple[int, int]:
-        """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps)."""
+    def _fire(self, r_ref: float | None = None) -> tuple[int, int]:
+        """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps).
+
+        `r_ref`: as in `_solve` (the goal rtol·r_ref instead of rtol times FIRE's own start).
+        """
         m, o = self.model, self.opts
         rtol, atol = self.tolerances()  # as for Newton, options included
+        if r_ref is not None:
+            atol = max(atol, rtol * r_ref)
 
         def evaluate(z, r):
             m.set_state(z)

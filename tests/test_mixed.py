@@ -234,6 +234,16 @@ def test_a_mixed_stretch_resumes_to_the_same_steps(tmp_path, nu, energy):
     part = run_stretch(sc, tmp_path / "part", MPI.COMM_WORLD, checkpoint_every=1,
                        stop_after=2)
     assert part["status"].startswith("interrupted")
+    if nu == 0.5:  # the pressures are prechecked as z is: a cut file is named, nothing runs
+        import shutil
+
+        from ferrofem.checkpoints import ResumeError
+
+        shutil.copytree(tmp_path / "part", tmp_path / "cut")
+        f = tmp_path / "cut" / "checkpoint" / "pressure_rank0.npy"
+        f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])
+        with pytest.raises(ResumeError, match="pressure_rank0.npy is unreadable"):
+            run_stretch(sc, tmp_path / "cut", MPI.COMM_WORLD, checkpoint_every=1, resume=True)
     again = run_stretch(sc, tmp_path / "part", MPI.COMM_WORLD, checkpoint_every=1,
                         resume=True)
     assert again["status"] == "completed"
