@@ -71,13 +71,12 @@ def checks(demo, table, fields):
                (bool(d_one < d0 / 4) if d0 >= 0.01 * np.nanmax(f0.mean) else None)
                if have and np.isfinite(d0) else None,
                f"{d_one:.3g} against {d0:.3g} F0" if have else f"{one:g} B0 not computed")
-    h0 = relative_hysteresis(*table[(lo, "force")])
     h_one = relative_hysteresis(*table[(one, "force")]) if have else float("nan")
     demo.check(f"already at B_x = {one:g} the hysteresis considerably reduced (under half of "
                "zero field's, relative to the loading work)",
-               bool(h_one < h0 / 2) if have and np.isfinite(h0) and np.isfinite(h_one)
+               bool(h_one < a0 / 2) if have and np.isfinite(a0) and np.isfinite(h_one)
                else None,
-               f"{h_one:.3g} against {h0:.3g}" if have else f"{one:g} B0 not computed")
+               f"{h_one:.3g} against {a0:.3g}" if have else f"{one:g} B0 not computed")
 
 
 def main(argv=None) -> int:

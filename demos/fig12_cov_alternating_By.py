@@ -21,15 +21,9 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure
+from figures_common import FIELDS_COV, by_field, field_figure, plateau_removed
 
-from ferrofem.curves import Estimate, above, plateau_ratio
-
-
-def _removed(r0: float, r1: float) -> bool | None:
-    """The plateau removed: the ratio grows and reaches 1/3, beyond the one-seed margins."""
-    grows, reaches = above(Estimate([r1]), Estimate([r0])), above(Estimate([r1]), 1 / 3)
-    return False if False in (grows, reaches) else (True if grows and reaches else None)
+from ferrofem.curves import plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -38,7 +32,7 @@ def checks(demo, table, fields):
     r0, r1 = ratios[fields[0]], ratios[fields[-1]]
     known = np.isfinite(r0) and np.isfinite(r1)
     demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
-               _removed(r0, r1) if known else None,
+               plateau_removed(r0, r1) if known else None,
                by_field(ratios))
     lo = table[(fields[-1], "S_m")][0]
     ok = np.isfinite(lo.mean)

@@ -449,6 +449,18 @@ def field_figure(figure: str, system: str, axis: str, fields, snapshot_at, doc: 
     return demo.finish()
 
 
+def plateau_removed(r0: float, r1: float) -> bool | None:
+    """The plateau removed by a field: its slope ratio grows from r0 and reaches 1/3.
+
+    Each ratio is one member's, so both comparisons are made beyond the one-seed margins
+    (`ferrofem.curves.Estimate`); None where a margin decides neither way.
+    """
+    from ferrofem.curves import Estimate, above
+
+    grows, reaches = above(Estimate([r1]), Estimate([r0])), above(Estimate([r1]), 1 / 3)
+    return False if False in (grows, reaches) else (True if grows and reaches else None)
+
+
 def every(verdicts, missing: bool) -> bool | None:
     """The verdict on a statement about every field (or member).
 

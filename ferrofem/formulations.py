@@ -159,6 +159,10 @@ class DisplacementForms:
         """Uzawa's step κ δ̄_e at the current u (owned cells), or None without constraints."""
         return None
 
+    def multiplier_weights(self) -> np.ndarray | None:
+        """The cell pressures' weights in inner products (the owned cells' volumes), or None."""
+        return None
+
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
 
@@ -287,6 +291,10 @@ class MeanDilatationForms(DisplacementForms):
     def multiplier_step(self) -> np.ndarray | None:
         """Uzawa's step κ δ̄_e at the current u (owned cells; module docstring)."""
         return None if self.p_mult is None else self.kappa * self.mean_dilatation()
+
+    def multiplier_weights(self) -> np.ndarray | None:
+        """The owned cells' volumes (the pressures' weights), or None below ν = ½."""
+        return None if self.p_mult is None else self.cell_volume
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""

@@ -467,9 +467,9 @@ class DisplacementModel(StateOutputs):
         """Uzawa's step of the cell pressures at the current state (ν = ½), else None."""
         return self.forms.multiplier_step()
 
-    def multiplier_weights(self) -> np.ndarray:
-        """The weights of the cell pressures in inner products: the owned cells' volumes."""
-        return self.forms.cell_volume
+    def multiplier_weights(self) -> np.ndarray | None:
+        """The weights of the cell pressures in inner products (owned cells), else None."""
+        return self.forms.multiplier_weights()
 
     def snapshot(self) -> dict:
         """Return a copy of the whole state.

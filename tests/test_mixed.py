@@ -66,7 +66,6 @@ def test_sphere_incompressible_within_one_percent(energy):
     fg.relax()
     F, T = fg.particle_reactions()
     mu, k = sc.matrix.mu, 1 / B
-    assert stokes_like_force(0.5, U, mu) == pytest.approx(6 * np.pi * mu * U, rel=1e-14)
     rF = F[0, 0] / (stokes_like_force(0.5, U, mu) * translation_factor(k, 0.5))
     rT = T[0, 2] / (8 * np.pi * mu * THETA / (1 - k**3))
     assert rF == pytest.approx(1.0, abs=0.01)

@@ -767,7 +767,9 @@ def test_a_stretch_records_the_reactions_of_held_faces(tmp_path):
     assert np.abs(R[0]).max() < 1e-9 and np.abs(R[1]).max() > 1e-3
     assert np.allclose(R[1], R[3], rtol=1e-7, atol=1e-9 * np.abs(R[1]).max())
     part, out2 = run(tmp_path, "part", sc, checkpoint_every=2, stop_after=3)
+    assert part["status"].startswith("interrupted")
     again, _ = run(tmp_path, "part", sc, checkpoint_every=2, resume=True)
+    assert again["status"] == "completed"
     with open(out2 / "face_reactions.csv") as f:
         R2 = np.array([[float(v) for k, v in r.items() if k != "step"]
                        for r in csv.DictReader(f)])
