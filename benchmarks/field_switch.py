@@ -10,7 +10,8 @@ minimum. ferrofem ramps the field by continuation (`Ferrogel.ramp_field`) and es
 saddles the ramp may end on (`stability.escape`, as the stretch protocol's verification
 does). For `scenes/quick_sample.toml` with the given coupling and field this prints, for
 both ways from the same zero-field state: the energy, S_m, S_r, inverted cells, the number
-of negative eigenvalues of the reduced Hessian and the wall time.
+of negative eigenvalues of the reduced Hessian and the wall time; with `--fire-rtols`, also
+for FIRE stopped early (`SolverOptions.switch_fire_rtol`) and polished by Newton.
 """
 
 import argparse
@@ -44,6 +45,9 @@ def main() -> None:
     ap.add_argument("--scene", default=str(TOP / "scenes" / "quick_sample.toml"))
     ap.add_argument("--coupling", default="cov-alternating")
     ap.add_argument("--field", default="6,0,0", help="B in B0, as x,y,z")
+    ap.add_argument("--fire-rtols", default="",
+                    help="also switch with FIRE stopped at these relative residuals "
+                         "(comma-separated; SolverOptions.switch_fire_rtol), Newton after")
     args = ap.parse_args()
     B = tuple(float(v) for v in args.field.split(","))
     sc = Member(args.coupling, B).scene(load_scene(args.scene))
@@ -70,6 +74,13 @@ def main() -> None:
     t0 = time.perf_counter()
     recs = fg.switch_field(np.array(B))  # as magnetics.apply_field = "fire"
     report(fg, f"switched on + FIRE ({recs[0].iterations} steps) + Newton", t0)
+    for rtol in [float(x) for x in args.fire_rtols.split(",") if x]:
+        fg.restore(start)
+        fg.continuation.opts = fg.options.replace(switch_fire_rtol=rtol)
+        t0 = time.perf_counter()
+        recs = fg.switch_field(np.array(B))
+        report(fg, f"switched on + FIRE to {rtol:g} ({recs[0].iterations} steps) + Newton "
+                   f"({recs[1].iterations} iterations)", t0)
     fg.destroy()
 
 

@@ -405,9 +405,9 @@ class Continuation:
         The paper applies the field to the equilibrated, anchored sample and lets FIRE relax it
         (Sec. II–III), a damped dynamics from the zero-field state. The minimum it ends in can
         differ from the one the continuation of `ramp_field` follows (benchmarks/
-        field_switch.py). FIRE stops at ``solver.rtol`` relative to its first residual; a
-        Newton solve then polishes to the solver's tolerances. Default B: the scene's
-        ``magnetics.field``.
+        field_switch.py). FIRE stops at ``switch_fire_rtol`` (default ``solver.rtol``)
+        relative to its first residual; a Newton solve then polishes to the solver's
+        tolerances. Default B: the scene's ``magnetics.field``.
         """
         m = self.model
         target = m.field_target if B is None else np.asarray(B, dtype=float)
@@ -415,7 +415,7 @@ class Continuation:
         m.set_field(target)
         if not m.terms or unchanged:
             return []
-        recs = [self.solver.solve(method="fire")]
+        recs = [self.solver.solve(method="fire", fire_rtol=self.opts.switch_fire_rtol)]
         log.info("field switched on: FIRE %s in %d steps", recs[0].reason, recs[0].iterations)
         recs.append(self.solver.solve(method="newton"))
         return recs

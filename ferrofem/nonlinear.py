@@ -96,7 +96,7 @@ class NonlinearSolver:
 
     def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
               qn: PETSc.KSP | None = None, method: str | None = None,
-              descend: bool = False) -> SolveRecord:
+              descend: bool = False, fire_rtol: float | None = None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless it converged.
 
         Args:
@@ -110,6 +110,8 @@ class NonlinearSolver:
             method: "newton" or "fire", overriding ``solver.method`` for this solve.
             descend: the long descent first (ramp stages; direct solver): from `qn`, or
                 from H₀ factorised at the start (K_z, or K_z + σI if indefinite).
+            fire_rtol: FIRE's relative tolerance instead of the solver's (a FIRE solve that
+                a Newton solve polishes afterwards).
 
         At ν = ½ the minimisation alternates with Uzawa's update of the cell pressures
         (`ferrofem.formulations`) until every cell keeps its volume to ``solver.volume_tol``;
@@ -125,7 +127,8 @@ class NonlinearSolver:
         z_start = m.z.copy()
         p_start, refs_start = m.multipliers(), m.term_refs()
         try:
-            rec = self._solve(chord, max_it, qn, method, descend, t0, n0, z_start)
+            rec = self._solve(chord, max_it, qn, method, descend, t0, n0, z_start,
+                              fire_rtol=fire_rtol)
             if p_start is not None:
                 rec = self._hold_volumes(rec, chord, max_it, method, t0, n0, z_start,
                                          p_start, refs_start)
@@ -211,11 +214,11 @@ class NonlinearSolver:
         return merged
 
     def _solve(self, chord, max_it, qn, method, descend, t0, n0, z_start,
-               r_ref: float | None = None) -> SolveRecord:
+               r_ref: float | None = None, fire_rtol: float | None = None) -> SolveRecord:
         """One minimisation by stages.
 
         `r_ref`: the residual the relative tolerance refers to (a re-minimisation after a
-        pressure update: the first minimisation's start).
+        pressure update: the first minimisation's start). `fire_rtol`: as in `solve`.
         """
         m, o = self.model, self.opts
         refs_start = m.term_refs()  # moment references move with `rebase_moments`
@@ -223,7 +226,7 @@ class NonlinearSolver:
         method = method or o.method
         norms = self.norms
         if method == "fire":
-            reason, its = self._fire(r_ref)
+            reason, its = self._fire(r_ref, fire_rtol)
         else:
             reason, r_first = None, None
             tol = self.tolerances()
@@ -292,13 +295,17 @@ class NonlinearSolver:
         z_start.copy(m.z)
         m.set_state(m.z)
 
-    def _fire(self, r_ref: float | None = None) -> tuple[int, int]:
+    def _fire(self, r_ref: float | None = None, fire_rtol: float | None = None
+              ) -> tuple[int, int]:
         """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps).
 
         `r_ref`: as in `_solve` (the goal rtol·r_ref instead of rtol times FIRE's own start).
+        `fire_rtol`: the relative tolerance instead of the solver's.
         """
         m, o = self.model, self.opts
         rtol, atol = self.tolerances()  # as for Newton, options included
+        if fire_rtol is not None:
+            rtol = fire_rtol
         if r_ref is not None:
             atol = max(atol, rtol * r_ref)
 

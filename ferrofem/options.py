@@ -90,6 +90,12 @@ class SolverOptions:
     #: (benchmarks/RESULTS.md, "The descent's H₀ refreshed on the way")
     descent_refresh_it: int = 100
 
+    # --- the field switched on at once (`Continuation.switch_field`)
+    #: FIRE stops at this residual relative to its first one (None: rtol); Newton then
+    #: polishes to rtol/atol. Below it FIRE only converges inside the basin it has reached
+    #: (benchmarks/RESULTS.md, "FIRE's stop when the field is switched on")
+    switch_fire_rtol: float | None = None
+
     # --- continuation (`ferrofem.continuation`)
     #: Newton iterations of a ramp stage before it is halved, and at most this many make a
     #: relax or ramp step easy: the next one doubles

@@ -117,12 +117,14 @@ def test_field_switched_on_by_fire_reaches_the_ramps_minimum():
 
     A cov particle in a field perpendicular to its moment has one minimum (see above), so
     both ways of applying the field must end in it: the rotation to 1e-6 of its size (both
-    end with Newton to atol 1e-12), on a coarse P1 shell that keeps FIRE short.
+    end with Newton to atol 1e-12), on a coarse P1 shell that keeps FIRE short. FIRE stopped
+    early (`switch_fire_rtol`) leaves the rest to Newton: the same minimum in fewer steps.
     """
+    from ferrofem.options import SolverOptions
     from ferrofem.scene import scene_from_dict
 
-    thetas = []
-    for apply_field in ("ramp", "fire"):
+    thetas, fire_steps = [], []
+    for apply_field, fire_rtol in (("ramp", None), ("fire", None), ("fire", 1e-4)):
         sc = scene_from_dict({
             "matrix": {"size": [8.0] * 3, "poisson_ratio": 0.3, "outer": "fixed"},
             "particle": [{"center": [4.0] * 3}],
@@ -131,12 +133,17 @@ def test_field_switched_on_by_fire_reaches_the_ramps_minimum():
             "mesh": {"size": 0.5, "far_size": 2.0},
             "solver": {"rtol": 1e-11, "atol": 1e-12},
         })
-        fg = Ferrogel(sc, MPI.COMM_WORLD)
+        opts = SolverOptions.from_scene(sc, switch_fire_rtol=fire_rtol)
+        fg = Ferrogel(sc, MPI.COMM_WORLD, options=opts)
         recs = fg.equilibrate()
         if apply_field == "fire":
             assert recs[-2].residuals > 100, recs[-2]  # FIRE ran (then Newton polished)
+            assert recs[-1].iterations >= 1 or fire_rtol is None, recs[-1]
+            fire_steps.append(recs[-2].iterations)
             assert fg.switch_field() == []  # the field is on already: nothing to relax
         thetas.append(fg.particle_state()[1][0])
         fg.destroy()
     assert thetas[0][2] > 0.01
-    assert np.allclose(thetas[1], thetas[0], rtol=0, atol=1e-6 * thetas[0][2]), thetas
+    for theta in thetas[1:]:
+        assert np.allclose(theta, thetas[0], rtol=0, atol=1e-6 * thetas[0][2]), thetas
+    assert fire_steps[1] < 0.7 * fire_steps[0], fire_steps
