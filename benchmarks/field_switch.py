@@ -76,9 +76,8 @@ def main() -> None:
     report(fg, f"switched on + FIRE ({recs[0].iterations} steps) + Newton", t0)
     for rtol in [float(x) for x in args.fire_rtols.split(",") if x]:
         fg.restore(start)
-        fg.continuation.opts = fg.options.replace(switch_fire_rtol=rtol)
         t0 = time.perf_counter()
-        recs = fg.switch_field(np.array(B))
+        recs = fg.switch_field(np.array(B), fire_rtol=rtol)
         report(fg, f"switched on + FIRE to {rtol:g} ({recs[0].iterations} steps) + Newton "
                    f"({recs[1].iterations} iterations)", t0)
     fg.destroy()

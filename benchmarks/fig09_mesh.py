@@ -16,7 +16,6 @@ it prints the cells, unknowns, wall time, S_m unstretched, the forces at 2, 10, 
 """
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
@@ -61,8 +60,7 @@ def run(size: float, out: Path, field) -> Path:
 def row(size: float, d: Path) -> str:
     """The table row of the run in `d`."""
     summary = json.loads((d / "summary.json").read_text())
-    with open(d / "steps.csv") as f:
-        steps = list(csv.DictReader(f))
+    steps = ensemble.read_steps(d)
     grid = np.round(np.arange(0.0, 0.6 + 1e-9, 0.01), 10)
     loading = ensemble.average([d], "force", grid)[0]
     force = dict(zip(np.round(loading.strain, 10), loading.mean, strict=True))

@@ -399,7 +399,7 @@ class Continuation:
             return []
         return self.ramp(lambda t: m.set_field(start + t * (target - start)), "field")
 
-    def switch_field(self, B=None) -> list[SolveRecord]:
+    def switch_field(self, B=None, fire_rtol: float | None = None) -> list[SolveRecord]:
         """Switch the field on at once and re-equilibrate by FIRE, then Newton: the paper's way.
 
         The paper applies the field to the equilibrated, anchored sample and lets FIRE relax it
@@ -407,7 +407,8 @@ class Continuation:
         differ from the one the continuation of `ramp_field` follows (benchmarks/
         field_switch.py). FIRE stops at ``switch_fire_rtol`` (default ``solver.rtol``)
         relative to its first residual; a Newton solve then polishes to the solver's
-        tolerances. Default B: the scene's ``magnetics.field``.
+        tolerances. Default B: the scene's ``magnetics.field``; `fire_rtol` overrides
+        ``switch_fire_rtol`` for this switch.
         """
         m = self.model
         target = m.field_target if B is None else np.asarray(B, dtype=float)
@@ -415,7 +416,9 @@ class Continuation:
         m.set_field(target)
         if not m.terms or unchanged:
             return []
-        recs = [self.solver.solve(method="fire", fire_rtol=self.opts.switch_fire_rtol)]
+        if fire_rtol is None:
+            fire_rtol = self.opts.switch_fire_rtol
+        recs = [self.solver.solve(method="fire", fire_rtol=fire_rtol)]
         log.info("field switched on: FIRE %s in %d steps", recs[0].reason, recs[0].iterations)
         recs.append(self.solver.solve(method="newton"))
         return recs

@@ -89,9 +89,9 @@ class Ferrogel:
         """Ramp the external field to B (`Continuation.ramp_field`)."""
         return self.continuation.ramp_field(B)
 
-    def switch_field(self, B=None) -> list[SolveRecord]:
+    def switch_field(self, B=None, fire_rtol: float | None = None) -> list[SolveRecord]:
         """Switch the field on at once, FIRE then Newton (`Continuation.switch_field`)."""
-        return self.continuation.switch_field(B)
+        return self.continuation.switch_field(B, fire_rtol)
 
     def equilibrate(self) -> list[SolveRecord]:
         """The paper's set-up sequence (`Continuation.equilibrate`)."""
