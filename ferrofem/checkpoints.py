@@ -1,7 +1,8 @@
 """Checkpoints of a stretch run and their resume; the hard steps kept for replays.
 
-`Checkpoints.write` saves the state every few accepted steps, atomically (a new directory
-renamed over the old one), with the mesh the run is on (mesh/, linked); `Checkpoints.load`
+`Checkpoints.write` saves the state every few accepted steps, and during the set-up at every
+point it can go on from (phase "setup", `ferrofem.continuation.Setup`), atomically (a new
+directory renamed over the old one), with the mesh the run is on (mesh/, linked); `Checkpoints.load`
 restores a `Ferrogel` to the last one, refusing a checkpoint of another scene, rank count,
 mesh or partition. `keep_hard_step` copies the checkpoint before a hard step to hard_steps/
 for `benchmarks/replay.py` (docs/outputs.md, docs/clusters.md).
@@ -14,7 +15,7 @@ import logging
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ class Progress:
 
     step: int = 0  # accepted steps so far (row count of steps.csv, equilibration = step 0)
     cycle: int = 1
-    phase: str = "load"  # "load" | "unload" | "done"
+    phase: str = "load"  # "setup" (before step 0) | "load" | "unload" | "done"
     strain: float = 0.0
     h: float = 0.0  # current step size
     L0: float = 0.0
@@ -49,6 +50,7 @@ class Progress:
     calm: int = 0  # easy steps in a row at the current size (`StepController`)
     troubled: int = 0  # failed attempts since the last step accepted without one
     early_descent: bool = False  # a descent was tried in this row of failures (`StretchRun`)
+    setup: dict = field(default_factory=dict)  # phase "setup": the `Setup` reached
 
 
 class Checkpoints:
@@ -78,7 +80,7 @@ class Checkpoints:
         local = f"{fg.n_free}:{float(np.round(coords, 10).sum()):.10e}"
         return "|".join(self.comm.allgather(local))
 
-    def write(self, fg, prog: Progress, t0: float) -> None:
+    def write(self, fg, prog: Progress, t0: float, arrays: dict | None = None) -> None:
         """Write checkpoint/ atomically: a new directory renamed over the old one.
 
         Args:
@@ -86,6 +88,8 @@ class Checkpoints:
             prog: where the protocol is.
             t0: ``time.perf_counter()`` when the run started in this process; the wall time
                 since then is added to ``prog.wall_s`` in the saved progress.
+            arrays: further per-rank arrays, {name: this rank's values} (a FIRE set-up's
+                velocity), saved as NAME_rankR.npy and read back by `array`.
         """
         tmp = self.path(".checkpoint.tmp")
         final = self.path("checkpoint")
@@ -97,6 +101,8 @@ class Checkpoints:
         mult = fg.multipliers()
         if mult is not None:  # ν = ½: the cell pressures are part of the state
             np.save(tmp / f"pressure_rank{self.rank}.npy", mult)
+        for name, values in (arrays or {}).items():
+            np.save(tmp / f"{name}_rank{self.rank}.npy", np.asarray(values))
         from .magnetics import FreeMoments
 
         terms = []
@@ -110,7 +116,7 @@ class Checkpoints:
                 "mesh": self.mesh_stats(fg),
                 "progress": saved, "terms": terms, "field": fg.field.tolist(),
                 "fix_moments_pending": fg.fix_moments_pending,
-                "constraints_rhs": list(fg.constraints.rhs)}
+                "constraints_rhs": list(fg.constraints.rhs), "arrays": sorted(arrays or {})}
         self.comm.barrier()
         if self.rank == 0:
             io.write_json(tmp / "meta.json", meta)
@@ -225,6 +231,7 @@ class Checkpoints:
                     f"{ranks}")
         # ν = ½: the cell pressures are part of the state (`write`)
         kinds = ("z", "pressure") if self.scene.matrix.poisson_ratio >= 0.5 else ("z",)
+        kinds += tuple(meta.get("arrays", ()))
         for r in range(ranks):
             for kind in kinds:
                 f = final / f"{kind}_rank{r}.npy"
@@ -277,8 +284,13 @@ class Checkpoints:
         fg.z.assemble()
         fg.set_state(fg.z)
         # steps.csv and states beyond the checkpoint are recomputed; their rows (and those of
-        # the failed attempts before them) are set aside in *_superseded.csv, not lost
+        # the failed attempts before them) are set aside in *_superseded.csv, not lost (a
+        # set-up checkpoint: every row, the equilibrated state's included)
         if self.rank == 0:
-            self.records.drop_beyond(prog.step)
+            self.records.drop_beyond(-1 if prog.phase == "setup" else prog.step)
         self.comm.barrier()
         return prog
+
+    def array(self, name: str) -> np.ndarray:
+        """This rank's part of the checkpoint's array `name` (`write`'s `arrays`)."""
+        return np.load(self.path("checkpoint", f"{name}_rank{self.rank}.npy"))

@@ -6,12 +6,17 @@ halves a step that failed and doubles it again after easy ones. A load step pred
 state along the tangent (one solve with the kept factorisation, `step_load`) before the
 nonlinear solve corrects it; a stage whose branch has ended (a fold) is re-minimised by the
 long descent (`descend_past_fold`). docs/theory.md, "Continuation".
+
+The set-up (`equilibrate`) can be saved and continued: at each accepted ramp stage, between
+its parts and every ``fire_save_every`` FIRE steps it hands a `Setup` (where it is) to a
+callback, and started from one it goes on from there (a stretch run's checkpoints during its
+set-up; docs/outputs.md).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 from petsc4py import PETSc
 
@@ -32,6 +37,25 @@ class StepState:
 
     h: float
     calm: int = 0
+
+
+@dataclass
+class Setup:
+    """Where the set-up (`Continuation.equilibrate`) stands: what a checkpoint keeps of it.
+
+    ``stage`` is the part in progress: "moments" (the moment ramp), "relax" (the
+    prescriptions, then cov⇆'s anchoring), "field" (the field ramp or switch) or "done".
+    A ramp stands at fraction ``t`` with step ``h`` and ``calm`` easy steps in a row; a
+    field ramp goes from ``field_from``; a field switch's FIRE is at ``fire`` (the fields
+    of `ferrofem.fire.FireState`; its velocity is saved beside).
+    """
+
+    stage: str = "moments"
+    t: float = 0.0
+    h: float = 1.0
+    calm: int = 0
+    field_from: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    fire: dict | None = None
 
 
 class StepController:
@@ -299,7 +323,8 @@ class Continuation:
         return recs
 
     # ------------------------------------------------------------------ parameter ramps
-    def ramp(self, apply, what: str, min_fraction: float = 1.0 / 1024) -> list[SolveRecord]:
+    def ramp(self, apply, what: str, min_fraction: float = 1.0 / 1024,
+             start: tuple[float, float, int] | None = None, save=None) -> list[SolveRecord]:
         """Adaptive continuation in a parameter: apply(t) sets it at t ∈ [0, 1], t = 0 current.
 
         Tries t = 1 first. A stage starts with the descent (``ramp_descent``), Newton
@@ -313,6 +338,9 @@ class Continuation:
             apply: callable setting the parameter at fraction t ∈ [0, 1].
             what: the parameter's name, for the log and the error messages.
             min_fraction: the smallest step in t before the ramp stalls.
+            start: (t, h, calm) of a ramp saved by `save`, the state at t: go on from there.
+            save: Callable(t, step) after each accepted stage short of t = 1 (`StepState`
+                step: its h and calm).
 
         Returns:
             The records of the accepted stages' solves.
@@ -322,6 +350,9 @@ class Continuation:
         """
         o = self.opts
         t, step, recs = 0.0, StepState(1.0), []
+        if start is not None:
+            t, step = float(start[0]), StepState(float(start[1]), int(start[2]))
+            apply(t)
         control = StepController(step, 1.0, self.opts.ramp_easy_its)
         while t < 1.0 - 1e-14:
             step.h = min(step.h, 1.0 - t)
@@ -350,6 +381,8 @@ class Continuation:
                      rec.reason, rec.iterations, rec.chord_iterations)
             t = tn
             control.accepted(rec.iterations)
+            if save is not None and t < 1.0 - 1e-14:
+                save(t, step)
         return recs
 
     def descend_past_fold(self, what: str, tn: float, err: SolveError) -> SolveRecord | None:
@@ -386,20 +419,24 @@ class Continuation:
                  what, tn, err)
         return rec
 
-    def ramp_field(self, B=None) -> list[SolveRecord]:
+    def ramp_field(self, B=None, start: tuple[float, float, int] | None = None, save=None,
+                   field_from=None) -> list[SolveRecord]:
         """Switch the external field on, from the applied one to B, by adaptive continuation.
 
-        Default B: the scene's ``magnetics.field``.
+        Default B: the scene's ``magnetics.field``. `start`, `save`: as in `ramp`; a resumed
+        ramp goes from `field_from` (the field its first stage started from).
         """
         m = self.model
         target = m.field_target if B is None else np.asarray(B, dtype=float)
-        start = m.field.copy()
-        if not m.terms or np.array_equal(start, target):
+        begin = m.field.copy() if field_from is None else np.asarray(field_from, dtype=float)
+        if not m.terms or (start is None and np.array_equal(begin, target)):
             m.set_field(target)
             return []
-        return self.ramp(lambda t: m.set_field(start + t * (target - start)), "field")
+        return self.ramp(lambda t: m.set_field(begin + t * (target - begin)), "field",
+                         start=start, save=save)
 
-    def switch_field(self, B=None, fire_rtol: float | None = None) -> list[SolveRecord]:
+    def switch_field(self, B=None, fire_rtol: float | None = None, fire_resume=None,
+                     fire_save=None) -> list[SolveRecord]:
         """Switch the field on at once and re-equilibrate by FIRE, then Newton: the paper's way.
 
         The paper applies the field to the equilibrated, anchored sample and lets FIRE relax it
@@ -408,27 +445,31 @@ class Continuation:
         field_switch.py). FIRE stops at ``switch_fire_rtol`` (default ``solver.rtol``)
         relative to its first residual; a Newton solve then polishes to the solver's
         tolerances. Default B: the scene's ``magnetics.field``; `fire_rtol` overrides
-        ``switch_fire_rtol`` for this switch.
+        ``switch_fire_rtol`` for this switch. `fire_resume`, `fire_save`: FIRE's `resume`
+        and `on_progress` (`ferrofem.fire.minimise`), a switch saved as it goes and
+        continued (the field is then applied already).
         """
         m = self.model
         target = m.field_target if B is None else np.asarray(B, dtype=float)
-        unchanged = np.array_equal(m.field, target)
+        unchanged = np.array_equal(m.field, target) and fire_resume is None
         m.set_field(target)
         if not m.terms or unchanged:
             return []
         if fire_rtol is None:
             fire_rtol = self.opts.switch_fire_rtol
-        recs = [self.solver.solve(method="fire", fire_rtol=fire_rtol)]
+        recs = [self.solver.solve(method="fire", fire_rtol=fire_rtol, fire_resume=fire_resume,
+                                  fire_progress=fire_save)]
         log.info("field switched on: FIRE %s in %d steps", recs[0].reason, recs[0].iterations)
         recs.append(self.solver.solve(method="newton"))
         return recs
 
-    def ramp_moments(self) -> list[SolveRecord]:
+    def ramp_moments(self, start: tuple[float, float, int] | None = None, save=None
+                     ) -> list[SolveRecord]:
         """Switch the moments on (dipoles and WCA at scale t·m, t: 0 → 1) from a rest state.
 
         One solve at full moment when it converges; strong attraction (large m, small gaps)
         takes several steps. The state at t = 0 must be an equilibrium without magnetism
-        (the reference state before any prescription).
+        (the reference state before any prescription). `start`, `save`: as in `ramp`.
         """
         terms = [t for t in self.model.terms if hasattr(t, "set_moment_scale")]
         if not terms:
@@ -438,9 +479,10 @@ class Continuation:
             for term in terms:
                 term.set_moment_scale(t)
 
-        return self.ramp(apply, "moment")
+        return self.ramp(apply, "moment", start=start, save=save)
 
-    def equilibrate(self) -> list[SolveRecord]:
+    def equilibrate(self, setup: Setup | None = None, save=None, fire_v=None
+                    ) -> list[SolveRecord]:
         """The paper's set-up (Sec. III): moments on, equilibrate, anchor, then add the field.
 
         1. Switch the moments on by continuation from the reference state (`ramp_moments`).
@@ -449,18 +491,65 @@ class Continuation:
            re-equilibrate (a no-op solve when nothing changes).
         4. Ramp the field to ``magnetics.field`` (`ramp_field`) and re-equilibrate; with
            ``magnetics.apply_field = "fire"`` switch it on at once instead (`switch_field`).
+
+        Args:
+            setup: where a saved set-up stood (the state is there already): go on from it.
+            save: Callable(setup, v) at every point the set-up can go on from: after each
+                accepted ramp stage, before parts 2 and 4, and every ``fire_save_every``
+                FIRE steps (v: FIRE's velocity Vec, else None). Collective.
+            fire_v: the velocity (this rank's part) saved with ``setup.fire``.
+
+        Returns:
+            The records of this call's solves.
         """
         m = self.model
-        recs = self.ramp_moments()
-        recs += self.relax()
-        if m.fix_moments_pending:
-            m.fix_moments_to_frames()
-            recs.append(self.solver.solve())
-        if m.scene.magnetics.apply_field == "fire":
-            recs += self.switch_field()
-        else:
-            recs += self.ramp_field()
+        s = setup or Setup()
+        recs: list[SolveRecord] = []
+
+        def saver(stage: str, **more):
+            if save is None:
+                return None
+
+            def on_stage(t, step):
+                save(Setup(stage, t, step.h, step.calm, **more), None)
+            return on_stage
+
+        if s.stage == "moments":
+            start = (s.t, s.h, s.calm) if setup is not None else None
+            recs += self.ramp_moments(start=start, save=saver("moments"))
+            s = Setup("relax")
+            if save is not None:
+                save(s, None)
+        if s.stage == "relax":
+            recs += self.relax()
+            if m.fix_moments_pending:
+                m.fix_moments_to_frames()
+                recs.append(self.solver.solve())
+            s = Setup("field", field_from=m.field.tolist())
+            if save is not None:
+                save(s, None)
+        if s.stage == "field":
+            if m.scene.magnetics.apply_field == "fire":
+                recs += self._switch_saved(s, save, fire_v)
+            else:
+                going = s.t > 0.0
+                recs += self.ramp_field(start=(s.t, s.h, s.calm) if going else None,
+                                        save=saver("field", field_from=s.field_from),
+                                        field_from=s.field_from)
         return recs
+
+    def _switch_saved(self, s: Setup, save, fire_v) -> list[SolveRecord]:
+        """`switch_field` from a saved FIRE state in `s` (if any), saving as it goes."""
+        from .fire import FireState
+
+        resume = None
+        if s.fire is not None:
+            resume = (FireState(**s.fire), fire_v)
+        on_progress = None
+        if save is not None:
+            def on_progress(state, v):
+                save(Setup("field", field_from=s.field_from, fire=asdict(state)), v)
+        return self.switch_field(fire_resume=resume, fire_save=on_progress)
 
     def destroy(self) -> None:
         """Destroy the predictor's work vectors (collective)."""

@@ -245,9 +245,9 @@ def progress(m: Member, base: Scene, dirs) -> MemberProgress:
     dirs = [Path(d) for d in dirs]
     d = locate(m.name, dirs)
     summary_p, steps_p = d / "summary.json", d / "steps.csv"
-    if not summary_p.exists() and not steps_p.exists():
+    resumable = (d / "checkpoint" / "meta.json").exists()  # (also one of the set-up)
+    if not summary_p.exists() and not steps_p.exists() and not resumable:
         return MemberProgress(m.name, None, "not started")
-    resumable = (d / "checkpoint" / "meta.json").exists()
     rows = read_steps(d)
     last = rows[-1] if rows else {}
     ld = base.load

@@ -93,9 +93,9 @@ class Ferrogel:
         """Switch the field on at once, FIRE then Newton (`Continuation.switch_field`)."""
         return self.continuation.switch_field(B, fire_rtol)
 
-    def equilibrate(self) -> list[SolveRecord]:
-        """The paper's set-up sequence (`Continuation.equilibrate`)."""
-        return self.continuation.equilibrate()
+    def equilibrate(self, setup=None, save=None, fire_v=None) -> list[SolveRecord]:
+        """The paper's set-up sequence (`Continuation.equilibrate`; saved and continued)."""
+        return self.continuation.equilibrate(setup, save, fire_v)
 
     def destroy(self) -> None:
         """Destroy the PETSc objects of solver, continuation and model (collective)."""

@@ -18,6 +18,11 @@ reduced gradient r_z = ∂Π/∂z that Newton uses: one residual assembly per st
 and no linear solve. It stops at the same tolerances as Newton, ‖r_z‖₂ ≤ atol or
 ‖r_z‖₂ ≤ rtol ‖r_z(start)‖₂. It is the reference for the Newton-versus-FIRE comparison
 (benchmarks/fire_vs_newton.py), not a production path: it converges linearly.
+
+A long minimisation (the field switched on at once on a large sample: hours) can be saved
+and continued: every `progress_every` steps `minimise` hands its `FireState` and velocity to
+a callback, and started from them with the same z it makes exactly the steps an
+uninterrupted run makes.
 """
 
 from __future__ import annotations
@@ -41,6 +46,19 @@ NORM_EVERY = 1000
 
 
 @dataclass
+class FireState:
+    """FIRE's scalars after `step` steps: with z and the velocity, all it continues from."""
+
+    step: int
+    evaluations: int
+    dt: float
+    alpha: float
+    n_pos: int
+    r0: float  # the first residual norm (the relative tolerance's reference)
+    norms: list[float] = field(default_factory=list)
+
+
+@dataclass
 class FireResult:
     """What one FIRE minimisation did."""
 
@@ -51,8 +69,9 @@ class FireResult:
     dt_final: float = 0.0
 
 
-def minimise(evaluate, z, r, *, rtol: float, atol: float, dt_max: float, max_steps: int
-             ) -> FireResult:
+def minimise(evaluate, z, r, *, rtol: float, atol: float, dt_max: float, max_steps: int,
+             resume: tuple[FireState, np.ndarray] | None = None, on_progress=None,
+             progress_every: int = NORM_EVERY) -> FireResult:
     """Minimise with FIRE from z; z is updated in place.
 
     Args:
@@ -64,6 +83,11 @@ def minimise(evaluate, z, r, *, rtol: float, atol: float, dt_max: float, max_ste
         atol: ... or when ‖r‖₂ ≤ atol.
         dt_max: The largest time step.
         max_steps: Give up after this many steps (result ``converged = "max_steps"``).
+        resume: (state, local velocity array) handed to `on_progress` by an earlier call
+            on the same z: continue that minimisation where it was.
+        on_progress: Callable(state, v) called every `progress_every` steps (v: the
+            velocity Vec; collective in parallel), to save the minimisation.
+        progress_every: Steps between calls of `on_progress`.
 
     Returns:
         A `FireResult`; the caller checks ``converged``.
@@ -71,15 +95,16 @@ def minimise(evaluate, z, r, *, rtol: float, atol: float, dt_max: float, max_ste
     v = z.duplicate()
     v.set(0.0)
     evaluate(z, r)
-    evaluations = 1
     rn = r.norm()
-    r0 = rn
-    norms = [float(rn)]
-    dt = DT_START_FRACTION * dt_max
-    alpha = ALPHA_START
-    n_pos = 0
+    if resume is None:
+        evaluations, r0, norms = 1, rn, [float(rn)]
+        dt, alpha, n_pos, step = DT_START_FRACTION * dt_max, ALPHA_START, 0, 0
+    else:
+        st, v_local = resume
+        v.getArray()[:] = v_local
+        evaluations, r0, norms = st.evaluations, st.r0, list(st.norms)
+        dt, alpha, n_pos, step = st.dt, st.alpha, st.n_pos, st.step
     status = "max_steps"
-    step = 0
     try:
         while True:
             if not np.isfinite(rn):
@@ -117,6 +142,9 @@ def minimise(evaluate, z, r, *, rtol: float, atol: float, dt_max: float, max_ste
             if step % NORM_EVERY == 0:
                 norms.append(float(rn))
                 log.debug("FIRE %d: ‖r‖ = %.3e, Δt = %.2e, α = %.3f", step, rn, dt, alpha)
+            if on_progress is not None and step % progress_every == 0:
+                on_progress(FireState(step, evaluations, dt, alpha, n_pos, float(r0),
+                                      list(norms)), v)
     finally:
         v.destroy()
     if norms[-1] != float(rn) or len(norms) == 1:

@@ -96,7 +96,8 @@ class NonlinearSolver:
 
     def solve(self, chord: PETSc.KSP | None = None, max_it: int | None = None,
               qn: PETSc.KSP | None = None, method: str | None = None,
-              descend: bool = False, fire_rtol: float | None = None) -> SolveRecord:
+              descend: bool = False, fire_rtol: float | None = None,
+              fire_resume=None, fire_progress=None) -> SolveRecord:
         """Minimise Π over z from the current z; raise `SolveError` unless it converged.
 
         Args:
@@ -112,6 +113,9 @@ class NonlinearSolver:
                 from H₀ factorised at the start (K_z, or K_z + σI if indefinite).
             fire_rtol: FIRE's relative tolerance instead of the solver's (a FIRE solve that
                 a Newton solve polishes afterwards).
+            fire_resume: FIRE's `resume` (`ferrofem.fire.minimise`): a saved FIRE solve
+                continued.
+            fire_progress: FIRE's `on_progress`: the solve saved as it goes.
 
         At ν = ½ the minimisation alternates with Uzawa's update of the cell pressures
         (`ferrofem.formulations`) until every cell keeps its volume to ``solver.volume_tol``;
@@ -128,7 +132,8 @@ class NonlinearSolver:
         p_start, refs_start = m.multipliers(), m.term_refs()
         try:
             rec = self._solve(chord, max_it, qn, method, descend, t0, n0, z_start,
-                              fire_rtol=fire_rtol)
+                              fire_rtol=fire_rtol, fire_resume=fire_resume,
+                              fire_progress=fire_progress)
             if p_start is not None:
                 rec = self._hold_volumes(rec, chord, max_it, method, t0, n0, z_start,
                                          p_start, refs_start)
@@ -214,11 +219,12 @@ class NonlinearSolver:
         return merged
 
     def _solve(self, chord, max_it, qn, method, descend, t0, n0, z_start,
-               r_ref: float | None = None, fire_rtol: float | None = None) -> SolveRecord:
+               r_ref: float | None = None, fire_rtol: float | None = None,
+               fire_resume=None, fire_progress=None) -> SolveRecord:
         """One minimisation by stages.
 
         `r_ref`: the residual the relative tolerance refers to (a re-minimisation after a
-        pressure update: the first minimisation's start). `fire_rtol`: as in `solve`.
+        pressure update: the first minimisation's start). `fire_*`: as in `solve`.
         """
         m, o = self.model, self.opts
         refs_start = m.term_refs()  # moment references move with `rebase_moments`
@@ -226,7 +232,7 @@ class NonlinearSolver:
         method = method or o.method
         norms = self.norms
         if method == "fire":
-            reason, its = self._fire(r_ref, fire_rtol)
+            reason, its = self._fire(r_ref, fire_rtol, fire_resume, fire_progress)
         else:
             reason, r_first = None, None
             tol = self.tolerances()
@@ -295,12 +301,13 @@ class NonlinearSolver:
         z_start.copy(m.z)
         m.set_state(m.z)
 
-    def _fire(self, r_ref: float | None = None, fire_rtol: float | None = None
-              ) -> tuple[int, int]:
+    def _fire(self, r_ref: float | None = None, fire_rtol: float | None = None,
+              resume=None, on_progress=None) -> tuple[int, int]:
         """The FIRE minimiser (`ferrofem.fire`) on the reduced energy; (reason, steps).
 
         `r_ref`: as in `_solve` (the goal rtol·r_ref instead of rtol times FIRE's own start).
-        `fire_rtol`: the relative tolerance instead of the solver's.
+        `fire_rtol`: the relative tolerance instead of the solver's; `resume`,
+        `on_progress`: as in `ferrofem.fire.minimise`.
         """
         m, o = self.model, self.opts
         rtol, atol = self.tolerances()  # as for Newton, options included
@@ -314,7 +321,9 @@ class NonlinearSolver:
             m.residual(r)
 
         res = fire.minimise(evaluate, m.z, m.r, rtol=rtol, atol=atol,
-                            dt_max=o.fire_dt_max, max_steps=o.fire_max_steps)
+                            dt_max=o.fire_dt_max, max_steps=o.fire_max_steps,
+                            resume=resume, on_progress=on_progress,
+                            progress_every=o.fire_save_every)
         self.norms[:] = res.residual_norms
         R = PETSc.SNES.ConvergedReason
         reason = {"atol": R.CONVERGED_FNORM_ABS, "rtol": R.CONVERGED_FNORM_RELATIVE,

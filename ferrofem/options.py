@@ -95,6 +95,9 @@ class SolverOptions:
     #: polishes to rtol/atol. Below it FIRE only converges inside the basin it has reached
     #: (benchmarks/RESULTS.md, "FIRE's stop when the field is switched on")
     switch_fire_rtol: float | None = None
+    #: a stretch run's set-up saves its FIRE minimisation every this many steps (to
+    #: checkpoint/, resumable; about 80 s of FIRE on the paper's sample, a 1-s write)
+    fire_save_every: int = 1000
 
     # --- continuation (`ferrofem.continuation`)
     #: Newton iterations of a ramp stage before it is halved, and at most this many make a

@@ -45,6 +45,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from mpi4py import MPI
@@ -53,7 +54,7 @@ import numpy as np
 
 from . import io, observables, stability
 from .checkpoints import Checkpoints, Progress, ResumeError
-from .continuation import StepController
+from .continuation import Setup, StepController
 from .errors import SolveError
 from .ferrogel import Ferrogel
 from .options import SolverOptions
@@ -65,6 +66,19 @@ __all__ = ["ATTEMPT_COLUMNS", "STEP_COLUMNS", "Progress", "ResumeError", "Stretc
 
 log = logging.getLogger(__name__)
 
+
+class SetupInterrupted(Exception):
+    """The run stopped in its set-up, after a checkpoint (``stop_in_setup``, tests)."""
+
+
+def _setup_line(setup: dict) -> str:
+    """Where a saved set-up stands, for the log."""
+    fire = setup.get("fire")
+    if fire:
+        return f"{setup['stage']}: FIRE step {fire['step']}"
+    if setup.get("t"):
+        return f"{setup['stage']}: fraction {setup['t']:.4g}"
+    return f"before {setup.get('stage')}"
 
 
 class StretchRun:
@@ -78,6 +92,8 @@ class StretchRun:
         checkpoint_every: accepted steps between checkpoints.
         matrix_every: accepted steps between matrix snapshots in matrix_series.xdmf.
         stop_after: stop (as if interrupted) after this many accepted steps (tests).
+        stop_in_setup: stop (as if interrupted) after this many checkpoints of the set-up
+            (tests).
         check_stability: verify every accepted state (inertia); off only for benchmarks.
         keep_hard: keep the checkpoint before each hard step in hard_steps/ (item 6 above).
         options: the solver options; default `SolverOptions.from_scene(scene)`.
@@ -86,7 +102,8 @@ class StretchRun:
     def __init__(self, scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
                  checkpoint_every: int = 5, matrix_every: int = 10,
                  stop_after: int | None = None, check_stability: bool = True,
-                 keep_hard: bool = True, options: SolverOptions | None = None):
+                 keep_hard: bool = True, options: SolverOptions | None = None,
+                 stop_in_setup: int | None = None):
         if scene.load.kind != "stretch":
             raise ValueError('StretchRun needs load.kind = "stretch"')
         self.scene, self.comm, self.out = scene, comm, Path(out)
@@ -94,6 +111,7 @@ class StretchRun:
         self.checkpoint_every = max(1, int(checkpoint_every))
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after
+        self.stop_in_setup, self.setup_saves = stop_in_setup, 0
         self.check_stability = check_stability
         self.keep_hard = keep_hard
         self.options = options if options is not None else SolverOptions.from_scene(scene)
@@ -199,6 +217,11 @@ class StretchRun:
         try:
             if self.resume:
                 prog = self.resumed(fg)
+            if self.resume and prog.phase == "setup":  # a set-up's checkpoint: go on with it
+                self._matrix = io.MatrixSeries(self.out, fg.u, resume_step=-1)
+                log.info("resuming the set-up (%s)", _setup_line(prog.setup))
+                prog = self._equilibrate(fg, clamps, prog)
+            elif self.resume:
                 self._matrix = io.MatrixSeries(self.out, fg.u, resume_step=prog.step)
                 log.info("resuming at step %d (%s, strain %.4f)", prog.step, prog.phase,
                             prog.strain)
@@ -211,6 +234,8 @@ class StretchRun:
         except SolveError as err:
             status = f"stopped: {err}"
             log.error("%s", status)
+        except SetupInterrupted as err:
+            status = str(err)
         except BaseException:
             fg.destroy()
             raise
@@ -238,8 +263,29 @@ class StretchRun:
         fg.destroy()
         return summary
 
-    def _equilibrate(self, fg: Ferrogel, clamps) -> Progress:
-        fg.equilibrate()
+    def _equilibrate(self, fg: Ferrogel, clamps, saved: Progress | None = None) -> Progress:
+        """The set-up and the unstretched state (step 0), checkpointed on the way.
+
+        Every point the set-up can go on from is a checkpoint (phase "setup"); `saved` is
+        one, restored: the set-up goes on from it, with the wall time spent before.
+        """
+        setup = fire_v = None
+        wall_before = 0.0
+        if saved is not None:
+            setup, wall_before = Setup(**saved.setup), saved.wall_s
+            if setup.fire is not None:
+                fire_v = self.checkpoints.array("fire_v")
+
+        def save(state: Setup, v) -> None:
+            prog = Progress(step=0, phase="setup", wall_s=wall_before, setup=asdict(state))
+            arrays = {"fire_v": v.getArray(readonly=True).copy()} if v is not None else None
+            self.checkpoints.write(fg, prog, self.t0, arrays)
+            self.setup_saves += 1
+            log.info("set-up saved (%s)", _setup_line(prog.setup))
+            if self.stop_in_setup is not None and self.setup_saves >= self.stop_in_setup:
+                raise SetupInterrupted(f"interrupted in the set-up ({_setup_line(prog.setup)})")
+
+        fg.equilibrate(setup, save, fire_v)
         # verified (and a saddle escaped) while the clamps are still free: escaping with the
         # clamps fixed would leave the unstretched state under a clamp force
         stab = self._verify(fg)
@@ -252,7 +298,7 @@ class StretchRun:
             stability.inertia(fg)  # runs make it from the checkpoint: the same operations)
         cx = fg.clamp_x()
         prog = Progress(step=0, cycle=1, phase="load", strain=0.0, h=self.scene.load.step,
-                        L0=L0, x0_left=cx["left"], x0_right=cx["right"])
+                        L0=L0, x0_left=cx["left"], x0_right=cx["right"], wall_s=wall_before)
         self._prog = prog
         its = sum(r.iterations for r in fg.records)
         if not stab["stable"]:

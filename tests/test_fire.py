@@ -44,6 +44,51 @@ def test_fire_finds_the_minimum_of_a_stiff_quadratic():
     assert res.steps < 5000, res.steps
 
 
+def test_fire_continued_from_its_saved_state_makes_the_same_steps():
+    """Stopped at a `on_progress` call and restarted from its state: the same minimisation.
+
+    The stiff quadratic above; the callback saves (state, velocity) every 50 steps and the
+    first run stops at step 150 (an exception, as a kill). Started again from z and the
+    saved state, FIRE must end at the uninterrupted run's z bit for bit, after the same
+    number of steps and with the same recorded norms (its Δt, α and restart count carried
+    over: without them the trajectory differs).
+    """
+    k = np.logspace(0, 3, 20)
+    b = np.linspace(-1.0, 1.0, 20)
+
+    def evaluate(z, r):
+        r.setArray(k * z.getArray() - b)
+
+    def fresh():
+        return _vec(np.zeros(20)), _vec(np.zeros(20))
+
+    z, r = fresh()
+    ref = fire.minimise(evaluate, z, r, rtol=1e-10, atol=0.0, dt_max=0.05, max_steps=10000)
+    z_ref = z.getArray().copy()
+    saved = []
+
+    class Killed(Exception):
+        pass
+
+    def keep(state, v):
+        saved.append((state, v.getArray().copy(), z.getArray().copy()))
+        if state.step >= 150:
+            raise Killed
+
+    z, r = fresh()
+    with pytest.raises(Killed):
+        fire.minimise(evaluate, z, r, rtol=1e-10, atol=0.0, dt_max=0.05, max_steps=10000,
+                      on_progress=keep, progress_every=50)
+    assert [s.step for s, _, _ in saved] == [50, 100, 150]
+    state, v, z_saved = saved[-1]
+    z2, r2 = _vec(z_saved), _vec(np.zeros(20))
+    res = fire.minimise(evaluate, z2, r2, rtol=1e-10, atol=0.0, dt_max=0.05,
+                        max_steps=10000, resume=(state, v))
+    assert res.converged == ref.converged == "rtol"
+    assert res.steps == ref.steps and res.residual_norms == ref.residual_norms
+    assert np.array_equal(z2.getArray(), z_ref)
+
+
 def test_fire_reports_failure():
     """Too few steps: "max_steps", and the gradient norm is not below the tolerance."""
     k = np.logspace(0, 3, 5)

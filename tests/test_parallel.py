@@ -158,6 +158,42 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
     _steps_agree(_steps(base / "full"), _steps(base / "part"), 5)
 
 
+def test_a_fire_set_up_stopped_on_2_ranks_resumes_to_the_same_steps(tmp_path_factory):
+    """A set-up's FIRE stopped at its second save on 2 ranks and resumed: the same rows.
+
+    The field switched on at once (cov⇉, m = 3, B = 3 B0 ∥ y; FIRE to 1e-3 relative, saved
+    every 200 steps with each rank's part of the velocity): stopped at FIRE's step 400 and
+    resumed, the rows agree with an uninterrupted 2-rank run to 1e-8 relative (the counts
+    of the set-up's solves aside: the resumed process made 400 FIRE steps fewer).
+    """
+    from ferrofem.options import SolverOptions
+    from ferrofem.protocol import run_stretch
+    from ferrofem.scene import load_scene
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp("setup")) if world.rank == 0
+                            else None))
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
+    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
+                    magnetics={"coupling": "cov-aligned", "moment": 3.0,
+                               "field": [0.0, 3.0, 0.0], "apply_field": "fire"},
+                    load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
+    opts = SolverOptions.from_scene(sc, switch_fire_rtol=1e-3, fire_save_every=200)
+    run_stretch(sc, base / "full", world, options=opts)
+    part = run_stretch(sc, base / "part", world, options=opts, stop_in_setup=4)
+    assert part["status"] == "interrupted in the set-up (field: FIRE step 400)", part["status"]
+    again = run_stretch(sc, base / "part", world, options=opts, resume=True)
+    assert again["status"] == "completed"
+    a, b = _steps(base / "full"), _steps(base / "part")
+    # the set-up's counts are this process's: it went on from FIRE's step 400
+    assert int(b[0]["residuals"]) <= int(a[0]["residuals"]) - 400, (a[0], b[0])
+    for col in ("residuals", "jacobians", "newton_its"):
+        b[0][col] = a[0][col]
+    _steps_agree(a, b, 3)
+
+
 def test_restriction_without_P_equals_P_transpose():
     """`DisplacementModel.restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
 

@@ -147,6 +147,59 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     _same_rows(a[3], gone[0])
 
 
+def _setup_case(kind):
+    """A stretch of one step whose set-up makes several checkpoints (`kind`: ramp or fire)."""
+    sc = small_stretch(max_strain=0.025, step=0.025)
+    if kind == "ramp":
+        sc = sc.replace(magnetics={"coupling": "free", "moment": 10.0,
+                                   "field": [0.0, 20.0, 0.0]})
+        return sc, SolverOptions.from_scene(sc, ramp_descent=False, ramp_stage_it=2)
+    sc = sc.replace(magnetics={"coupling": "cov-aligned", "moment": 3.0,
+                               "field": [0.0, 3.0, 0.0], "apply_field": "fire"})
+    return sc, SolverOptions.from_scene(sc, switch_fire_rtol=1e-3, fire_save_every=200)
+
+
+@pytest.mark.parametrize("kind,stops", [("ramp", (1, 3, 5)), ("fire", (4,))])
+def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, stops):
+    """Stopped at checkpoints of the set-up and resumed: the uninterrupted run's steps.csv.
+
+    The set-up saves a checkpoint (phase "setup") after each accepted ramp stage short of
+    the end, before the prescriptions, before the field, and every ``fire_save_every`` FIRE
+    steps; a resume goes on from it. "ramp": free moments, m = 10, B = 20 B0 ∥ y, Newton
+    capped at 2 iterations per stage so that both ramps take several stages (measured: the
+    moments at 1/2, the field at 1/16, 3/16, 7/16, 15/16); stops 1, 3, 5 are the moment
+    ramp's stage, before the field, and the field ramp's second stage. "fire": cov⇉, m = 3,
+    B = 3 B0 ∥ y switched on at once, FIRE to 1e-3 relative (1631 steps), saved every 200;
+    stop 4 is FIRE's step 400. Required: the stopped run has no row and says where it
+    stopped; the resumed run's rows equal the uninterrupted run's to 1e-12 relative (the
+    same operations from the same state: a ramp goes on from its accepted stage, FIRE from
+    its saved velocity and scalars), Newton iterations and evaluation counts aside (they
+    count this process's solves: fewer residuals than the whole set-up, the proof that it
+    went on rather than started again), and nothing is superseded.
+    """
+    sc, opts = _setup_case(kind)
+    full, out_full = run(tmp_path, "full", sc, options=opts)
+    assert full["status"] == "completed"
+    ref = read_steps(out_full / "steps.csv")
+    for k in stops:
+        part, out = run(tmp_path, f"stop{k}", sc, options=opts, stop_in_setup=k)
+        assert part["status"].startswith("interrupted in the set-up"), part["status"]
+        assert not (out / "steps.csv").exists() or not read_steps(out / "steps.csv")
+        meta = json.loads((out / "checkpoint" / "meta.json").read_text())
+        assert meta["progress"]["phase"] == "setup"
+        again, _ = run(tmp_path, f"stop{k}", sc, options=opts, resume=True)
+        assert again["status"] == "completed" and again["superseded_steps"] == 0
+        rows = read_steps(out / "steps.csv")
+        assert len(rows) == len(ref)
+        # it went on from the checkpoint: fewer residuals than the whole set-up took
+        assert int(rows[0]["residuals"]) < int(ref[0]["residuals"]), (rows[0], ref[0])
+        for ra, rb in zip(ref, rows, strict=True):
+            for col in ("newton_its", "residuals", "jacobians"):
+                ra = {**ra, col: "0"}
+                rb = {**rb, col: "0"}
+            _same_rows(ra, rb)
+
+
 def test_resume_refuses_another_scene_by_its_keys_before_meshing(tmp_path, monkeypatch):
     """A resume with another scene names the changed keys, and builds no mesh first.
 
