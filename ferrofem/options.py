@@ -96,7 +96,8 @@ class SolverOptions:
     #: (benchmarks/RESULTS.md, "FIRE's stop when the field is switched on")
     switch_fire_rtol: float | None = None
     #: a stretch run's set-up saves its FIRE minimisation every this many steps (to
-    #: checkpoint/, resumable; about 80 s of FIRE on the paper's sample, a 1-s write)
+    #: checkpoint/, resumable; about 80 s of FIRE on the paper's sample against writing z
+    #: and the velocity, 2 × 1.2 MB there)
     fire_save_every: int = 1000
 
     # --- continuation (`ferrofem.continuation`)
