@@ -171,9 +171,10 @@ def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, s
     ramp's stage, before the field, and the field ramp's second stage. "fire": cov⇉, m = 3,
     B = 3 B0 ∥ y switched on at once, FIRE to 1e-3 relative (1631 steps), saved every 200;
     stop 4 is FIRE's step 400. Required: the stopped run has no row and says where it
-    stopped; the resumed run's rows equal the uninterrupted run's to 1e-12 relative (the
-    same operations from the same state: a ramp goes on from its accepted stage, FIRE from
-    its saved velocity and scalars), Newton iterations and evaluation counts aside (they
+    stopped; the resumed run's rows equal the uninterrupted run's to 1e-10 of each column's
+    scale (the same operations from the same state: a ramp goes on from its accepted stage,
+    FIRE from its saved velocity and scalars; measured: equal but for the step-0 clamp
+    forces, zero to 2e-10 F0, which differ by 1e-14), Newton iterations and counts aside (they
     count this process's solves: fewer residuals than the whole set-up, the proof that it
     went on rather than started again), and nothing is superseded.
     """
@@ -193,11 +194,13 @@ def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, s
         assert len(rows) == len(ref)
         # it went on from the checkpoint: fewer residuals than the whole set-up took
         assert int(rows[0]["residuals"]) < int(ref[0]["residuals"]), (rows[0], ref[0])
-        for ra, rb in zip(ref, rows, strict=True):
-            for col in ("newton_its", "residuals", "jacobians"):
-                ra = {**ra, col: "0"}
-                rb = {**rb, col: "0"}
-            _same_rows(ra, rb)
+        assert [r["phase"] for r in rows] == [r["phase"] for r in ref]
+        for col in STEP_COLUMNS:
+            if col in ("phase", "wall_s", "newton_its", "residuals", "jacobians"):
+                continue
+            x, y = column(ref, col), column(rows, col)
+            # relative to the column's scale: the forces are 0 at step 0 up to round-off
+            assert np.abs(x - y).max() <= 1e-10 * max(np.abs(x).max(), 1e-3), (col, x, y)
 
 
 def test_resume_refuses_another_scene_by_its_keys_before_meshing(tmp_path, monkeypatch):
