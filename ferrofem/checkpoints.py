@@ -33,6 +33,20 @@ class ResumeError(RuntimeError):
     """A checkpoint is missing or does not fit the scene, the rank count or the mesh."""
 
 
+class SetupInterrupted(Exception):
+    """The run stopped in its set-up, after a checkpoint (``stop_in_setup``, tests)."""
+
+
+def setup_line(setup: dict) -> str:
+    """Where a saved set-up stands (`ferrofem.continuation.Setup` as a dict), for the log."""
+    fire = setup.get("fire")
+    if fire:
+        return f"{setup['stage']}: FIRE step {fire['step']}"
+    if setup.get("t"):
+        return f"{setup['stage']}: fraction {setup['t']:.4g}"
+    return f"before {setup.get('stage')}"
+
+
 @dataclass
 class Progress:
     """Where the protocol is (saved in checkpoints)."""
@@ -290,6 +304,33 @@ class Checkpoints:
             self.records.drop_beyond(-1 if prog.phase == "setup" else prog.step)
         self.comm.barrier()
         return prog
+
+    def setup_saver(self, fg, t0: float, wall_before: float = 0.0,
+                    stop_in_setup: int | None = None):
+        """The `save` callback of `Ferrogel.equilibrate`: each call writes a checkpoint.
+
+        The checkpoint's progress has phase "setup" and the `Setup` reached (FIRE's velocity
+        as the array fire_v). `wall_before`: the wall time of the run's earlier segments.
+        After `stop_in_setup` saves it raises `SetupInterrupted` (tests).
+        """
+        saves = [0]
+
+        def save(state, v) -> None:
+            prog = Progress(step=0, phase="setup", wall_s=wall_before, setup=asdict(state))
+            arrays = {"fire_v": v.getArray(readonly=True).copy()} if v is not None else None
+            self.write(fg, prog, t0, arrays)
+            saves[0] += 1
+            log.info("set-up saved (%s)", setup_line(prog.setup))
+            if stop_in_setup is not None and saves[0] >= stop_in_setup:
+                raise SetupInterrupted(f"interrupted in the set-up ({setup_line(prog.setup)})")
+        return save
+
+    def setup_resumed(self, prog: Progress):
+        """(setup, this rank's FIRE velocity or None) of a loaded set-up checkpoint."""
+        from .continuation import Setup
+
+        setup = Setup(**prog.setup)
+        return setup, self.array("fire_v") if setup.fire is not None else None
 
     def array(self, name: str) -> np.ndarray:
         """This rank's part of the checkpoint's array `name` (`write`'s `arrays`)."""

@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument("scene", type=Path)
     p_run.add_argument("--out", type=Path, required=True, help="output directory")
     p_run.add_argument("--resume", action="store_true",
-                       help="stretch: continue from the last checkpoint in --out")
+                       help="continue from the last checkpoint in --out")
     p_run.add_argument("--overwrite", action="store_true",
                        help="remove an earlier run's outputs from --out first (without it, "
                        "a directory holding a run is refused)")
@@ -296,11 +296,6 @@ def _dispatch(args, comm) -> int:
                 print(f"ferrofem: PETSc options ([solver.petsc] or the command line): "
                       f"{problem}", file=sys.stderr)
             return 2
-    if args.cmd == "run" and args.resume and scene.load.kind != "stretch":
-        if comm.rank == 0:  # (a relax run would clear the directory it was to resume)
-            print(f"ferrofem: --resume: {args.scene} is a {scene.load.kind} scene; only a "
-                  "stretch resumes", file=sys.stderr)
-        return 2
     if args.cmd == "study":
         return _study(scene, args)
     if args.cmd == "check":
@@ -325,7 +320,18 @@ def _dispatch(args, comm) -> int:
     args.solved = True
     try:
         if scene.load.kind == "relax":
-            s = run_relax(scene, args.out, comm)
+            from .protocol import ResumeError
+
+            try:
+                s = run_relax(scene, args.out, comm, resume=args.resume)
+            except ResumeError as err:
+                if comm.rank == 0:
+                    print(f"ferrofem: {err}", file=sys.stderr)
+                return 2
+            if s["status"].startswith("interrupted"):
+                if comm.rank == 0:
+                    print(f"ferrofem: {s['status']} (continue with --resume)", file=sys.stderr)
+                return 1
         else:
             from .protocol import ResumeError, run_stretch
 

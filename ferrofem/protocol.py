@@ -45,7 +45,6 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 from mpi4py import MPI
@@ -53,8 +52,8 @@ from mpi4py import MPI
 import numpy as np
 
 from . import io, observables, stability
-from .checkpoints import Checkpoints, Progress, ResumeError
-from .continuation import Setup, StepController
+from .checkpoints import Checkpoints, Progress, ResumeError, SetupInterrupted, setup_line
+from .continuation import StepController
 from .errors import SolveError
 from .ferrogel import Ferrogel
 from .options import SolverOptions
@@ -65,20 +64,6 @@ __all__ = ["ATTEMPT_COLUMNS", "STEP_COLUMNS", "Progress", "ResumeError", "Stretc
            "run_stretch"]
 
 log = logging.getLogger(__name__)
-
-
-class SetupInterrupted(Exception):
-    """The run stopped in its set-up, after a checkpoint (``stop_in_setup``, tests)."""
-
-
-def _setup_line(setup: dict) -> str:
-    """Where a saved set-up stands, for the log."""
-    fire = setup.get("fire")
-    if fire:
-        return f"{setup['stage']}: FIRE step {fire['step']}"
-    if setup.get("t"):
-        return f"{setup['stage']}: fraction {setup['t']:.4g}"
-    return f"before {setup.get('stage')}"
 
 
 class StretchRun:
@@ -111,7 +96,7 @@ class StretchRun:
         self.checkpoint_every = max(1, int(checkpoint_every))
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after
-        self.stop_in_setup, self.setup_saves = stop_in_setup, 0
+        self.stop_in_setup = stop_in_setup
         self.check_stability = check_stability
         self.keep_hard = keep_hard
         self.options = options if options is not None else SolverOptions.from_scene(scene)
@@ -219,7 +204,7 @@ class StretchRun:
                 prog = self.resumed(fg)
             if self.resume and prog.phase == "setup":  # a set-up's checkpoint: go on with it
                 self._matrix = io.MatrixSeries(self.out, fg.u, resume_step=-1)
-                log.info("resuming the set-up (%s)", _setup_line(prog.setup))
+                log.info("resuming the set-up (%s)", setup_line(prog.setup))
                 prog = self._equilibrate(fg, clamps, prog)
             elif self.resume:
                 self._matrix = io.MatrixSeries(self.out, fg.u, resume_step=prog.step)
@@ -272,19 +257,9 @@ class StretchRun:
         setup = fire_v = None
         wall_before = 0.0
         if saved is not None:
-            setup, wall_before = Setup(**saved.setup), saved.wall_s
-            if setup.fire is not None:
-                fire_v = self.checkpoints.array("fire_v")
-
-        def save(state: Setup, v) -> None:
-            prog = Progress(step=0, phase="setup", wall_s=wall_before, setup=asdict(state))
-            arrays = {"fire_v": v.getArray(readonly=True).copy()} if v is not None else None
-            self.checkpoints.write(fg, prog, self.t0, arrays)
-            self.setup_saves += 1
-            log.info("set-up saved (%s)", _setup_line(prog.setup))
-            if self.stop_in_setup is not None and self.setup_saves >= self.stop_in_setup:
-                raise SetupInterrupted(f"interrupted in the set-up ({_setup_line(prog.setup)})")
-
+            setup, fire_v = self.checkpoints.setup_resumed(saved)
+            wall_before = saved.wall_s
+        save = self.checkpoints.setup_saver(fg, self.t0, wall_before, self.stop_in_setup)
         fg.equilibrate(setup, save, fire_v)
         # verified (and a saddle escaped) while the clamps are still free: escaping with the
         # clamps fixed would leave the unstretched state under a clamp force

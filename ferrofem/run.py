@@ -70,7 +70,8 @@ def write_state(fg: Ferrogel, out: Path, extra: dict | None = None, matrix_file:
     return state
 
 
-def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
+def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
+              options=None, stop_in_setup: int | None = None) -> dict:
     """Solve one equilibrium (load.kind = "relax") and write the outputs to `out`.
 
     The equilibrium is verified as a minimum (the inertia of the reduced Hessian), and a
@@ -78,10 +79,17 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     protocol does for each state: a converged equilibrium can be a saddle (a field ramp past a
     fold can end in one). summary.json's ``stability`` records it.
 
+    The set-up is checkpointed as a stretch's is (`Checkpoints.setup_saver`: after each
+    ramp stage, between its parts, every ``fire_save_every`` FIRE steps), with the mesh in
+    mesh/; `resume` goes on from the last checkpoint.
+
     Args:
         scene: the scene to solve.
         out: the run directory (made if missing).
         comm: the communicator of the run.
+        resume: continue from ``out/checkpoint`` (the same scene and rank count).
+        options: the solver options; default `SolverOptions.from_scene(scene)`.
+        stop_in_setup: stop (as if interrupted) after this many checkpoints (tests).
 
     Returns:
         The content of summary.json.
@@ -89,15 +97,35 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     Raises:
         SolveError: if the equilibrium could not be reached, or is not a verified minimum
             (summary.json says why).
+        ResumeError: `resume` without a checkpoint that fits (before any mesh is built).
     """
+    from .checkpoints import Checkpoints, SetupInterrupted, setup_line
+    from .options import SolverOptions
+
     t0 = time.perf_counter()
     out = Path(out)
+    options = options if options is not None else SolverOptions.from_scene(scene)
+    records = RunRecords(out, comm)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-        RunRecords(out, comm).clear()  # an earlier run's files (`ferrofem run --overwrite`)
-        io.atomic_write_text(out / "scene.toml", scene.to_toml())
-    comm.barrier()
-    fg = Ferrogel(scene, comm)
+        if not resume:
+            records.clear()  # an earlier run's files (`ferrofem run --overwrite`)
+            io.atomic_write_text(out / "scene.toml", scene.to_toml())
+    own = records.path("mesh") / f"ferrogel-{scene.geometry_hash()}.msh"
+    mesh_kept = comm.bcast(own.exists() if comm.rank == 0 else None, root=0)
+    ckpt = Checkpoints(scene, out, comm, options, records, mesh_kept)
+    if resume:  # before the mesh is built: a refusal costs nothing
+        ckpt.precheck()
+    fg = Ferrogel(scene, comm, mesh_path=own if resume and mesh_kept else None,
+                  options=options)
+    setup = fire_v = None
+    wall_before = 0.0
+    if resume:
+        prog = ckpt.load(fg)
+        setup, fire_v = ckpt.setup_resumed(prog)
+        wall_before = prog.wall_s
+        log.info("resuming the set-up (%s)", setup_line(prog.setup))
+    save = ckpt.setup_saver(fg, t0, wall_before, stop_in_setup)
     summary = {
         "versions": io.versions(), "scene_hash": scene.scene_hash(),
         "geometry_hash": scene.geometry_hash(), "kind": scene.load.kind,
@@ -108,13 +136,23 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     }
     status = "converged"
     stab = None
+    solved = True
     try:
-        recs = fg.equilibrate()
+        fg.equilibrate(setup, save, fire_v)
     except SolveError as err:
         status = f"failed: {err}"
-        recs = []
+        solved = False
         log.error("relax failed: %s", err)
-    if recs:
+    except SetupInterrupted as err:
+        summary.update(status=str(err), wall_s=wall_before + time.perf_counter() - t0)
+        if comm.rank == 0:
+            io.write_json(out / "summary.json", summary)
+        fg.destroy()
+        return summary
+    except BaseException:
+        fg.destroy()
+        raise
+    if solved:
         try:
             stab = stability.escape(fg)
         except SolveError as err:  # the saddle is kept (escape restores it)
@@ -136,12 +174,12 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         {"reason": r.reason, "iterations": r.iterations, "chord_iterations": r.chord_iterations,
          "residual_norms": r.residual_norms, "seconds": r.seconds} for r in fg.records]
     summary.update(write_state(fg, out))
-    summary["wall_s"] = time.perf_counter() - t0
+    summary["wall_s"] = wall_before + time.perf_counter() - t0  # (earlier segments' too)
     summary["timings"] = fg.timings
     if comm.rank == 0:
         io.write_json(out / "summary.json", summary)
     fg.destroy()
-    if not recs:
+    if not solved:
         raise SolveError(f"relax did not converge; partial outputs in {out}")
     if not stab["stable"]:
         raise SolveError(f"relax {status}; its outputs are in {out}")

@@ -110,8 +110,8 @@ STRETCH = PUSHED.split("[[load.particle]]")[0].replace(
 def test_stretch_from_the_command_line(tmp_path, capsys):
     """A tiny stretch: exit 0 and its files; --resume of an empty directory: exit 2, named.
 
-    --resume with a relax scene is refused before it touches the directory (a relax run
-    would clear the stretch's outputs there).
+    --resume with a relax scene into the stretch's directory is refused before it touches
+    the directory: the checkpoint is of another scene.
     """
     scene = tmp_path / "stretch.toml"
     scene.write_text(STRETCH)
@@ -132,7 +132,7 @@ def test_stretch_from_the_command_line(tmp_path, capsys):
     relax.write_text(PUSHED)
     before = sorted(p.name for p in out.iterdir())
     assert main(["run", str(relax), "--out", str(out), "--resume", "--quiet"]) == 2
-    assert "only a stretch resumes" in capsys.readouterr().err
+    assert "the scene differs" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == before
 
 

@@ -203,6 +203,36 @@ def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, s
             assert np.abs(x - y).max() <= 1e-10 * max(np.abs(x).max(), 1e-3), (col, x, y)
 
 
+def test_a_relax_stopped_in_its_set_up_resumes_to_the_same_state(tmp_path):
+    """A relax run's set-up is checkpointed as a stretch's: stopped, resumed, the same state.
+
+    The "ramp" case above as one equilibrium (the scene's 1 % clamp displacement), stopped
+    at its fifth checkpoint (in the field ramp) and resumed: the energies and
+    every particle's state equal the uninterrupted run's to 1e-10 of their scale, with
+    fewer solves in the resumed process.
+    """
+    from ferrofem.run import run_relax
+
+    sc, opts = _setup_case("ramp")
+    sc = load_scene(SCENES / "two_chains.toml").replace(
+        mesh={"size": 0.5, "far_size": 1.0}, magnetics=sc.magnetics)
+    full = run_relax(sc, tmp_path / "full", MPI.COMM_WORLD, options=opts)
+    part = run_relax(sc, tmp_path / "part", MPI.COMM_WORLD, options=opts, stop_in_setup=5)
+    assert part["status"].startswith("interrupted in the set-up (field: fraction"), part["status"]
+    again = run_relax(sc, tmp_path / "part", MPI.COMM_WORLD, options=opts, resume=True)
+    assert again["status"] == full["status"] == "converged"
+    for k in ("energy_total", "energy_elastic", "energy_dipole", "energy_zeeman"):
+        assert again[k] == pytest.approx(full[k], rel=1e-10, abs=1e-10 * abs(full["energy_total"]))
+    assert len(again["convergence"]) < len(full["convergence"])
+
+    def particles(d):
+        with open(d / "particles.csv") as f:
+            return np.array([[float(v) for v in r.values()] for r in csv.DictReader(f)])
+
+    a, b = particles(tmp_path / "full"), particles(tmp_path / "part")
+    assert np.abs(a - b).max() <= 1e-10 * max(np.abs(a).max(), 1.0)
+
+
 def test_resume_refuses_another_scene_by_its_keys_before_meshing(tmp_path, monkeypatch):
     """A resume with another scene names the changed keys, and builds no mesh first.
 
