@@ -5,12 +5,15 @@
 # for the moment directions (S̃_m) and the nearest-neighbour vectors (S̃_r), against strain.
 # The paper's statements checked here (margins as in Fig. 3):
 # 1. "for vanishing strain, alignment along the initial anisotropy axis is preferred both
-#    magnetically and structurally": S̃_m and S̃_r above 0 (0: no preferred direction);
+#    magnetically and structurally": in the unstretched state the axis component of Eq. 5's
+#    tensor, Q̃_∥∥ = ⟨2n∥² − 1⟩, above 0 for the moments and for the nearest-neighbour
+#    vectors (S̃ itself, Q̃'s largest eigenvalue, is never negative and is the same for all
+#    along x and all across it, so it cannot tell);
 # 2. "S̃_m and S̃_r simultaneously decrease and reach a minimum at ≈ 35 %": the minimum of
 #    S̃_m at 0.35 ± 0.1 strain, S̃_r's within 0.1 strain of it;
 # 3. "where they almost vanish": both minima below 0.2 (from starts of 0.8–1);
-# 4. "subsequently, the degrees of order increase again": S̃_m's last value more than 0.05
-#    above its minimum;
+# 4. "from there on, both S̃_m and S̃_r increase again": each one's last value more than
+#    0.05 above its minimum;
 # 5. the two are strongly correlated (r > 0.5 over the loading branch).
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
@@ -36,7 +39,20 @@ TOGETHER = 0.1
 VANISH = 0.2
 
 
-def checks(demo, table, members, top: float) -> None:
+def preferences(states) -> dict[str, list[float]]:
+    """Q̃_∥∥ of the moments and of the nearest-neighbour vectors, one per state (seed)."""
+    from ferrofem import observables
+
+    out = {"S_m_tilde": [], "S_r_tilde": []}
+    for st in states:
+        x = np.asarray(st["centers"]) + np.asarray(st["U"])
+        out["S_m_tilde"].append(observables.axis_preference(st["moments"]))
+        out["S_r_tilde"].append(
+            observables.axis_preference(observables.nearest_neighbour_vectors(x)))
+    return out
+
+
+def checks(demo, table, members, top: float, starts=None) -> None:
     """Statements 1–5 of the module docstring, for `demo.check`.
 
     Args:
@@ -44,12 +60,18 @@ def checks(demo, table, members, top: float) -> None:
         table: {column: (loading, unloading)} averaged over the members.
         members: {column: [(loading, unloading), ...]} one pair per member.
         top: the largest strain of the protocol.
+        starts: `preferences` of the members' unstretched states (None: none saved).
     """
-    start = {c: Estimate([lo.mean[0] for lo, _ in members[c]]) for c in COLUMNS}
-    ok = [curves.above(start[c], 0.0) for c in COLUMNS]
-    demo.check("at zero strain the chain axis is preferred (S̃_m, S̃_r > 0)",
-               False if False in ok else (True if all(ok) else None),
-               f"S̃_m {start['S_m_tilde']:.3f}, S̃_r {start['S_r_tilde']:.3f}")
+    statement = ("at zero strain the chain axis is preferred (Q̃_∥∥ = ⟨2n∥² − 1⟩ > 0 for the "
+                 "moments and the neighbour vectors)")
+    if not starts or not starts["S_m_tilde"]:
+        demo.check(statement, None, "no unstretched state saved")
+    else:
+        pref = {c: Estimate(starts[c]) for c in COLUMNS}
+        ok = [curves.above(pref[c], 0.0) for c in COLUMNS]
+        demo.check(statement, False if False in ok else (True if all(ok) else None),
+                   f"moments {pref['S_m_tilde']:.3f}, neighbours {pref['S_r_tilde']:.3f} "
+                   f"({len(starts['S_m_tilde'])} seeds)")
     at = {c: Estimate([curves.minimum_at(lo) for lo, _ in members[c]]) for c in COLUMNS}
     low = {c: Estimate([float(np.nanmin(lo.mean, initial=np.nan)) for lo, _ in members[c]])
            for c in COLUMNS}
@@ -68,9 +90,11 @@ def checks(demo, table, members, top: float) -> None:
     demo.check(f"at the minimum they almost vanish (S̃_m, S̃_r < {VANISH})",
                (False if False in ok else (True if all(ok) else None)) if enough else None,
                f"S̃_m {low['S_m_tilde']:.3g}, S̃_r {low['S_r_tilde']:.3g}{far}")
-    rise = Estimate([curves.recovery(lo) for lo, _ in members["S_m_tilde"]])
-    demo.check("S̃_m increases again after its minimum (last value > 0.05 above it)",
-               curves.above(rise, 0.05) if enough else None, f"rise {rise:.3g}{far}")
+    rise = {c: Estimate([curves.recovery(lo) for lo, _ in members[c]]) for c in COLUMNS}
+    ok = [curves.above(rise[c], 0.05) for c in COLUMNS]
+    demo.check("S̃_m and S̃_r increase again after their minima (last value > 0.05 above it)",
+               (False if False in ok else (True if all(ok) else None)) if enough else None,
+               f"rise S̃_m {rise['S_m_tilde']:.3g}, S̃_r {rise['S_r_tilde']:.3g}{far}")
     sm, sr = table["S_m_tilde"][0], table["S_r_tilde"][0]
     both = np.isfinite(sm.mean) & np.isfinite(sr.mean)
     corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan
@@ -103,7 +127,9 @@ def main(argv=None) -> int:
     demo.save_figure(fig, "fig05_order_free")
 
     members = {c: demo.member_curves("free", c, grid=grid) for c in COLUMNS}
-    checks(demo, table, members, demo.mode.scene.load.max_strain)
+    states = [demo.state("free", 0.0, seed=s) for s in demo.mode.seeds]
+    checks(demo, table, members, demo.mode.scene.load.max_strain,
+           preferences([st for st in states if st is not None]))
     return demo.finish()
 
 

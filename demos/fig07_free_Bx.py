@@ -6,10 +6,12 @@
 # flattened, "the dip at ΔL/L0 ≈ 50 % and the hysteresis are removed until the behavior
 # resembles the one for the cov⇉ system" at zero field (Fig. 3), and "the minimum in S̃_m is
 # gradually removed". Checked: (1) the plateau remains at the largest field (mean slope over
-# 10–50 % below a third of the initial slope); (2) the hysteresis area at the largest field
-# is below that at zero field; (3) the dip (the loading force's largest fall below its
-# running maximum) at the largest field under a quarter of zero field's (SKIP where zero
-# field's curve has no dip of 1 % of its force); (4) "the shape of the superelastic plateau
+# 10–50 % below a third of the initial slope); (2) the hysteresis removed at the largest
+# field: its loop under 1 % of the loading work, the rule by which Fig. 3 finds cov⇉, cov⇆
+# and unmag without considerable hysteresis (zero field's free loop: 4–6 %); (3) the dip
+# (the loading force's largest fall below its running maximum) at the largest field under
+# a quarter of zero field's (SKIP where zero field's curve has no dip of 1 % of its force);
+# (4) "the shape of the superelastic plateau
 # becomes almost identical to the one for the cov⇉ system" at zero field: over the plateau
 # (10–50 %) the loading curve at the largest field nearer to cov⇉'s than half the distance
 # of zero field's (relative RMS difference; SKIP without cov⇉ members, which Figs. 2–6
@@ -27,7 +29,16 @@ import sys
 import numpy as np
 from figures_common import FIELDS_FREE, field_figure
 
-from ferrofem.curves import curve_distance, drawdown, order_drop, plateau_ratio, relative_hysteresis
+from ferrofem.curves import (
+    CONSIDERABLE_HYSTERESIS,
+    Estimate,
+    below,
+    curve_distance,
+    drawdown,
+    order_drop,
+    plateau_ratio,
+    relative_hysteresis,
+)
 
 
 def checks(demo, table, fields):
@@ -37,10 +48,10 @@ def checks(demo, table, fields):
     demo.check(f"the plateau remains at B_x = {hi:g} (slope ratio < 1/3)",
                bool(r < 1 / 3) if np.isfinite(r) else None, f"ratio {r:.3f}")
     a0, a1 = (relative_hysteresis(*table[(b, "force")]) for b in (lo, hi))
-    demo.check(f"less hysteresis at B_x = {hi:g} than at {lo:g} (flips hindered; loops "
-               "relative to the loading work)",
-               bool(a1 < a0) if np.isfinite(a0) and np.isfinite(a1) else None,
-               f"{a0:.4g} -> {a1:.4g}")
+    demo.check(f"the hysteresis removed at B_x = {hi:g} (loop < "
+               f"{CONSIDERABLE_HYSTERESIS:.0%} of the loading work, Fig. 3's rule)",
+               below(Estimate([a1]), CONSIDERABLE_HYSTERESIS),
+               f"{a1:.3g} of the loading work, {a0:.3g} at {lo:g}")
     f0, f1 = table[(lo, "force")][0], table[(hi, "force")][0]
     d0, d1 = drawdown(f0), drawdown(f1)
     statement = f"the dip is removed at B_x = {hi:g} (under a quarter of zero field's)"

@@ -11,7 +11,12 @@
 # minimum" of S̃_m "to lower strains": at each field below the largest (where the minimum
 # has not vanished) it lies at a lower strain than at the field before (SKIP without such a
 # field); (6) at the largest field, unstretched, at least 90 % of the moments nearer to y
-# than to x (the paper: all; seed 1's state).
+# than to x (the paper: all; seed 1's state); (7) "the superelastic nonlinearities are
+# switched off completely together with the hysteresis" at B_y = 3 B0: its loop under 1 % of
+# the loading work (Fig. 3's rule for no considerable hysteresis); (8) at B_y = 2 B0
+# "superelastic as well as hysteretic features are reduced": its slope ratio above zero
+# field's and its loop (relative to the loading work) below it, beyond the margins (SKIP
+# where 2 B0 is not computed).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -26,6 +31,7 @@ import numpy as np
 from figures_common import FIELDS_FREE, field_figure
 
 from ferrofem.curves import (
+    CONSIDERABLE_HYSTERESIS,
     Estimate,
     above,
     below,
@@ -33,6 +39,7 @@ from ferrofem.curves import (
     minimum_at,
     order_drop,
     plateau_ratio,
+    relative_hysteresis,
 )
 
 
@@ -71,6 +78,23 @@ def checks(demo, table, fields):
         share = float(np.mean(np.abs(m[:, 1]) > np.abs(m[:, 0])))
         demo.check(statement, bool(share >= 0.9),
                    f"{100 * share:.0f} % of {len(m)} nearer to y than to x")
+    h = {b: relative_hysteresis(*table[(b, "force")]) for b in fields}
+    demo.check(f"the hysteresis switched off at B_y = {hi:g} (loop < "
+               f"{CONSIDERABLE_HYSTERESIS:.0%} of the loading work, Fig. 3's rule)",
+               below(Estimate([h[hi]]), CONSIDERABLE_HYSTERESIS),
+               f"{h[hi]:.3g} of the loading work, {h[lo]:.3g} at {lo:g}")
+    two = 2.0
+    statement = (f"at B_y = {two:g} the plateau and the hysteresis reduced (slope ratio above "
+                 "zero field's, loop below it)")
+    if two not in fields or not np.isfinite(table[(two, "force")][0].mean).any():
+        demo.check(statement, None, f"{two:g} B0 not computed")
+    else:
+        r0, r2 = (Estimate([plateau_ratio(table[(b, "force")][0])]) for b in (lo, two))
+        flatter, narrower = above(r2, r0), below(Estimate([h[two]]), Estimate([h[lo]]))
+        verdict = False if False in (flatter, narrower) else (
+            True if flatter and narrower else None)
+        demo.check(statement, verdict, f"slope ratio {r0:.3g} -> {r2:.3g}, loop "
+                   f"{h[lo]:.3g} -> {h[two]:.3g} of the loading work")
 
 
 def main(argv=None) -> int:

@@ -68,6 +68,16 @@ def projected_order(n: np.ndarray, axis=(1.0, 0.0, 0.0)) -> float:
     return float(np.linalg.eigvalsh(projected_tensor(n, axis))[-1])
 
 
+def axis_preference(n: np.ndarray, axis=(1.0, 0.0, 0.0)) -> float:
+    """Return Q̃_∥∥ = ⟨2n∥² − 1⟩, the axis component of `projected_tensor` (paper Eq. 5).
+
+    Q̃ is traceless, so S̃ (its largest eigenvalue) is never negative and is the same for
+    directions all along the axis and all perpendicular to it; Q̃_∥∥ tells them apart:
+    +1 all along the axis, −1 all perpendicular, > 0 where the axis is preferred.
+    """
+    return float(projected_tensor(n, axis)[0, 0])
+
+
 def nearest_neighbour_vectors(x: np.ndarray) -> np.ndarray:
     """Return, for every particle, the unit vector to its nearest neighbour (N, 3)."""
     x = np.asarray(x, dtype=float)

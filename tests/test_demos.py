@@ -127,7 +127,8 @@ def _field_checks(monkeypatch, name, **demo):
         like = next(iter(table.values()))[0]
         for b in attrs["paper_fields"]:
             for c in ("force", "S_m", "S_r", "S_m_tilde", "S_r_tilde"):
-                full.setdefault((b, c), _branch(like.strain, np.full(len(like.strain), np.nan)))
+                nan = np.full(len(like.strain), np.nan)
+                full.setdefault((b, c), _cycle(like.strain, nan, nan))
         module.checks(SimpleNamespace(check=lambda statement, passed, detail:
                                       results.append((passed, detail)), **attrs), full, fields)
         return results
@@ -250,8 +251,8 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
 def test_fig07_checks_follow_the_paper(monkeypatch):
     """Fig. 7: the dip, the loop and S̃_m's minimum go; the curve comes near cov⇉'s.
 
-    At the largest parallel field. Each check can fail, and without cov⇉ members the
-    comparison is a SKIP.
+    At the largest parallel field. Each check can fail; without cov⇉ members the
+    comparison is a SKIP, and without an unloading branch the loop.
     """
     strain = np.linspace(0.0, 0.6, 61)
     cov = _plateau(strain) + 100 * strain  # rising: no dip
@@ -281,6 +282,8 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
     assert [r[0] for r in results][:5] == [True, False, False, False, False], results
     table[(0.0, "force")] = _cycle(strain, cov, cov)  # zero field without a dip: no verdict
     assert run(table, (0.0, 3.0))[2][0] is None
+    table[(3.0, "force")] = _cycle(strain, cov, np.full(61, np.nan))  # no unloading branch
+    assert run(table, (0.0, 3.0))[1][0] is None
     reference["cov"] = _cycle(strain, np.full(61, np.nan), np.full(61, np.nan))
     assert run(table, (0.0, 3.0))[3] == (None, "cov⇉ at zero field not computed "
                                                "(Figs. 2–6 run it)")
@@ -289,9 +292,10 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
 def test_fig10_checks_follow_the_paper(monkeypatch):
     """Fig. 10: the S̃ minima gone at 3 B0, earlier between; the moments turned to y.
 
-    At B_y = 3 B0 the minima of S̃_m and S̃_r are gone and the moments turned to y
-    unstretched; at the fields between, S̃_m's minimum comes earlier. Each check can fail;
-    without a state, or without a field between, it is a SKIP.
+    At B_y = 3 B0 the minima of S̃_m and S̃_r are gone, the moments turned to y
+    unstretched and the loop under 1 % of the loading work; at the fields between, S̃_m's
+    minimum comes earlier, and at 2 B0 plateau and loop are reduced. Each check can fail;
+    without a state, or without the field it needs, it is a SKIP.
     """
     moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
     run = _field_checks(monkeypatch, "fig10_free_By",
@@ -303,23 +307,40 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
         phase = np.where(strain < at, strain / (2 * at), 0.5 + (strain - at) / (2 * (0.6 - at)))
         return 0.9 - 0.7 * np.sin(np.pi * phase)
 
-    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+    plateau = _plateau(strain)
+    table = {(0.0, "force"): _cycle(strain, plateau, plateau - 5),  # a loop of 3 % of the work
              (1.0, "S_m_tilde"): _branch(strain, dip(0.25)),
-             (3.0, "force"): _branch(strain, 300 * strain),
+             (3.0, "force"): _cycle(strain, 300 * strain, 300 * strain - 0.1),
              (0.0, "S_m_tilde"): _branch(strain, dip(0.35)),
              (0.0, "S_r_tilde"): _branch(strain, dip(0.35)),
              (3.0, "S_m_tilde"): _branch(strain, 0.8 + 0.1 * strain),
              (3.0, "S_r_tilde"): _branch(strain, 0.6 - 0.2 * strain)}
     fields = (0.0, 1.0, 3.0)
     results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, True, True, True, True], results
+    assert [r[0] for r in results] == [True, True, True, True, True, True, True, None], results
     assert results[4][1] == "minimum at 0 B0: 35 %, 1 B0: 25 %"
     assert results[5][1] == "100 % of 20 nearer to y than to x"
+    assert results[7][1] == "2 B0 not computed"
+    two = (0.0, 1.0, 2.0, 3.0)
+    table[(2.0, "force")] = _cycle(strain, 0.5 * (plateau + 300 * strain),
+                                   0.5 * (plateau + 300 * strain) - 1)  # flatter, narrower
+    table[(2.0, "S_m_tilde")] = _branch(strain, dip(0.2))
+    assert run(table, two)[7][0] is True
+    table[(2.0, "force")] = _cycle(strain, plateau, plateau - 5)  # as zero field: undecided
+    assert run(table, two)[7][0] is None
+    table[(2.0, "force")] = _cycle(strain, plateau, plateau - 12)  # a wider loop: FAIL
+    assert run(table, two)[7][0] is False
+    del table[(2.0, "force")], table[(2.0, "S_m_tilde")]
+    table[(3.0, "force")] = _cycle(strain, 300 * strain, 300 * strain - 8)  # a loop of 3 %
+    assert run(table, fields)[6][0] is False
+    table[(3.0, "force")] = _cycle(strain, 300 * strain, np.full(61, np.nan))  # no unloading
+    assert run(table, fields)[6][0] is None
+    table[(3.0, "force")] = _cycle(strain, 300 * strain, 300 * strain - 0.1)
     table[(3.0, "S_r_tilde")] = _branch(strain, dip(0.3))
     table[(1.0, "S_m_tilde")] = _branch(strain, dip(0.45))  # later, not earlier
     moments["m"][:3] = [1.0, 0.2, 0.0]  # 3 of 20 still along x: 85 %
     results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, True, False, False, False], results
+    assert [r[0] for r in results][:6] == [True, True, True, False, False, False], results
     moments["m"] = None
     results = run(table, (0.0, 3.0))
     assert results[4] == (None, "no field between 0 and 3 B0 computed")
@@ -503,26 +524,46 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
 
 
 def test_fig05_checks_follow_the_paper(monkeypatch):
-    """S̃ preferred at 0, a joint minimum near 35 % that almost vanishes, recovery, r > 0.5."""
+    """Fig. 5: axis preferred at 0, joint minimum near 35 %, both rising again, r > 0.5.
+
+    The minimum almost vanishes too. Each check PASSes, FAILs, and is a SKIP where the data
+    cannot decide.
+    """
     run = _module_checks(monkeypatch, "fig05_order_free")
     strain = np.linspace(0.0, 1.5, 151)
+    along = {"S_m_tilde": [0.8, 0.82, 0.79], "S_r_tilde": [0.6, 0.65, 0.62]}
 
     def dip(at, depth, end, seed=0):
         v = np.where(strain < at, 0.9 - (0.9 - depth) * strain / at,
                      depth + (end - depth) * (strain - at) / (1.5 - at))
         return v + 0.005 * seed
 
-    def case(at, depth, end, top=1.5):
+    def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along):
         n = int(round(top / 0.01)) + 1
-        cut = [_cycle(strain[:n], dip(at, depth, end, k)[:n], dip(at, depth, end, k)[:n])
-               for k in range(3)]
-        members = {"S_m_tilde": cut, "S_r_tilde": cut}
-        table = {c: cut[0] for c in members}
-        return run(table, members, top)
+
+        def members(a, e):
+            return [_cycle(strain[:n], dip(a, depth, e, k)[:n], dip(a, depth, e, k)[:n])
+                    for k in range(3)]
+
+        m = {"S_m_tilde": members(at, end),
+             "S_r_tilde": members(at if at_r is None else at_r, end if end_r is None else end_r)}
+        table = {c: m[c][0] for c in m}
+        return run(table, m, top, starts)
 
     assert case(0.35, 0.05, 0.6) == [True] * 6
     assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, True]
     assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, True]
+    # S̃_r's minimum 0.3 strain away and S̃_r not rising again: "together", "increase
+    # again" and (so) the correlation FAIL
+    assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06) == [True, True, False, True, False,
+                                                              False]
+    # the unstretched moments across x (Q̃_∥∥ < 0, while S̃ would still be high): FAIL
+    across = {"S_m_tilde": [-0.7, -0.75, -0.72], "S_r_tilde": along["S_r_tilde"]}
+    assert case(0.35, 0.05, 0.6, starts=across)[0] is False
+    # no preference either way within the seeds' spread, or no saved state: SKIP
+    unclear = {"S_m_tilde": [0.3, -0.3, 0.05], "S_r_tilde": along["S_r_tilde"]}
+    assert case(0.35, 0.05, 0.6, starts=unclear)[0] is None
+    assert case(0.35, 0.05, 0.6, starts=None)[0] is None
 
 
 def test_fig06_checks_follow_the_paper(monkeypatch):

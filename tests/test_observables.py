@@ -52,3 +52,19 @@ def test_nearest_neighbours_of_a_chain_point_along_it():
     p = ob.order_parameters(x, np.tile([0.0, 1.0, 0.0], (6, 1)))
     assert p["S_r"] > 0.99 and p["S_r_tilde"] > 0.99
     assert p["S_m"] == pytest.approx(1.0) and p["S_m_tilde"] == pytest.approx(1.0)
+
+
+def test_axis_preference_tells_along_from_across_where_s_tilde_cannot():
+    """S̃ is 1 both for directions all along x and all across it; Q̃_∥∥ is +1 and −1.
+
+    A mix with cos²θ = 3/4 on average (θ = 30° to x) gives 2·3/4 − 1 = 1/2.
+    """
+    along = np.tile([1.0, 0.0, 0.0], (6, 1))
+    rng = np.random.default_rng(3)
+    phi = rng.uniform(0, 2 * np.pi, 6)
+    across = np.stack([0 * phi, np.cos(phi), np.sin(phi)], axis=1)
+    assert ob.projected_order(along) == pytest.approx(ob.projected_order(across), abs=1e-14)
+    assert ob.axis_preference(along) == pytest.approx(1.0, abs=1e-14)
+    assert ob.axis_preference(across) == pytest.approx(-1.0, abs=1e-14)
+    tilted = np.tile([np.cos(np.pi / 6), np.sin(np.pi / 6), 0.0], (4, 1))
+    assert ob.axis_preference(tilted) == pytest.approx(0.5, abs=1e-14)
