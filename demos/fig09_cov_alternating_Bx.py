@@ -6,7 +6,8 @@
 # deactivated: the plateau is gone at B_x = 6 B0 (snapshot: B_x = 6 at 30 %). Checked: a
 # plateau at zero field; at 2 B0 barely a change; at 4 B0 the steep start and the plateau
 # less pronounced; none at 6 B0 (slope ratio ≥ 1/3); S_r about unchanged up to 4 B0 and
-# significantly lower at 6 B0 (`checks` gives the numbers).
+# significantly lower at 6 B0, both judged by the mean difference from zero field's over
+# the loading branch against the seeds' spread (`checks` gives the numbers).
 #
 # Run: `python demos/fig09_cov_alternating_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -27,8 +28,11 @@ from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 #: tolerance (15 %), the slope ratio higher.
 SAME_FORCE = 0.1
 SAME_ORDER = 0.05
-#: "significantly decreases": S_r more than this below zero field's somewhere on loading.
-DROP = 0.1
+#: The spread of one member's S_r about the ensemble mean: the zero-field seeds' standard
+#: deviation averaged over the loading branch (0.055 on the paper's full sample), at least
+#: SAME_ORDER (one seed: no spread measured). S_r at a field is "not influenced strongly"
+#: where its mean difference from zero field's is within two of it, FAIL beyond three;
+#: "significantly" lower where the mean fall exceeds two, FAIL under one (between: SKIP).
 
 
 def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
@@ -44,6 +48,13 @@ def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
     return float(np.max(np.abs(d / z.mean[ok]) if relative else np.abs(d)))
 
 
+def _mean_fall(table, b, zero) -> float:
+    """Zero field's S_r minus field b's, averaged over the loading strains both reached."""
+    z, lo = table[(zero, "S_r")][0], table[(b, "S_r")][0]
+    ok = np.isfinite(z.mean) & np.isfinite(lo.mean)
+    return float(np.mean(z.mean[ok] - lo.mean[ok])) if ok.any() else float("nan")
+
+
 def checks(demo, table, fields):
     """The paper's statements for this figure, in numbers (Sec. III B, Fig. 9 caption).
 
@@ -51,8 +62,8 @@ def checks(demo, table, fields):
     similar", within 0.05); 4 B0: "the steep increase at low strains as well as the
     superelastic plateau become less pronounced" (initial slope lower beyond 15 %, slope
     ratio higher); from 6 B0: "the superelastic features vanish altogether" (ratio ≥ 1/3);
-    S_r "not influenced strongly as long as B_x ≲ 4 B0" (within 0.05 at 2 and 4 B0), beyond
-    "it significantly decreases" (more than 0.1 below zero field's somewhere at 6 B0). A
+    S_r "not influenced strongly as long as B_x ≲ 4 B0", beyond "it significantly
+    decreases" (the mean difference over loading against the seeds' spread σ, above). A
     field without a member makes its statement a SKIP.
     """
     zero = fields[0]
@@ -82,23 +93,29 @@ def checks(demo, table, fields):
                    "lower, slope ratio higher)", ok,
                    f"initial slope {k[zero]:.4g} -> {k[4.0]:.4g} F0, ratio {r[zero]:.3f} -> "
                    f"{r[4.0]:.3f}" if 4.0 in have else missing(4.0))
-    b = 6.0 if 6.0 in fields else fields[-1]
-    demo.check(f"the plateau is gone at B_x = {b:g} (slope ratio >= 1/3)",
-               above(Estimate([r[b]]), 1 / 3), f"ratio {r[b]:.3f}")
+    statement = "the plateau is gone at B_x = 6 (slope ratio >= 1/3)"
+    if 6.0 in have:
+        demo.check(statement, above(Estimate([r[6.0]]), 1 / 3), f"ratio {r[6.0]:.3f}")
+    else:
+        demo.check(statement, None, missing(6.0))
+    z = table[(zero, "S_r")][0]
+    spread = getattr(z, "std", None)
+    sigma = max(float(np.nanmean(spread)) if spread is not None and np.isfinite(spread).any()
+                else 0.0, SAME_ORDER)
     weak = [x for x in (2.0, 4.0) if x in paper]
     if weak:
-        d = {x: _apart(table, x, zero, "S_r", window=(0.0, 1.5), relative=False) for x in weak}
-        told = [bool(v < SAME_ORDER) for v in d.values() if np.isfinite(v)]
-        demo.check(f"S_r not influenced strongly up to B_x = 4 (within {SAME_ORDER} of zero "
-                   "field's)", every(told, len(told) < len(d)),
-                   "largest difference " + by_field(d))
+        d = {x: _mean_fall(table, x, zero) for x in weak}
+        told = [None if 2 * sigma <= abs(v) <= 3 * sigma else bool(abs(v) < 2 * sigma)
+                for v in d.values() if np.isfinite(v)]
+        demo.check("S_r not influenced strongly up to B_x = 4 (mean difference from zero "
+                   "field's within 2σ, the seeds' spread)", every(told, len(told) < len(d)),
+                   "mean fall " + by_field(d) + f"; σ = {sigma:.3f}")
     if 6.0 in paper:
-        z, lo = table[(zero, "S_r")][0], table[(6.0, "S_r")][0]
-        ok = np.isfinite(z.mean) & np.isfinite(lo.mean)
-        fall = float(np.max(z.mean[ok] - lo.mean[ok])) if ok.any() else float("nan")
-        demo.check(f"S_r significantly lower at B_x = 6 (by > {DROP} somewhere)",
-                   bool(fall > DROP) if ok.any() else None,
-                   f"largest fall below zero field's {fall:.3f}" if ok.any() else missing(6.0))
+        fall = _mean_fall(table, 6.0, zero)
+        verdict = None if sigma <= fall <= 2 * sigma else bool(fall > 2 * sigma)
+        demo.check("S_r significantly lower at B_x = 6 (mean fall below zero field's over 2σ)",
+                   verdict if 6.0 in have else None,
+                   f"mean fall {fall:.3f}, σ = {sigma:.3f}" if 6.0 in have else missing(6.0))
 
 
 def main(argv=None) -> int:

@@ -5,9 +5,11 @@
 # attraction along the stretching axis, and the plateau is gradually removed. Checked: a
 # plateau at zero field, and the slope ratio grows with the field (gone at the largest).
 # Panels c, d: "already a moderate magnetic field strength can maintain a state of global
-# polar magnetic order up to the maximum elongation" (S_m at the largest field stays above
-# 0.9 on loading, where zero field's falls below it; a SKIP where zero field's does not,
-# as in the quick mode's 60 %), and "a strong field removes this large
+# polar magnetic order up to the maximum elongation" (S_m at a moderate field, the weakest
+# computed of 2 and 4 B0 — the text: "a field of B_y = 2 B0 is already quite successful" —
+# stays above 0.9 on loading, where zero field's falls below it; a SKIP where zero field's
+# does not, as in the quick mode's 60 %, or where no moderate field is computed: the
+# largest field's value is then shown), and "a strong field removes this large
 # drop [of S_r] so that a relatively constant intermediate level of structural order
 # remains" (S_r's fall on loading, its largest minus its smallest value, under half of zero
 # field's).
@@ -36,19 +38,28 @@ def checks(demo, table, fields):
     demo.check(f"the plateau is removed by B_y = {fields[-1]:g} (ratio grows, >= 1/3)",
                plateau_removed(r0, r1) if known else None,
                by_field(ratios))
-    b = fields[-1]
+    moderate = [x for x in (2.0, 4.0) if x in fields
+                and np.isfinite(table[(x, "S_m")][0].mean).any()]
+    b = moderate[0] if moderate else fields[-1]
     s0, s1 = table[(fields[0], "S_m")][0], table[(b, "S_m")][0]
     ok = np.isfinite(s0.mean) & np.isfinite(s1.mean)
-    statement = f"S_m above 0.9 up to the largest strain at B_y = {b:g}, not at 0"
-    if ok.any():
+    statement = ("already at a moderate field (2 or 4 B0) S_m above 0.9 up to the largest "
+                 "strain, not at 0")
+    if not moderate:
+        m1 = s1.mean[ok].min() if ok.any() else float("nan")
+        demo.check(statement, None, f"2 and 4 B0 not computed (smallest S_m at {b:g} B0: "
+                   f"{m1:.3f})")
+    elif ok.any():
         m0, m1, top = s0.mean[ok].min(), s1.mean[ok].min(), s1.strain[ok].max()
-        detail = f"smallest S_m {m1:.3f} against {m0:.3f} at 0, to {100 * top:.0f} %"
+        detail = (f"smallest S_m {m1:.3f} at {b:g} B0 against {m0:.3f} at 0, to "
+                  f"{100 * top:.0f} %")
         untold = m1 > 0.9 and m0 >= 0.9  # zero field's order has not fallen yet
         if untold:
             detail += ": zero field's S_m not below 0.9 by then, the strain too short to tell"
         demo.check(statement, None if untold else bool(m1 > 0.9), detail)
     else:
         demo.check(statement, None, "no data")
+    b = fields[-1]  # "a strong field removes this large drop"
     t0, t1 = table[(fields[0], "S_r")][0], table[(b, "S_r")][0]
     ok = np.isfinite(t0.mean) & np.isfinite(t1.mean)
     statement = f"S_r's drop on loading at B_y = {b:g} under half of zero field's"

@@ -190,26 +190,35 @@ def test_a_field_check_judges_the_fields_it_has(monkeypatch):
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
-    """Fig. 11c, d: S_m kept above 0.9 by the field, S_r's drop halved; each can fail."""
+    """Fig. 11c, d: S_m kept above 0.9 by a moderate field, S_r's drop halved by a strong one.
+
+    Each can fail; without a moderate field (2 or 4 B0) the S_m statement is a SKIP that
+    shows the largest field's value, and where zero field's S_m does not fall either.
+    """
     run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
     strain = np.linspace(0.0, 1.5, 151)
     table = {(0.0, "force"): _branch(strain, _plateau(strain)),
              (10.0, "force"): _branch(strain, 500 * strain),
              (0.0, "S_m"): _branch(strain, 0.98 - 0.3 * strain),
-             (10.0, "S_m"): _branch(strain, 0.96 + 0 * strain),
+             (2.0, "S_m"): _branch(strain, 0.96 + 0 * strain),
+             (10.0, "S_m"): _branch(strain, 0.99 + 0 * strain),
              (0.0, "S_r"): _branch(strain, np.where(strain < 0.3, 1.0, 0.25)),
              (10.0, "S_r"): _branch(strain, 0.65 - 0.2 * strain)}
-    results = run(table, (0.0, 10.0))
+    fields = (0.0, 2.0, 10.0)
+    results = run(table, fields)
     assert [r[0] for r in results] == [True, True, True, True], results
-    assert results[2][1] == "smallest S_m 0.960 against 0.530 at 0, to 150 %"
+    assert results[2][1] == "smallest S_m 0.960 at 2 B0 against 0.530 at 0, to 150 %"
     assert results[3][1] == "largest minus smallest S_r 0.300 against 0.750"
-    table[(10.0, "S_m")] = _branch(strain, 0.96 - 0.1 * strain)  # below 0.9 from 60 %
+    table[(2.0, "S_m")] = _branch(strain, 0.96 - 0.1 * strain)  # below 0.9 from 60 %
     table[(10.0, "S_r")] = _branch(strain, 0.65 - 0.3 * strain)  # falls by 0.45 > 0.75 / 2
-    results = run(table, (0.0, 10.0))
+    results = run(table, fields)
     assert [r[0] for r in results] == [True, True, False, False], results
-    table[(10.0, "S_m")] = _branch(strain, 0.96 + 0 * strain)
+    table[(2.0, "S_m")] = _branch(strain, 0.96 + 0 * strain)
     table[(0.0, "S_m")] = _branch(strain, 0.98 - 0.01 * strain)  # zero field's kept too
-    assert run(table, (0.0, 10.0))[2][0] is None  # so no verdict
+    assert run(table, fields)[2][0] is None  # so no verdict
+    del table[(2.0, "S_m")]
+    results = run(table, (0.0, 10.0))  # no moderate field: SKIP, the largest field's shown
+    assert results[2] == (None, "2 and 4 B0 not computed (smallest S_m at 10 B0: 0.990)")
 
 
 def test_fig08_force_checks_follow_the_paper(monkeypatch):
@@ -637,7 +646,10 @@ def test_fig12_two_polarities_unstretched(monkeypatch):
 
 
 def test_fig09_checks_follow_the_paper(monkeypatch):
-    """Fig. 9: 2 B0 barely changes, 4 B0 less pronounced, 6 B0 no plateau, S_r as stated."""
+    """Fig. 9: 2 B0 barely changes, 4 B0 less pronounced, 6 B0 no plateau, S_r as stated.
+
+    S_r's statements compare mean differences with the seeds' spread σ (at least 0.05).
+    """
     run = _field_checks(monkeypatch, "fig09_cov_alternating_Bx")
     strain = np.linspace(0.0, 1.5, 151)
     nan = np.full(151, np.nan)
@@ -659,10 +671,24 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
     table[(4.0, "S_r")] = _branch(strain, s_r - 0.2)
     table[(6.0, "S_r")] = table[(0.0, "S_r")]
     assert [r[0] for r in run(table, fields)] == [True, False, False, False, False, False]
+    table[(6.0, "S_r")] = _branch(strain, s_r - 0.07)  # a fall between σ and 2σ: undecided
+    assert run(table, fields)[5][0] is None
+    # the seeds' spread sets σ: with S_r's spread 0.11 at zero field, 4 B0's fall of 0.2 is
+    # within 2σ (PASS), and 6 B0's 0.07 under σ (FAIL)
+    from types import SimpleNamespace
+    wide = SimpleNamespace(strain=strain, mean=s_r, std=np.full(151, 0.11))
+    table[(0.0, "S_r")] = [wide]
+    assert [r[0] for r in run(table, fields)][4:] == [True, False]
+    table[(0.0, "S_r")] = _branch(strain, s_r)
     for b in (2.0, 4.0):  # not computed: no verdict
         table[(b, "force")], table[(b, "S_r")] = _branch(strain, nan), _branch(strain, nan)
     table[(2.0, "S_m")] = _branch(strain, nan)
     assert [r[0] for r in run(table, fields)][1:3] == [None, None]
+    for c in ("force", "S_r"):  # nor at 6 B0 (the tiny mode runs 0 and 2 only)
+        table[(6.0, c)] = _branch(strain, nan)
+    results = run(table, fields)
+    assert [r[0] for r in results][3:] == [None, None, None], results
+    assert results[3][1] == "6 B0 not computed"
 
 
 def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
