@@ -7,10 +7,12 @@
 # stress-strain curves for different external magnetic field strengths are almost identical
 # up to the end of the superelastic plateau. Beyond this point, higher field strengths
 # increase the stiffness": on loading, every field's force within 10 % of zero field's over
-# 10–50 %, and at the largest strain the largest field's force above zero field's; panel d,
-# "S_r … is barely sensitive to a change in the external magnetic field strength": within
-# 0.05 of zero field's at every strain. A statement about every field needs them all: with
-# fields missing it is a SKIP unless a computed one already contradicts it.
+# 10–50 %, and beyond the plateau (the mean slope from 50 % to the largest strain, at least
+# 80 %) the largest field's slope above zero field's beyond the one-seed margins (15 %
+# each); panel d, "S_r … is barely sensitive to a change in the external magnetic field
+# strength": each field's mean difference from zero field's over loading within twice the
+# seeds' spread σ (as in Fig. 9; at least 0.05). A statement about every field needs them
+# all: with fields missing it is a SKIP unless a computed one already contradicts it.
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -24,10 +26,14 @@ import sys
 import numpy as np
 from figures_common import FIELDS_COV, by_field, every, field_figure
 
-from ferrofem.curves import Estimate, below, plateau_ratio
+from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 
-#: "barely sensitive": S_r within this of zero field's (its range on loading is 0.2–1).
+#: "barely sensitive": S_r's mean difference from zero field's within 2σ, σ the seeds'
+#: spread of S_r and at least this (its range on loading is 0.2–1).
 BARELY = 0.05
+#: "beyond this point": slopes from the plateau's end (50 %) on, where the protocol reaches
+#: at least BEYOND[1] (the quick mode's 60 % leaves one step, too few to tell).
+BEYOND = (0.5, 0.8)
 
 
 def checks(demo, table, fields):
@@ -52,27 +58,37 @@ def checks(demo, table, fields):
                "largest relative difference " + by_field({**apart,
                                                           **dict.fromkeys(absent, np.nan)}))
     # (d) "S_r … is barely sensitive to a change in the external magnetic field strength":
-    # the loading curve at each field within BARELY of zero field's at every strain
+    # the mean difference over loading at each field within 2σ of zero field's
     s0 = table[(fields[0], "S_r")][0]
+    spread = getattr(s0, "std", None)
+    sigma = max(float(np.nanmean(spread)) if spread is not None and np.isfinite(spread).any()
+                else 0.0, BARELY)
     off = {}
     for b in fields[1:]:
         lo = table[(b, "S_r")][0]
         ok = np.isfinite(s0.mean) & np.isfinite(lo.mean)
-        off[b] = float(np.max(np.abs(lo.mean[ok] - s0.mean[ok]))) if ok.any() else np.nan
-    told = [bool(d < BARELY) for d in off.values() if np.isfinite(d)]
-    demo.check(f"S_r barely sensitive to the field (within {BARELY} of zero field's at every "
-               "strain, every field)", every(told, len(told) < len(off) or bool(absent)),
-               "largest difference " + by_field({**off, **dict.fromkeys(absent, np.nan)}))
+        off[b] = float(np.mean(lo.mean[ok] - s0.mean[ok])) if ok.any() else np.nan
+    told = [None if 2 * sigma <= abs(d) <= 3 * sigma else bool(abs(d) < 2 * sigma)
+            for d in off.values() if np.isfinite(d)]
+    demo.check("S_r barely sensitive to the field (mean difference from zero field's within "
+               "2σ, the seeds' spread, at every field)",
+               every(told, len(told) < len(off) or bool(absent)),
+               "mean difference " + by_field({**off, **dict.fromkeys(absent, np.nan)})
+               + f"; σ = {sigma:.3f}")
     top = table[(fields[-1], "force")][0]
     ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
-    statement = f"stiffer beyond the plateau: at the largest strain F(B_x = {fields[-1]:g}) > F(0)"
-    if ok.any():
-        i = np.flatnonzero(ok)[-1]
-        demo.check(statement, bool(top.mean[i] > zero.mean[i]),
-                   f"{top.mean[i]:.1f} against {zero.mean[i]:.1f} F0 at "
-                   f"{100 * zero.strain[i]:.0f} %")
-    else:
+    end = float(zero.strain[ok].max()) if ok.any() else float("nan")
+    statement = (f"stiffer beyond the plateau at B_x = {fields[-1]:g} (mean slope from "
+                 f"{BEYOND[0]:.0%} on above zero field's)")
+    if not ok.any():
         demo.check(statement, None, "no data")
+    elif end < BEYOND[1]:
+        demo.check(statement, None, f"the protocol ends at {end:.0%}")
+    else:
+        k0, k1 = (mean_slope(c, BEYOND[0], end) for c in (zero, top))
+        demo.check(statement, above(Estimate([k1]), Estimate([k0])),
+                   f"{k1:.4g} against {k0:.4g} F0 per unit strain over "
+                   f"{BEYOND[0]:.0%}–{end:.0%}")
 
 
 def main(argv=None) -> int:

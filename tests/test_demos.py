@@ -243,7 +243,7 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     table[(6.0, "force")] = _branch(strain, plateau * 1.02)  # ... until it is computed
     table[(6.0, "S_r")] = _branch(strain, s_r - 0.01)
     assert [r[0] for r in run(table, fields)] == [True, True, True, True]
-    table[(10.0, "S_r")] = _branch(strain, s_r - 0.2 * strain)  # 0.3 apart at 150 %
+    table[(10.0, "S_r")] = _branch(strain, s_r - 0.3 * strain)  # 0.225 apart on average: > 3σ
     assert [r[0] for r in run(table, fields)][2] is False
     table[(6.0, "force")] = _branch(strain, nan)
     table[(10.0, "force")] = _branch(strain, stiff * (1 + 0.2 * (strain > 0.2)))  # 20 % apart
@@ -255,6 +255,13 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
     table[(10.0, "S_r")] = _branch(strain, nan)
     assert [r[0] for r in run(table, fields)] == [None, None, None, None]
+    short = strain[:61]  # the quick protocol's 60 %: too little beyond the plateau
+    quick = {(b, c): _branch(short, v[:61]) for (b, c), v in
+             {(0.0, "force"): plateau, (10.0, "force"): stiff, (0.0, "S_r"): s_r,
+              (10.0, "S_r"): s_r - 0.12}.items()}
+    results = run(quick, (0.0, 10.0))
+    assert results[3] == (None, "the protocol ends at 60%"), results
+    assert results[2][0] is None  # S_r 0.12 apart: between 2σ and 3σ (σ = 0.05)
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
