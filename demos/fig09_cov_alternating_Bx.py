@@ -24,8 +24,8 @@ from figures_common import FIELDS_COV, by_field, every, field_figure
 from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 
 #: "barely changes": forces within this (relative) of zero field's over 0–50 %, S_m and S_r
-#: within SAME_ORDER; "less pronounced": the initial slope lower by more than the one-seed
-#: tolerance (15 %), the slope ratio higher.
+#: within SAME_ORDER; "less pronounced": the initial slope lower beyond both slopes'
+#: one-seed margins (15 % each, so about 26 % lower), the slope ratio higher.
 SAME_FORCE = 0.1
 SAME_ORDER = 0.05
 #: The spread of one member's S_r about the ensemble mean: the zero-field seeds' standard
@@ -60,7 +60,7 @@ def checks(demo, table, fields):
 
     2 B0: "the behavior barely changes" (forces within 10 % over 0–50 %, S_m "still very
     similar", within 0.05); 4 B0: "the steep increase at low strains as well as the
-    superelastic plateau become less pronounced" (initial slope lower beyond 15 %, slope
+    superelastic plateau become less pronounced" (initial slope lower beyond the margins, slope
     ratio higher); from 6 B0: "the superelastic features vanish altogether" (ratio ≥ 1/3);
     S_r "not influenced strongly as long as B_x ≲ 4 B0", beyond "it significantly
     decreases" (the mean difference over loading against the seeds' spread σ, above). A
