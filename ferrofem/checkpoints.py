@@ -33,6 +33,10 @@ class ResumeError(RuntimeError):
     """A checkpoint is missing or does not fit the scene, the rank count or the mesh."""
 
 
+class CheckpointError(RuntimeError):
+    """A checkpoint could not be written (a full disk, a quota); raised on every rank."""
+
+
 class SetupInterrupted(Exception):
     """The run stopped in its set-up, after a checkpoint (``stop_in_setup``, tests)."""
 
@@ -104,19 +108,33 @@ class Checkpoints:
                 since then is added to ``prog.wall_s`` in the saved progress.
             arrays: further per-rank arrays, {name: this rank's values} (a FIRE set-up's
                 velocity), saved as NAME_rankR.npy and read back by `array`.
+
+        Raises:
+            CheckpointError: on every rank, where any rank could not write its part.
         """
         tmp = self.path(".checkpoint.tmp")
         final = self.path("checkpoint")
+        problem = None
         if self.rank == 0:
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir()
-        self.comm.barrier()
-        np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
+            try:
+                shutil.rmtree(tmp, ignore_errors=True)
+                tmp.mkdir()
+            except OSError as err:
+                problem = f"rank 0: {err}"
+        self._agree(problem)
         mult = fg.multipliers()
-        if mult is not None:  # ν = ½: the cell pressures are part of the state
-            np.save(tmp / f"pressure_rank{self.rank}.npy", mult)
-        for name, values in (arrays or {}).items():
-            np.save(tmp / f"{name}_rank{self.rank}.npy", np.asarray(values))
+        # the prescribed face values are not in z (`relax` ramps them from 0)
+        arrays = {"dir_values": fg.dir_values, **(arrays or {})}
+        problem = None
+        try:
+            np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
+            if mult is not None:  # ν = ½: the cell pressures are part of the state
+                np.save(tmp / f"pressure_rank{self.rank}.npy", mult)
+            for name, values in arrays.items():
+                np.save(tmp / f"{name}_rank{self.rank}.npy", np.asarray(values))
+        except OSError as err:
+            problem = f"rank {self.rank}: {err}"
+        self._agree(problem)
         from .magnetics import FreeMoments
 
         terms = []
@@ -130,20 +148,35 @@ class Checkpoints:
                 "mesh": self.mesh_stats(fg),
                 "progress": saved, "terms": terms, "field": fg.field.tolist(),
                 "fix_moments_pending": fg.fix_moments_pending,
-                "constraints_rhs": list(fg.constraints.rhs), "arrays": sorted(arrays or {})}
-        self.comm.barrier()
+                "constraints_rhs": list(fg.constraints.rhs), "arrays": sorted(arrays)}
+        problem = None
         if self.rank == 0:
-            io.write_json(tmp / "meta.json", meta)
-            old = self.path(".checkpoint.old")
-            shutil.rmtree(old, ignore_errors=True)
-            if final.exists():
-                os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-            if not self.mesh_kept:
-                self.keep_mesh(fg)
+            try:
+                io.write_json(tmp / "meta.json", meta)
+                old = self.path(".checkpoint.old")
+                shutil.rmtree(old, ignore_errors=True)
+                if final.exists():
+                    os.replace(final, old)
+                os.replace(tmp, final)
+                shutil.rmtree(old, ignore_errors=True)
+                if not self.mesh_kept:
+                    self.keep_mesh(fg)
+            except OSError as err:
+                problem = f"rank 0: {err}"
+        self._agree(problem)
         self.mesh_kept = True
-        self.comm.barrier()
+
+    def _agree(self, problem: str | None) -> None:
+        """Collective: raise `CheckpointError` on every rank if any rank had a problem.
+
+        A rank that failed alone and raised would leave the others waiting in the next
+        collective call for ever (a hung cluster job); this way all of them stop together.
+        """
+        problems = [p for p in self.comm.allgather(problem) if p]
+        if problems:
+            raise CheckpointError(
+                f"checkpoint not written in {self.out}: {'; '.join(problems)} (the last "
+                "complete one, checkpoint/ or .checkpoint.old/, is kept)")
 
     @staticmethod
     def mesh_stats(fg) -> dict:
@@ -288,8 +321,12 @@ class Checkpoints:
         for t, saved in zip(fg.terms, meta["terms"], strict=True):
             if saved["kind"] == "free":
                 t.set_reference(np.array(saved["a"]))
-        for i, v in enumerate(meta["constraints_rhs"]):
-            fg.constraints.set_rhs(i, v)
+        if "dir_values" in meta.get("arrays", ()):
+            fg.set_load(self.array("dir_values"), meta["constraints_rhs"])
+        else:  # written before the face values were saved: past `relax`, they are its target
+            past_relax = prog.phase != "setup" or prog.setup.get("stage") == "field"
+            fg.set_load(fg.dir_target if past_relax else fg.dir_values,
+                        meta["constraints_rhs"])
         fg.set_field(np.array(meta["field"]))
         if fg.multipliers() is not None:  # (`precheck` found the file readable)
             fg.set_multipliers(np.load(final / f"pressure_rank{self.rank}.npy"))

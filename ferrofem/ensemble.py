@@ -40,6 +40,13 @@ from .scene import Scene
 
 log = logging.getLogger(__name__)
 
+
+def _collective_errors() -> tuple[type, ...]:
+    """The errors a member run raises on all its ranks alike (`run_members` goes on)."""
+    from .checkpoints import CheckpointError, ResumeError
+
+    return (ResumeError, CheckpointError)
+
 #: The paper's four systems (each is the scene's `magnetics.coupling` of that name).
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 
@@ -150,10 +157,19 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
                          sub.size)
             try:
                 s = run_stretch(sc, d, sub, resume=resume, **run_opts)
-            except Exception as err:  # noqa: BLE001 - a failed member must not stop the rest
+            except _collective_errors() as err:  # raised on every rank of the member
                 s = {"status": f"failed: {type(err).__name__}: {err}"}
                 if sub.rank == 0:
                     log.error("ensemble: %s failed: %s", m.name, err)
+            except Exception as err:  # noqa: BLE001 - a failed member must not stop the rest
+                if sub.size > 1:  # its other ranks may wait in a collective call for ever
+                    log.critical("ensemble: %s failed on rank %d of %d (%s: %s); a failure "
+                                 "of one rank cannot be told to the others: aborting the "
+                                 "job (completed members and checkpoints are kept)", m.name,
+                                 sub.rank, sub.size, type(err).__name__, err)
+                    comm.Abort(1)
+                s = {"status": f"failed: {type(err).__name__}: {err}"}
+                log.error("ensemble: %s failed: %s", m.name, err)
             status[m.name] = s["status"]
         sub.Free()
     merged: dict[str, str] = {}

@@ -97,6 +97,7 @@ class StretchRun:
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after
         self.stop_in_setup = stop_in_setup
+        self._wall_before = 0.0  # the wall time of the segments before a resumed set-up
         self.check_stability = check_stability
         self.keep_hard = keep_hard
         self.options = options if options is not None else SolverOptions.from_scene(scene)
@@ -231,9 +232,11 @@ class StretchRun:
         summary["L0"] = getattr(self, "_prog", Progress()).L0
         summary["steps"] = getattr(self, "_prog", Progress()).step
         # the whole run's wall time: the segments before a resume (up to their checkpoint)
-        # and this process's
+        # and this process's (a resumed set-up that stopped again: the segments before it)
         summary["wall_s_process"] = time.perf_counter() - self.t0
-        summary["wall_s"] = getattr(self, "_prog", Progress()).wall_s + summary["wall_s_process"]
+        before = getattr(self, "_prog", None)
+        before = before.wall_s if before is not None else self._wall_before
+        summary["wall_s"] = before + summary["wall_s_process"]
         summary["timings"] = fg.timings
         summary["newton_its"] = sum(r.iterations for r in fg.records)
         summary["peak_rss_gib"] = comm.allreduce(
@@ -258,7 +261,7 @@ class StretchRun:
         wall_before = 0.0
         if saved is not None:
             setup, fire_v = self.checkpoints.setup_resumed(saved)
-            wall_before = saved.wall_s
+            wall_before = self._wall_before = saved.wall_s
         save = self.checkpoints.setup_saver(fg, self.t0, wall_before, self.stop_in_setup)
         fg.equilibrate(setup, save, fire_v)
         # verified (and a saddle escaped) while the clamps are still free: escaping with the

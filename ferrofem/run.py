@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from pathlib import Path
 
@@ -178,6 +179,8 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = 
     summary["timings"] = fg.timings
     if comm.rank == 0:
         io.write_json(out / "summary.json", summary)
+        if solved and stab["stable"]:  # done: nothing to resume (a failure keeps it)
+            shutil.rmtree(out / "checkpoint", ignore_errors=True)
     fg.destroy()
     if not solved:
         raise SolveError(f"relax did not converge; partial outputs in {out}")

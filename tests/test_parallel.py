@@ -194,6 +194,40 @@ def test_a_fire_set_up_stopped_on_2_ranks_resumes_to_the_same_steps(tmp_path_fac
     _steps_agree(a, b, 3)
 
 
+def test_a_checkpoint_failing_on_one_rank_stops_the_run_on_all(tmp_path_factory, monkeypatch):
+    """A full disk on rank 1 alone: every rank raises `CheckpointError`, none waits for ever.
+
+    Rank 1's state file cannot be written (np.save raises there only); the ranks agree on
+    the failure before the next collective call, so both leave the run with the same error
+    (a rank left in a barrier would hang the job), and rank 0 keeps no half checkpoint.
+    """
+    from ferrofem import checkpoints
+    from ferrofem.protocol import run_stretch
+    from ferrofem.scene import load_scene
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp("full_disk")) if world.rank == 0
+                            else None))
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
+    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
+                    load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
+    if world.rank == 1:
+        def full(*args, **kwargs):
+            raise OSError(28, "No space left on device")
+        monkeypatch.setattr(checkpoints.np, "save", full)
+    caught = None
+    try:
+        run_stretch(sc, base / "run", world)
+    except checkpoints.CheckpointError as err:
+        caught = str(err)
+    monkeypatch.undo()
+    got = world.allgather(caught)
+    assert all(g is not None and "rank 1: [Errno 28] No space left" in g for g in got), got
+    assert not (base / "run" / "checkpoint").exists()
+
+
 def test_restriction_without_P_equals_P_transpose():
     """`DisplacementModel.restrict` (Pᵀ b from surface moments) = P's multTranspose, any rotation.
 

@@ -159,8 +159,17 @@ def _setup_case(kind):
     return sc, SolverOptions.from_scene(sc, switch_fire_rtol=1e-3, fire_save_every=200)
 
 
+def _set_up_path(caplog) -> list[str]:
+    """The set-up's accepted ramp stages and FIRE's end, as logged (then cleared)."""
+    lines = [r.getMessage() for r in caplog.records if r.name == "ferrofem.continuation"
+             and (re.match(r"(moment|field) fraction", r.getMessage())
+                  or r.getMessage().startswith("field switched on"))]
+    caplog.clear()
+    return lines
+
+
 @pytest.mark.parametrize("kind,stops", [("ramp", (1, 3, 5)), ("fire", (4,))])
-def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, stops):
+def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, stops, caplog):
     """Stopped at checkpoints of the set-up and resumed: the uninterrupted run's steps.csv.
 
     The set-up saves a checkpoint (phase "setup") after each accepted ramp stage short of
@@ -176,20 +185,32 @@ def test_a_run_stopped_in_its_set_up_resumes_to_the_same_steps(tmp_path, kind, s
     FIRE from its saved velocity and scalars; measured: equal but for the step-0 clamp
     forces, zero to 2e-10 F0, which differ by 1e-14), Newton iterations and counts aside (they
     count this process's solves: fewer residuals than the whole set-up, the proof that it
-    went on rather than started again), and nothing is superseded.
+    went on rather than started again), and nothing is superseded. The path too: the
+    resumed set-up's accepted ramp stages (fraction, iterations) are the last ones of the
+    uninterrupted run's, and FIRE ends after the same number of steps (a ramp restarted
+    at its full step, or FIRE with its velocity lost, would end in the same minimum by
+    another path).
     """
+    caplog.set_level(logging.INFO, logger="ferrofem.continuation")
     sc, opts = _setup_case(kind)
     full, out_full = run(tmp_path, "full", sc, options=opts)
     assert full["status"] == "completed"
     ref = read_steps(out_full / "steps.csv")
+    path_full = _set_up_path(caplog)
+    assert len(path_full) >= (6 if kind == "ramp" else 1), path_full
     for k in stops:
         part, out = run(tmp_path, f"stop{k}", sc, options=opts, stop_in_setup=k)
+        _set_up_path(caplog)
         assert part["status"].startswith("interrupted in the set-up"), part["status"]
         assert not (out / "steps.csv").exists() or not read_steps(out / "steps.csv")
         meta = json.loads((out / "checkpoint" / "meta.json").read_text())
         assert meta["progress"]["phase"] == "setup"
         again, _ = run(tmp_path, f"stop{k}", sc, options=opts, resume=True)
         assert again["status"] == "completed" and again["superseded_steps"] == 0
+        path = _set_up_path(caplog)
+        assert path and path == path_full[-len(path):], (k, path, path_full)
+        if kind == "ramp":
+            assert len(path) < len(path_full)
         rows = read_steps(out / "steps.csv")
         assert len(rows) == len(ref)
         # it went on from the checkpoint: fewer residuals than the whole set-up took
@@ -231,6 +252,36 @@ def test_a_relax_stopped_in_its_set_up_resumes_to_the_same_state(tmp_path):
 
     a, b = particles(tmp_path / "full"), particles(tmp_path / "part")
     assert np.abs(a - b).max() <= 1e-10 * max(np.abs(a).max(), 1.0)
+
+
+def test_a_resume_restores_the_prescribed_face_values(tmp_path):
+    """A face displacement (not in z: `relax` ramps it) survives a resume.
+
+    A cov particle in a block stretched by 2 % through its x1 face, then turned by a field:
+    stopped before the field (its second set-up checkpoint, after the face is prescribed)
+    and resumed, the state must be the uninterrupted run's (energy to 1e-10). Resumed with
+    the face back at 0 (as before the face values were saved), the energy is −0.0102
+    against 0.0172.
+    """
+    from ferrofem.run import run_relax
+    from ferrofem.scene import scene_from_dict
+
+    L = 5.0
+    sc = scene_from_dict({
+        "matrix": {"size": [L, L, L], "poisson_ratio": 0.3},
+        "particle": [{"center": [L / 2] * 3}],
+        "magnetics": {"coupling": "cov-aligned", "moment": 1.0, "field": [0.0, 0.5, 0.0]},
+        "mesh": {"size": 0.6, "far_size": 1.2},
+        "load": {"face": [{"face": "x0", "ux": 0.0}, {"face": "y0", "uy": 0.0},
+                          {"face": "z0", "uz": 0.0}, {"face": "x1", "ux": 0.02 * L}]}})
+    full = run_relax(sc, tmp_path / "full", MPI.COMM_WORLD)
+    part = run_relax(sc, tmp_path / "part", MPI.COMM_WORLD, stop_in_setup=2)
+    assert part["status"] == "interrupted in the set-up (before field)", part["status"]
+    again = run_relax(sc, tmp_path / "part", MPI.COMM_WORLD, resume=True)
+    assert again["status"] == "converged"
+    assert again["energy_total"] == pytest.approx(full["energy_total"], rel=1e-10)
+    assert again["face_reactions"]["x1"][0] == pytest.approx(full["face_reactions"]["x1"][0],
+                                                            rel=1e-8)
 
 
 def test_resume_refuses_another_scene_by_its_keys_before_meshing(tmp_path, monkeypatch):
