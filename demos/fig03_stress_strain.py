@@ -23,7 +23,11 @@
 #    exceeds that over 10–50 % by more than 2 % of the initial slope, and stays below the
 #    initial one (each magnetised system; needs 100 %);
 # 7. "[the slope] does not differ much among the different systems": the slopes over
-#    100–150 % of all four within 25 % of their mean (needs 150 %).
+#    100–150 % of all four within 25 % of their mean (needs 150 %);
+# 8. "a small increase in the applied load leads to a huge deformation that is completely
+#    reversible": each magnetised system's members back at zero strain with a force under
+#    1 % of their largest loading force (the paper's protocol returns to the start; a
+#    member left in another state there shows it).
 #
 # With `--cycles N` (quick mode) each member loads and unloads N times; then also: the
 # loops after the first coincide (their force difference below 2 % of the peak force), and
@@ -57,6 +61,9 @@ SAME = 0.25
 DIP = 0.01
 #: Statement 6: the slope rises after the plateau by more than this fraction of the initial.
 RECOVERY = 0.02
+#: Statement 8: "completely reversible": the force back at zero strain under this fraction
+#: of the largest loading force.
+REVERSIBLE = 0.01
 
 
 def _per_member(members, fn):
@@ -145,6 +152,22 @@ def checks(demo, table, members, top: float) -> None:
                                                                   f"{top:.0%}")
     demo.check(f"the slopes over 100–150 % do not differ much among the systems (within "
                f"{SAME:.0%} of their mean)", ok, detail)
+    back = {s: _per_member(members[s], returned) for s in MAGNETISED}
+    verdicts = [below(back[s], REVERSIBLE) for s in MAGNETISED]
+    demo.check("the plateau's deformation is completely reversible (back at 0 % the force "
+               f"under {REVERSIBLE:.0%} of the largest loading force)",
+               False if False in verdicts else (True if all(verdicts) else None),
+               ", ".join(f"{LABELS[s]} {back[s]:.2g}" for s in MAGNETISED)
+               + " of the largest force")
+
+
+def returned(loading, unloading) -> float:
+    """|F| back at zero strain over the largest loading force (NaN: not unloaded to 0)."""
+    ok = np.isfinite(unloading.mean)
+    if not ok.any() or unloading.strain[ok].min() > 1e-9:
+        return float("nan")
+    end = unloading.mean[ok][np.argmin(unloading.strain[ok])]
+    return abs(float(end)) / float(np.nanmax(np.abs(loading.mean)))
 
 
 def cycle_checks(demo, cycles: dict) -> None:

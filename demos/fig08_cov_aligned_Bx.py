@@ -13,6 +13,11 @@
 # strength": each field's mean difference from zero field's over loading within twice the
 # seeds' spread σ (as in Fig. 9; at least 0.05). A statement about every field needs them
 # all: with fields missing it is a SKIP unless a computed one already contradicts it.
+# Panel c: "the external magnetic field can postpone the crossover" of S_m to its decline,
+# "the stronger the field … the longer": the onset (S_m 0.05 below its start) later at each
+# stronger field computed; and "for all considered field strengths the particles eventually
+# begin to rotate": every field's S_m declines before the protocol's end (150 %; SKIP on a
+# shorter protocol).
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -26,7 +31,7 @@ import sys
 import numpy as np
 from figures_common import FIELDS_COV, by_field, every, field_figure
 
-from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
+from ferrofem.curves import Estimate, above, below, mean_slope, onset, plateau_ratio
 
 #: "barely sensitive": S_r's mean difference from zero field's within 2σ, σ the seeds'
 #: spread of S_r and at least this (its range on loading is 0.2–1).
@@ -89,6 +94,27 @@ def checks(demo, table, fields):
         demo.check(statement, above(Estimate([k1]), Estimate([k0])),
                    f"{k1:.4g} against {k0:.4g} F0 per unit strain over "
                    f"{BEYOND[0]:.0%}–{end:.0%}")
+    # (c) the crossover of S_m to its decline, postponed by the field, the more the stronger
+    on = {b: onset(table[(b, "S_m")][0]) for b in fields}
+    have = {b: e for b, e in on.items() if not np.isnan(e)}
+    reach = max((float(np.nanmax(np.where(np.isfinite(table[(b, "S_m")][0].mean),
+                                          table[(b, "S_m")][0].strain, np.nan)))
+                 for b in have), default=float("nan"))
+    shown = ", ".join(f"{b:g} B0: " + (f"{100 * e:.0f} %" if np.isfinite(e) else
+                                       "none") for b, e in have.items())
+    order = list(have.values())
+    later = [bool(b > a) for a, b in zip(order[:-1], order[1:], strict=True) if np.isfinite(a)]
+    lacking = [b for b in fields if b not in have] + absent
+    note = f" ({', '.join(f'{b:g}' for b in lacking)} B0 not computed)" if lacking else ""
+    demo.check("the field postpones S_m's decline, the more the stronger (its onset, 0.05 "
+               "below the start, later at each stronger field)",
+               every(later, bool(lacking) or len(have) < 2), f"onset at {shown}{note}")
+    full_path = np.isfinite(reach) and reach >= 1.5 - 1e-9
+    rotate = [bool(np.isfinite(e)) for e in have.values()] if full_path else []
+    demo.check("for every field S_m eventually declines (the particles begin to rotate; "
+               "its onset before 150 %)",
+               every(rotate, not full_path or bool(lacking)),
+               f"onset at {shown}{note}" if full_path else f"the protocol ends at {reach:.0%}")
 
 
 def main(argv=None) -> int:

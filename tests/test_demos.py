@@ -238,11 +238,11 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
              (0.0, "S_r"): _branch(strain, s_r), (6.0, "S_r"): _branch(strain, nan),
              (10.0, "S_r"): _branch(strain, s_r + 0.03)}
     results = run(table, fields)  # 6 B0 missing: no verdict on "every field" ...
-    assert [r[0] for r in results] == [None, None, None, True], results
+    assert [r[0] for r in results][:4] == [None, None, None, True], results
     assert results[1][1] == "largest relative difference 10: 0.050 (6 B0 not computed)"
     table[(6.0, "force")] = _branch(strain, plateau * 1.02)  # ... until it is computed
     table[(6.0, "S_r")] = _branch(strain, s_r - 0.01)
-    assert [r[0] for r in run(table, fields)] == [True, True, True, True]
+    assert [r[0] for r in run(table, fields)][:4] == [True, True, True, True]
     table[(10.0, "S_r")] = _branch(strain, s_r - 0.3 * strain)  # 0.225 apart on average: > 3σ
     assert [r[0] for r in run(table, fields)][2] is False
     table[(6.0, "force")] = _branch(strain, nan)
@@ -254,7 +254,7 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     assert [r[0] for r in run(table, fields)][3] is False
     table[(10.0, "force")] = _branch(strain, nan)  # zero field alone: no verdict on "every"
     table[(10.0, "S_r")] = _branch(strain, nan)
-    assert [r[0] for r in run(table, fields)] == [None, None, None, None]
+    assert [r[0] for r in run(table, fields)][:4] == [None, None, None, None]
     short = strain[:61]  # the quick protocol's 60 %: too little beyond the plateau
     quick = {(b, c): _branch(short, v[:61]) for (b, c), v in
              {(0.0, "force"): plateau, (10.0, "force"): stiff, (0.0, "S_r"): s_r,
@@ -262,6 +262,20 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     results = run(quick, (0.0, 10.0))
     assert results[3] == (None, "the protocol ends at 60%"), results
     assert results[2][0] is None  # S_r 0.12 apart: between 2σ and 3σ (σ = 0.05)
+    # (c) S_m's decline: its onset later at each stronger field, and at every field before
+    # 150 %; on the quick 60 % the second cannot be judged
+    def decline(at):  # 0.95 until `at`, then falling by 0.5 per unit strain
+        return _branch(strain, 0.95 - 0.5 * np.maximum(strain - at, 0))
+
+    order = {(0.0, "S_m"): decline(0.5), (6.0, "S_m"): decline(0.9),
+             (10.0, "S_m"): decline(1.1)}
+    assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, True]
+    order[(6.0, "S_m")] = decline(1.2)  # 6 B0 later than 10 B0
+    assert [r[0] for r in run({**table, **order}, fields)][4:] == [False, True]
+    order[(6.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # never declines
+    assert [r[0] for r in run({**table, **order}, fields)][5] is False
+    quick_order = {k: _branch(short, v[0].mean[:61]) for k, v in order.items()}
+    assert run({**quick, **quick_order}, fields)[5] == (None, "the protocol ends at 60%")
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
@@ -443,8 +457,8 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     systems = ("free", "cov-aligned", "cov-alternating", "unmag")
     members = {s: [_fig03_member(strain, s, k) for k in range(4)] for s in systems}
     results = run(members, 1.5)
-    assert len(results) == 14
-    assert [r[0] for r in results] == [True] * 14, results
+    assert len(results) == 15
+    assert [r[0] for r in results] == [True] * 15, results
     # against the paper: cov⇉ steeper at the start, without a plateau and with a loop;
     # cov⇆ not recovering; free without a dip; unmag much stiffer at the end
     bad = dict(members)
@@ -457,12 +471,21 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     bad["unmag"] = [_cycle(strain, stiff, stiff)] * 4
     verdicts = [r[0] for r in run(bad, 1.5)]
     assert verdicts == [False, True, False, True, True, False, True, False, False, False,
-                        True, False, False, False], verdicts
+                        True, False, False, False, True], verdicts
     # to 60 % only: the statements about 100–150 % cannot be judged
     short = {s: [_cycle(strain[:61], lo.mean[:61], un.mean[:61]) for lo, un in ms]
              for s, ms in members.items()}
     verdicts = [r[0] for r in run(short, 0.6)]
-    assert verdicts[-4:] == [None] * 4 and verdicts[:-4] == [True] * 10, verdicts
+    assert verdicts[-5:-1] == [None] * 4 and verdicts[:-5] == [True] * 10, verdicts
+    assert verdicts[-1] is True  # (back at 0 % after 60 % too)
+    # free's members left 5 % of their largest force away from the start: not reversible;
+    # members that did not unload: no verdict
+    away = dict(members)
+    away["free"] = [_cycle(strain, lo.mean, un.mean + 0.05 * np.nanmax(lo.mean)
+                           * (1 - strain / 1.5)) for lo, un in members["free"]]
+    assert run(away, 1.5)[-1][0] is False
+    away["free"] = [_cycle(strain, lo.mean, np.full(151, np.nan)) for lo, _ in members["free"]]
+    assert run(away, 1.5)[-1][0] is None
     # one seed whose initial slopes differ by 20 %: within the 15 % tolerance of one seed,
     # not a verdict either way
     one = {s: ms[:1] for s, ms in members.items()}
