@@ -68,10 +68,11 @@ def checks(demo, table, members, top: float, starts=None) -> None:
         demo.check(statement, None, "no unstretched state saved")
     else:
         pref = {c: Estimate(starts[c]) for c in COLUMNS}
+        n = len(starts["S_m_tilde"])
         ok = [curves.above(pref[c], 0.0) for c in COLUMNS]
         demo.check(statement, False if False in ok else (True if all(ok) else None),
                    f"moments {pref['S_m_tilde']:.3f}, neighbours {pref['S_r_tilde']:.3f} "
-                   f"({len(starts['S_m_tilde'])} seeds)")
+                   f"({n} seed{'s' if n > 1 else ''})")
     at = {c: Estimate([curves.minimum_at(lo) for lo, _ in members[c]]) for c in COLUMNS}
     low = {c: Estimate([float(np.nanmin(lo.mean, initial=np.nan)) for lo, _ in members[c]])
            for c in COLUMNS}

@@ -193,7 +193,11 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
     """Fig. 11c, d: S_m kept above 0.9 by a moderate field, S_r's drop halved by a strong one.
 
     Each can fail; without a moderate field (2 or 4 B0) the S_m statement is a SKIP that
-    shows the largest field's value, and where zero field's S_m does not fall either.
+    shows the largest field's value, and where zero field's S_m does not fall either; the
+    S_r statement is a SKIP without S_r at the largest field. Panel a: the plateau at zero
+    field FAILs on a straight curve, "removed" where the largest field keeps it; both need
+    the largest field's curve, and "removed" is a SKIP where the slope ratio there lies
+    within the one-seed margin (15 %) of 1/3.
     """
     run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
     strain = np.linspace(0.0, 1.5, 151)
@@ -219,6 +223,17 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
     del table[(2.0, "S_m")]
     results = run(table, (0.0, 10.0))  # no moderate field: SKIP, the largest field's shown
     assert results[2] == (None, "2 and 4 B0 not computed (smallest S_m at 10 B0: 0.990)")
+    fields = (0.0, 10.0)
+    nan = np.full(151, np.nan)
+    assert run({**table, (10.0, "S_r"): _branch(strain, nan)}, fields)[3] == (None, "no data")
+    assert run({**table, (0.0, "force"): _branch(strain, 500 * strain)}, fields)[0][0] is False
+    kept = {**table, (10.0, "force"): _branch(strain, _plateau(strain))}
+    assert [r[0] for r in run(kept, fields)][:2] == [True, False]
+    near = np.where(strain < 0.1, 1000 * strain, 100 + 350 * (strain - 0.1))  # ratio 0.35
+    near = {**table, (10.0, "force"): _branch(strain, near)}
+    assert [r[0] for r in run(near, fields)][:2] == [True, None]
+    gone = {**table, (10.0, "force"): _branch(strain, nan)}
+    assert [r[0] for r in run(gone, fields)][:2] == [None, None]
 
 
 def test_fig08_force_checks_follow_the_paper(monkeypatch):
@@ -281,8 +296,10 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
 def test_fig07_checks_follow_the_paper(monkeypatch):
     """Fig. 7: the dip, the loop and S̃_m's minimum go; the curve comes near cov⇉'s.
 
-    At the largest parallel field. Each check can fail; without cov⇉ members the
-    comparison is a SKIP, and without an unloading branch the loop.
+    At the largest parallel field, where the plateau remains. Each check can fail; without
+    cov⇉ members the comparison is a SKIP, without an unloading branch the loop, without
+    S̃_m at the largest field its minimum, and the plateau where that field's curve ends
+    before 30 %.
     """
     strain = np.linspace(0.0, 0.6, 61)
     cov = _plateau(strain) + 100 * strain  # rising: no dip
@@ -317,6 +334,13 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
     reference["cov"] = _cycle(strain, np.full(61, np.nan), np.full(61, np.nan))
     assert run(table, (0.0, 3.0))[3] == (None, "cov⇉ at zero field not computed "
                                                "(Figs. 2–6 run it)")
+    table[(3.0, "S_m_tilde")] = _branch(strain, np.full(61, np.nan))  # not computed
+    assert run(table, (0.0, 3.0))[4][0] is None
+    table[(3.0, "force")] = _cycle(strain, 300 * strain, 300 * strain)  # no plateau
+    assert run(table, (0.0, 3.0))[0][0] is False
+    ended = np.where(strain <= 0.2, 300 * strain, np.nan)  # ends at 20 %: no plateau ratio
+    table[(3.0, "force")] = _cycle(strain, ended, ended)
+    assert run(table, (0.0, 3.0))[0][0] is None
 
 
 def test_fig10_checks_follow_the_paper(monkeypatch):
@@ -325,7 +349,8 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     At B_y = 3 B0 the minima of S̃_m and S̃_r are gone, the moments turned to y
     unstretched and the loop under 1 % of the loading work; at the fields between, S̃_m's
     minimum comes earlier, and at 2 B0 plateau and loop are reduced. Each check can fail;
-    without a state, or without the field it needs, it is a SKIP.
+    without a state, or without the field it needs, it is a SKIP; the initial slope and the
+    slope ratio at 3 B0 are SKIPs within the one-seed margins (15 %) too.
     """
     moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
     run = _field_checks(monkeypatch, "fig10_free_By",
@@ -375,6 +400,19 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     results = run(table, (0.0, 3.0))
     assert results[4] == (None, "no field between 0 and 3 B0 computed")
     assert results[5] == (None, "no unstretched state")
+    # at 3 B0 twice as steep as at zero field, a plateau and S̃_m's minimum: FAIL
+    table[(3.0, "force")] = _cycle(strain, 2 * plateau, 2 * plateau)
+    table[(3.0, "S_m_tilde")] = _branch(strain, dip(0.35))
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results][:3] == [False, False, False], results
+    # initial slope 900 against 1000 F0 and slope ratio 0.35 against 1/3: within the
+    # margins; S̃_m and S̃_r at 3 B0 not computed
+    near = np.where(strain < 0.1, 900 * strain, 90 + 315 * (strain - 0.1))
+    table[(3.0, "force")] = _cycle(strain, near, near)
+    for name in ("S_m_tilde", "S_r_tilde"):
+        table[(3.0, name)] = _branch(strain, np.full(61, np.nan))
+    results = run(table, (0.0, 3.0))
+    assert [r[0] for r in results][:4] == [None] * 4, results
 
 
 def test_fig03_converged_measures_a_constructed_curve(monkeypatch):
@@ -449,8 +487,10 @@ def _fig03_member(strain, kind, seed=0):
 def test_fig03_checks_follow_the_paper(monkeypatch):
     """Fig. 3: each statement PASSes on curves shaped as the paper says, FAILs against them.
 
-    And it is a SKIP where the data cannot decide (the protocol too short, one seed within
-    its tolerance).
+    And it is a SKIP where the data cannot decide: the protocol too short (20 % for the
+    plateau and the dip, 60 % for the recovery and the end slopes), a member not unloaded,
+    one seed within its tolerance (initial slopes 20 % apart, loops of 1.05 % against the
+    1 % rule).
     """
     run = _fig03_checks(monkeypatch)
     strain = np.linspace(0.0, 1.5, 151)
@@ -472,6 +512,23 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     verdicts = [r[0] for r in run(bad, 1.5)]
     assert verdicts == [False, True, False, True, True, False, True, False, False, False,
                         True, False, False, False, True], verdicts
+    # free without a plateau, unmag with one, cov⇆'s plateau not flat (slope ratio 0.2)
+    worse = dict(members)
+    worse["free"] = [_cycle(strain, 1000 * strain, 1000 * strain)] * 4
+    worse["unmag"] = [_cycle(strain, _plateau(strain), _plateau(strain))] * 4
+    tilted = np.where(strain < 0.1, 3000 * strain, 300 + 600 * (strain - 0.1))
+    worse["cov-alternating"] = [_cycle(strain, tilted, tilted)] * 4
+    verdicts = [r[0] for r in run(worse, 1.5)]
+    assert verdicts[1] is False and verdicts[3:7] == [True, False, True, False], verdicts
+    # free's plateau continuing to 150 %: its slope does not recover
+    worse["free"] = [_cycle(strain, flat, flat)] * 4
+    verdicts = [r[0] for r in run(worse, 1.5)]
+    assert verdicts[1] is True and verdicts[10] is False, verdicts
+    # to 20 % only: no plateau (10–50 %) to measure, nor the dip in it
+    early = {s: [_cycle(strain[:21], lo.mean[:21], un.mean[:21]) for lo, un in ms]
+             for s, ms in members.items()}
+    verdicts = [r[0] for r in run(early, 0.2)]
+    assert verdicts[0] is True and verdicts[1:8] == [None] * 7, verdicts
     # to 60 % only: the statements about 100–150 % cannot be judged
     short = {s: [_cycle(strain[:61], lo.mean[:61], un.mean[:61]) for lo, un in ms]
              for s, ms in members.items()}
@@ -485,7 +542,9 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
                            * (1 - strain / 1.5)) for lo, un in members["free"]]
     assert run(away, 1.5)[-1][0] is False
     away["free"] = [_cycle(strain, lo.mean, np.full(151, np.nan)) for lo, _ in members["free"]]
-    assert run(away, 1.5)[-1][0] is None
+    results = run(away, 1.5)
+    assert results[-1][0] is None
+    assert results[8][0] is None  # (nor a loop: free's considerable hysteresis)
     # one seed whose initial slopes differ by 20 %: within the 15 % tolerance of one seed,
     # not a verdict either way
     one = {s: ms[:1] for s, ms in members.items()}
@@ -493,6 +552,18 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
                           for ms in (members["cov-aligned"][0][0],)]
     results = run(one, 1.5)
     assert results[0][0] is None and "within the margins" in results[0][1], results[0]
+    # one seed with loops of 1.05 % of the loading work, free's and unmag's: within the
+    # 15 % tolerance of the 1 % rule, so neither "considerable" nor "no considerable"
+
+    def looped(loading, share):  # an unloading branch enclosing `share` of the work
+        bump = np.sin(np.pi * strain / 1.5)
+        return _cycle(strain, loading, loading - share * np.trapz(loading, strain)
+                      / np.trapz(bump, strain) * bump)
+
+    close = {**one, "free": [looped(members["free"][0][0].mean, 0.0105)],
+             "unmag": [looped(members["unmag"][0][0].mean, 0.0105)]}
+    results = run(close, 1.5)
+    assert results[8][0] is None and results[9][0] is None, results[8:10]
 
 
 def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
@@ -522,8 +593,25 @@ def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
     assert list(eu) == [0.0, 0.1] and list(yu) == [-0.4, 0.8] and complete
 
 
-def _module_checks(monkeypatch, name):
-    """Demo `name`'s `checks(demo, *args)` with a recorder: run(*args) -> [passed, ...]."""
+def _recorded(passed, detail):
+    """The verdict as `Demo.check` records it: True, False, or None (SKIP).
+
+    A check whose detail shows a nan (members not computed) is a SKIP whatever it passed.
+    """
+    from types import SimpleNamespace
+
+    from figures_common import Demo
+
+    stub = SimpleNamespace(checks=[], say=lambda text: None)
+    Demo.check(stub, "statement", passed, detail)
+    return {"PASS": True, "FAIL": False, "SKIP": None}[stub.checks[0]["result"]]
+
+
+def _module_checks(monkeypatch, name, recorded=False):
+    """Demo `name`'s `checks(demo, *args)` with a recorder: run(*args) -> [passed, ...].
+
+    With `recorded`, each verdict as `Demo.check` records it (`_recorded`).
+    """
     import importlib
     from types import SimpleNamespace
 
@@ -532,15 +620,22 @@ def _module_checks(monkeypatch, name):
 
     def run(*args):
         results = []
-        module.checks(SimpleNamespace(check=lambda st, passed, detail: results.append(passed),
-                                      say=lambda text: None), *args)
+
+        def check(statement, passed, detail):
+            results.append(_recorded(passed, detail) if recorded else passed)
+
+        module.checks(SimpleNamespace(check=check, say=lambda text: None), *args)
         return results
 
     return run
 
 
 def test_fig04_checks_follow_the_caption(monkeypatch):
-    """About half flipped, significant rotations, unmag alike: PASS, FAIL, and SKIP at 60 %."""
+    """About half flipped, significant rotations, unmag alike: PASS, FAIL, and SKIP at 60 %.
+
+    "About half flipped" (at 35 %) is a SKIP on a protocol that ends before 35 %, without a
+    free state, and where the seeds' interval straddles a bound of 30–70 %.
+    """
     run = _module_checks(monkeypatch, "fig04_snapshots_stretched")
 
     def state(flipped, angle, seed):
@@ -560,6 +655,10 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
            "unmag": [state(0, 0.6, k) for k in range(3)]}
     assert run(bad, 1.5) == [False, False, False, False]
     assert run(good, 0.6) == [True, None, None, None]
+    assert run(good, 0.3)[0] is None
+    assert run({**good, "free": []}, 1.5)[0] is None
+    straddling = [state(2 + k, 0.1, k) for k in range(3)]  # 20, 30, 40 %: 30 % ± 25 %
+    assert run({**good, "free": straddling}, 1.5)[0] is None
 
 
 def test_fig05_checks_follow_the_paper(monkeypatch):
@@ -606,7 +705,14 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig06_checks_follow_the_paper(monkeypatch):
-    """Fig. 6: the onsets of the decline (≈ 35 % unmag, ≈ 50 % cov), free's recovery."""
+    """Fig. 6: the onsets of the decline (≈ 35 % unmag, ≈ 50 % cov), free's recovery.
+
+    Each statement PASSes on curves shaped as the paper says and FAILs against them. It is
+    a SKIP on a protocol too short for it (the onsets need their band's end, free's lowest
+    S_m and S_r's minimum 30 %, free's recovery 60 %), where unmag's S_r minimum lies at
+    the end of the strains (not reached), and without the members it needs (as `Demo.check`
+    records it: a nan in the detail is a SKIP).
+    """
     run = _module_checks(monkeypatch, "fig06_order_all")
     strain = np.linspace(0.0, 1.5, 151)
 
@@ -615,24 +721,31 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
 
     free = np.where(strain < 0.4, 0.9 - 2 * strain, 0.1 + 0.2 * (strain - 0.4))
 
-    def tables(unmag_at):
+    def tables(unmag_at, s_m=(), s_r_at=()):
+        """The averaged table and S_m's members; `s_m`, `s_r_at`: changes per system."""
         s_m = {"unmag": decline(1.0, unmag_at), "cov-aligned": decline(0.98, 0.45),
-               "cov-alternating": decline(0.88, 0.45), "free": free}
+               "cov-alternating": decline(0.88, 0.45), "free": free, **dict(s_m)}
+        s_r_at = {"unmag": 0.1, "cov-aligned": 0.35, "cov-alternating": 0.35, "free": 0.35,
+                  **dict(s_r_at)}
         table, members = {}, {}
         for s, v in s_m.items():
             table[(s, "S_m")] = _cycle(strain, v, v)
             members[(s, "S_m")] = [_cycle(strain, v + 0.002 * k, v + 0.002 * k)
                                    for k in range(3)]
-            at = 0.1 if s == "unmag" else 0.35
-            sr = 0.3 + (strain - at) ** 2
+            sr = 0.3 + (strain - s_r_at[s]) ** 2
             table[(s, "S_r")] = _cycle(strain, sr, sr)
         return table, members
 
     assert run(*tables(0.3), 1.5) == [True] * 11
     results = run(*tables(0.6), 1.5)  # unmag declines late: after cov
     assert results[4] is False and results[7] is False and results.count(False) == 2, results
-    results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %
+    results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %, free's recovery too
     assert results[5:7] == [None, None] and results[4] is True, results
+    assert results[9] is None and results[8] is True, results
+    results = run(*tables(0.3), 0.4)  # unmag's onset needs 45 %
+    assert results[4] is None, results
+    results = run(*tables(0.3), 0.2)  # free's lowest S_m and S_r's minimum need 30 %
+    assert results[8] is None and results[10] is None, results
     # cov⇉ not declining at all up to 60 %: its onset lies beyond, outside ≈ 50 %, and after
     # unmag's (a member that has not declined counts, it is not "no data")
     table, members = tables(0.3)
@@ -641,10 +754,53 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     members[("cov-aligned", "S_m")] = flat
     results = run(table, members, 0.6)
     assert results[5] is False and results[7] is True, results
+    # (a) against the paper: unmag or cov⇉ starting below 0.9; cov⇆ falling 0.1 below its
+    # start by 30 % (so its onset is early, before unmag's, too); cov⇆ above cov⇉
+    results = run(*tables(0.3, s_m={"unmag": decline(0.85, 0.3)}), 1.5)
+    assert results == [False] + [True] * 10, results
+    results = run(*tables(0.3, s_m={"cov-aligned": decline(0.89, 0.45)}), 1.5)
+    assert results == [True, False] + [True] * 9, results
+    results = run(*tables(0.3, s_m={"cov-alternating": decline(0.88, 0.05)}), 1.5)
+    assert results == [True, True, False, True, True, True, False, False, True, True,
+                       True], results
+    results = run(*tables(0.3, s_m={"cov-alternating": decline(0.99, 0.45)}), 1.5)
+    assert results == [True] * 3 + [False] + [True] * 7, results
+    # (b) cov⇆ declining from 80 % (below cov⇉ still): outside ≈ 50 %, later than unmag
+    results = run(*tables(0.3, s_m={"cov-alternating": decline(0.7, 0.7)}), 1.5)
+    assert results == [True] * 6 + [False] + [True] * 4, results
+    # (c) free's S_m not the lowest (its minimum 0.5); free's S_m not recovering
+    dip = np.where(strain < 0.4, 0.9 - strain, 0.5 + 0.2 * (strain - 0.4))
+    results = run(*tables(0.3, s_m={"free": dip}), 1.5)
+    assert results == [True] * 8 + [False] + [True] * 2, results
+    results = run(*tables(0.3, s_m={"free": 0.9 - 0.5 * strain}), 1.5)
+    assert results == [True] * 9 + [False, True], results
+    # (d) unmag's S_r minimum later than the others'; or at the end (not reached): SKIP
+    results = run(*tables(0.3, s_r_at={"unmag": 0.5}), 1.5)
+    assert results == [True] * 10 + [False], results
+    results = run(*tables(0.3, s_r_at={"unmag": 2.0}), 1.5)
+    assert results == [True] * 10 + [None], results
+    # members not computed: unmag's (its high order, its onset, "later", "free lowest"),
+    # cov⇆'s (its order kept, below cov⇉'s, its onset, "later")
+    import warnings
+
+    recorded = _module_checks(monkeypatch, "fig06_order_all", recorded=True)
+    none = np.full(151, np.nan)
+    with warnings.catch_warnings():  # (the minimum of no data: NaN, as the checks expect)
+        warnings.filterwarnings("ignore", "All-NaN slice", RuntimeWarning)
+        results = recorded(*tables(0.3, s_m={"unmag": none}), 1.5)
+        assert results == [None, True, True, True, None, True, True, None, None, True,
+                           True], results
+        results = recorded(*tables(0.3, s_m={"cov-alternating": none}), 1.5)
+        assert results == [True, True, None, None, True, True, None, None, None, True,
+                           True], results
 
 
 def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
-    """A change of S_m smaller than 0.01 (`ORDER_RESOLUTION`) is no verdict either way."""
+    """A change smaller than 0.01 (`ORDER_RESOLUTION`) is no verdict either way.
+
+    Of S_m over the first 10 %, and of S_r beyond zero field's minimum (the minimum itself
+    earlier under the field: only the height undecided).
+    """
     run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
     strain = np.linspace(0.0, 0.6, 61)
     table = {(0.0, "force"): _branch(strain, _plateau(strain)),
@@ -656,6 +812,37 @@ def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
     assert results[1][0] is None and results[1][1] == "S_m 0.5018 -> 0.5025 at 10 %"
     table[(10.0, "S_m")] = _branch(strain, 0.507 - 0.2 * strain)  # falls by 0.02
     assert run(table, (0.0, 10.0))[1][0] is False
+    # minimum at 31 % against 33 %; from 33 % on higher by 0.006 on average
+    table[(10.0, "S_r")] = _branch(strain, 0.2 + (strain - 0.31) ** 2)
+    results = run(table, (0.0, 10.0))
+    assert results[2] == (None, "minimum at 31 % against 33 %; mean S_r from 33 % on "
+                          "0.231 against 0.225"), results[2]
+
+
+def test_fig12_plateau_kept_fails_and_missing_data_skips(monkeypatch):
+    """Fig. 12: the plateau kept at the largest field FAILs "removed"; no data is a SKIP.
+
+    "Removed" is a SKIP where the largest field's slope ratio lies within the one-seed
+    margin (15 %) of 1/3; "S_m grows" where S_m at the largest field ends before 10 %; the
+    S_r minimum where the largest field has no S_r.
+    """
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
+    strain = np.linspace(0.0, 0.6, 61)
+    nan = np.full(61, np.nan)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "S_m"): _branch(strain, 0.3 + strain),
+             (0.0, "S_r"): _branch(strain, 0.2 + (strain - 0.33) ** 2),
+             (10.0, "S_r"): _branch(strain, 0.3 + (strain - 0.06) ** 2)}
+    fields = (0.0, 10.0)
+    assert [r[0] for r in run(table, fields)][:3] == [False, True, True]
+    near = np.where(strain < 0.1, 1000 * strain, 100 + 350 * (strain - 0.1))  # ratio 0.35
+    table[(10.0, "force")] = _branch(strain, near)
+    assert run(table, fields)[0][0] is None
+    table[(10.0, "S_m")] = _branch(strain, np.where(strain <= 0.05, 0.3 + strain, np.nan))
+    table[(10.0, "S_r")] = _branch(strain, nan)
+    results = run(table, fields)
+    assert results[1:3] == [(None, "10 % not reached"), (None, "no data")], results
 
 
 def test_fig12_two_polarities_unstretched(monkeypatch):
@@ -679,6 +866,8 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
     """Fig. 9: 2 B0 barely changes, 4 B0 less pronounced, 6 B0 no plateau, S_r as stated.
 
     S_r's statements compare mean differences with the seeds' spread σ (at least 0.05).
+    The zero field's plateau FAILs on a straight curve and is a SKIP on one that ends
+    before 30 %; a statement about a field without members is a SKIP.
     """
     run = _field_checks(monkeypatch, "fig09_cov_alternating_Bx")
     strain = np.linspace(0.0, 1.5, 151)
@@ -719,13 +908,20 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
     results = run(table, fields)
     assert [r[0] for r in results][3:] == [None, None, None], results
     assert results[3][1] == "6 B0 not computed"
+    table[(0.0, "force")] = _branch(strain, 300 * strain)  # no plateau at zero field
+    assert run(table, fields)[0][0] is False
+    ended = np.where(strain <= 0.2, _plateau(strain), np.nan)  # ends at 20 %: no ratio
+    table[(0.0, "force")] = _branch(strain, ended)
+    assert run(table, fields)[0][0] is None
 
 
 def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
     """Fig. 2 (free): a straight head-to-tail chain PASSes; a flipped or tilted moment FAILs.
 
     Two chains far apart (200 R: the other chain's field turns a moment by < 1e-4°) of
-    opposite senses PASS "chains aligned oppositely occur"; one chain alone is a SKIP there.
+    opposite senses PASS "chains aligned oppositely occur", of one sense FAIL it; one chain
+    alone is a SKIP there. Chains of two particles have no interior: "|n_x| > 0.9 inside
+    the chains" is a SKIP. The local-field and head-to-tail checks always give a verdict.
     """
     import importlib
 
@@ -756,3 +952,10 @@ def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
     other = [[x, 203.0, 3.0] for x, _, _ in chain]
     module.free_checks(demo, state([[1.0, 0, 0]] * 4 + [[-1.0, 0, 0]] * 4, chain + other))
     assert results == [True, True, True, True]
+    results.clear()
+    module.free_checks(demo, state([[1.0, 0, 0]] * 8, chain + other))  # one sense only
+    assert results == [True, True, True, False]
+    results.clear()
+    pairs = chain[:2] + other[:2]  # chain ends only
+    module.free_checks(demo, state([[1.0, 0, 0]] * 2 + [[-1.0, 0, 0]] * 2, pairs))
+    assert results == [None, True, True, True]
