@@ -287,6 +287,9 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, True]
     order[(6.0, "S_m")] = decline(1.2)  # 6 B0 later than 10 B0
     assert [r[0] for r in run({**table, **order}, fields)][4:] == [False, True]
+    two = {k: v for k, v in order.items() if k[0] != 6.0}  # 6 B0 not computed: no verdict
+    assert run({**table, **two}, fields)[4] == (None, "onset at 0 B0: 61 %, 10 B0: 121 % "
+                                                      "(6 B0 not computed)")
     order[(6.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # never declines
     assert [r[0] for r in run({**table, **order}, fields)][5] is False
     quick_order = {k: _branch(short, v[0].mean[:61]) for k, v in order.items()}
@@ -520,10 +523,11 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     worse["cov-alternating"] = [_cycle(strain, tilted, tilted)] * 4
     verdicts = [r[0] for r in run(worse, 1.5)]
     assert verdicts[1] is False and verdicts[3:7] == [True, False, True, False], verdicts
-    # free's plateau continuing to 150 %: its slope does not recover
+    # free's plateau continuing to 150 %: its slope does not recover; cov⇆ without a plateau
     worse["free"] = [_cycle(strain, flat, flat)] * 4
+    worse["cov-alternating"] = [_cycle(strain, 1000 * strain, 1000 * strain)] * 4
     verdicts = [r[0] for r in run(worse, 1.5)]
-    assert verdicts[1] is True and verdicts[10] is False, verdicts
+    assert verdicts[1] is True and verdicts[3] is False and verdicts[10] is False, verdicts
     # to 20 % only: no plateau (10–50 %) to measure, nor the dip in it
     early = {s: [_cycle(strain[:21], lo.mean[:21], un.mean[:21]) for lo, un in ms]
              for s, ms in members.items()}
@@ -691,6 +695,7 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
     assert case(0.35, 0.05, 0.6) == [True] * 6
     assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, True]
     assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, True]
+    assert case(0.35, 0.05, 0.6, top=0.2) == [True] + [None] * 5  # r needs 30 %
     # S̃_r's minimum 0.3 strain away and S̃_r not rising again: "together", "increase
     # again" and (so) the correlation FAIL
     assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06) == [True, True, False, True, False,
@@ -780,7 +785,7 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     results = run(*tables(0.3, s_r_at={"unmag": 2.0}), 1.5)
     assert results == [True] * 10 + [None], results
     # members not computed: unmag's (its high order, its onset, "later", "free lowest"),
-    # cov⇆'s (its order kept, below cov⇉'s, its onset, "later")
+    # cov⇆'s (its order kept, below cov⇉'s, its onset, "later"), cov⇉'s (likewise)
     import warnings
 
     recorded = _module_checks(monkeypatch, "fig06_order_all", recorded=True)
@@ -792,6 +797,9 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
                            True], results
         results = recorded(*tables(0.3, s_m={"cov-alternating": none}), 1.5)
         assert results == [True, True, None, None, True, True, None, None, None, True,
+                           True], results
+        results = recorded(*tables(0.3, s_m={"cov-aligned": none}), 1.5)
+        assert results == [True, None, True, None, True, None, True, None, None, True,
                            True], results
 
 
