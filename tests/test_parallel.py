@@ -128,26 +128,32 @@ def _steps_agree(a, b, n):
         assert np.abs(x - y).max() <= 1e-8 * max(np.abs(y).max(), 1e-12), (k, x, y)
 
 
+def _two_chains_on_2_ranks(tmp_path_factory, name, **changes):
+    """(world, a shared directory, the two-chains stretch scene with `changes`) on 2 ranks.
+
+    Skips the test in a serial run (tests/run.sh runs it under mpirun -n 2).
+    """
+    from ferrofem.scene import load_scene
+
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp(name)) if world.rank == 0 else None))
+    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
+    return world, base, sc.replace(mesh={"size": 0.5, "far_size": 1.0}, **changes)
+
+
 def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch):
     """Stopped after 2 steps on 2 ranks, resumed with an empty mesh cache: the same rows.
 
     The resume reads the run's mesh/ copy (no cache, no mesh build: a rebuilt mesh would
     differ) and its steps agree with an uninterrupted 2-rank run to 1e-8 relative.
     """
-    from pathlib import Path
-
     from ferrofem.protocol import run_stretch
-    from ferrofem.scene import load_scene
 
-    world = MPI.COMM_WORLD
-    if world.size == 1:
-        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    base = Path(world.bcast(str(tmp_path_factory.mktemp("resume")) if world.rank == 0
-                            else None))
-    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
-    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
-                    magnetics={"coupling": "cov-aligned", "moment": 2.0},
-                    load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
+    world, base, sc = _two_chains_on_2_ranks(
+        tmp_path_factory, "resume", magnetics={"coupling": "cov-aligned", "moment": 2.0},
+        load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
     run_stretch(sc, base / "full", world, checkpoint_every=1)
     part = run_stretch(sc, base / "part", world, checkpoint_every=1, stop_after=2)
     assert part["status"].startswith("interrupted")
@@ -168,18 +174,12 @@ def test_a_fire_set_up_stopped_on_2_ranks_resumes_to_the_same_steps(tmp_path_fac
     """
     from ferrofem.options import SolverOptions
     from ferrofem.protocol import run_stretch
-    from ferrofem.scene import load_scene
 
-    world = MPI.COMM_WORLD
-    if world.size == 1:
-        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    base = Path(world.bcast(str(tmp_path_factory.mktemp("setup")) if world.rank == 0
-                            else None))
-    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
-    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
-                    magnetics={"coupling": "cov-aligned", "moment": 3.0,
-                               "field": [0.0, 3.0, 0.0], "apply_field": "fire"},
-                    load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
+    world, base, sc = _two_chains_on_2_ranks(
+        tmp_path_factory, "setup",
+        magnetics={"coupling": "cov-aligned", "moment": 3.0, "field": [0.0, 3.0, 0.0],
+                   "apply_field": "fire"},
+        load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
     opts = SolverOptions.from_scene(sc, switch_fire_rtol=1e-3, fire_save_every=200)
     run_stretch(sc, base / "full", world, options=opts)
     part = run_stretch(sc, base / "part", world, options=opts, stop_in_setup=4)
@@ -203,16 +203,10 @@ def test_a_checkpoint_failing_on_one_rank_stops_the_run_on_all(tmp_path_factory,
     """
     from ferrofem import checkpoints
     from ferrofem.protocol import run_stretch
-    from ferrofem.scene import load_scene
 
-    world = MPI.COMM_WORLD
-    if world.size == 1:
-        pytest.skip("needs mpirun -n 2 (tests/run.sh runs it)")
-    base = Path(world.bcast(str(tmp_path_factory.mktemp("full_disk")) if world.rank == 0
-                            else None))
-    sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "two_chains.toml")
-    sc = sc.replace(mesh={"size": 0.5, "far_size": 1.0},
-                    load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
+    world, base, sc = _two_chains_on_2_ranks(
+        tmp_path_factory, "full_disk",
+        load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
     if world.rank == 1:
         def full(*args, **kwargs):
             raise OSError(28, "No space left on device")
