@@ -16,7 +16,9 @@
 # the loading work (Fig. 3's rule for no considerable hysteresis); (8) at B_y = 2 B0
 # "superelastic as well as hysteretic features are reduced": its slope ratio above zero
 # field's and its loop (relative to the loading work) below it, beyond the margins (SKIP
-# where 2 B0 is not computed).
+# where 2 B0 is not computed); (9) "both order parameters are again strongly correlated":
+# r(S̃_m, S̃_r) over loading above 0.5 (Fig. 5's threshold) at every field below the largest
+# (at the largest both stay nearly constant, and a correlation says nothing).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -28,7 +30,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, field_figure
+from figures_common import FIELDS_FREE, by_field, every, field_figure
 
 from ferrofem.curves import (
     CONSIDERABLE_HYSTERESIS,
@@ -95,6 +97,14 @@ def checks(demo, table, fields):
             True if flatter and narrower else None)
         demo.check(statement, verdict, f"slope ratio {r0:.3g} -> {r2:.3g}, loop "
                    f"{h[lo]:.3g} -> {h[two]:.3g} of the loading work")
+    r = {}
+    for b in fields[:-1]:
+        sm, sr = table[(b, "S_m_tilde")][0].mean, table[(b, "S_r_tilde")][0].mean
+        both = np.isfinite(sm) & np.isfinite(sr)
+        r[b] = float(np.corrcoef(sm[both], sr[both])[0, 1]) if both.sum() > 2 else np.nan
+    told = [bool(v > 0.5) for v in r.values() if np.isfinite(v)]
+    demo.check("S̃_m and S̃_r strongly correlated at the fields below the largest (r > 0.5)",
+               every(told, len(told) < len(r)), "r at " + by_field(r))
 
 
 def main(argv=None) -> int:

@@ -376,7 +376,14 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
              (3.0, "S_r_tilde"): _branch(strain, 0.6 - 0.2 * strain)}
     fields = (0.0, 1.0, 3.0)
     results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, True, True, True, True, True, None], results
+    assert [r[0] for r in results][:8] == [True, True, True, True, True, True, True, None], \
+        results
+    assert results[8] == (None, "r at 0: 1.000 (1 B0 not computed)"), results[8]
+    table[(1.0, "S_r_tilde")] = _branch(strain, dip(0.25))  # correlated at both fields
+    assert run(table, fields)[8][0] is True
+    table[(1.0, "S_r_tilde")] = _branch(strain, 1.1 - dip(0.25))  # anticorrelated at 1 B0
+    assert run(table, fields)[8][0] is False
+    del table[(1.0, "S_r_tilde")]
     assert results[4][1] == "minimum at 0 B0: 35 %, 1 B0: 25 %"
     assert results[5][1] == "100 % of 20 nearer to y than to x"
     assert results[7][1] == "2 B0 not computed"
