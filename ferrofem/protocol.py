@@ -25,7 +25,8 @@
    attempts.csv (one row per failed attempt), states/ (particle state per step, npz),
    particles_series/ + particles.pvd and matrix_series/ + matrix_series.xdmf (ParaView time
    series; `io.MatrixSeries`: a kill loses at most one frame), checkpoint/ (every
-   `checkpoint_every` steps, atomic), summary.json, and mesh/: the `.msh` file (and its
+   `checkpoint_every` steps, and in the set-up at each point it can go on from:
+   `Checkpoints.setup_saver`; atomic), summary.json, and mesh/: the `.msh` file (and its
    sidecar) the checkpoints were written on, a hard link to the cache's file where the file
    system allows it, else a copy.
    `resume=True` continues from the last checkpoint on the run's own mesh/ copy (a rebuilt
