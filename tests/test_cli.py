@@ -249,8 +249,10 @@ def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
         (out / name).write_text("stale")
     assert main(["run", str(scene), "--out", str(out), "--quiet", "--overwrite"]) == 0
     names = sorted(p.name for p in out.iterdir())
+    # (mesh/: the mesh the set-up's checkpoints were written on, linked; the checkpoint
+    # itself is gone once the relax ended in a verified minimum)
     assert names == sorted(["scene.toml", "summary.json", "particles.csv", "particles.vtk",
-                            "matrix.xdmf", "matrix.h5", "notes.txt"]), names
+                            "matrix.xdmf", "matrix.h5", "mesh", "notes.txt"]), names
     assert json.loads((out / "summary.json").read_text())["status"] == "converged"
     assert main(["run", str(scene), "--out", str(out), "--resume", "--overwrite"]) == 2
     assert "exclude each other" in capsys.readouterr().err
