@@ -7,7 +7,11 @@
 # plateau at zero field; at 2 B0 barely a change; at 4 B0 the steep start and the plateau
 # less pronounced; none at 6 B0 (slope ratio ≥ 1/3); S_r about unchanged up to 4 B0 and
 # significantly lower at 6 B0, both judged by the mean difference from zero field's over
-# the loading branch against the seeds' spread (`checks` gives the numbers).
+# the loading branch against the seeds' spread; panel b, "the particles carrying the
+# misaligned magnetic moments are strongly rotated towards the external magnetic field"
+# (the snapshot's state, 6 B0 at 30 %: those whose anchored moment points against x turned
+# by more than 30° on average and three times as much as the others, their moments' x
+# component raised by the turn; `checks` gives the numbers).
 #
 # Run: `python demos/fig09_cov_alternating_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -21,6 +25,7 @@ import sys
 import numpy as np
 from figures_common import FIELDS_COV, by_field, every, field_figure
 
+from ferrofem import rotations
 from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 
 #: "barely changes": forces within this (relative) of zero field's over 0–50 %, S_m and S_r
@@ -28,6 +33,9 @@ from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
 #: one-seed margins (15 % each, so about 26 % lower), the slope ratio higher.
 SAME_FORCE = 0.1
 SAME_ORDER = 0.05
+#: Panel b: "strongly rotated": the misaligned particles' mean rotation above this (degrees)
+#: and this many times the aligned ones'.
+STRONGLY = (30.0, 3.0)
 #: The spread of one member's S_r about the ensemble mean: the zero-field seeds' standard
 #: deviation averaged over the loading branch (0.055 on the paper's full sample), at least
 #: SAME_ORDER (one seed: no spread measured). S_r at a field is "not influenced strongly"
@@ -46,6 +54,26 @@ def _apart(table, b, zero, column, window=(0.0, 0.5), relative=True):
         return float("nan")
     d = lo.mean[ok] - z.mean[ok]
     return float(np.max(np.abs(d / z.mean[ok]) if relative else np.abs(d)))
+
+
+def _misaligned_turned(st) -> tuple[bool | None, str]:
+    """Panel b's verdict and detail from a state (moments, rotation vectors); field ∥ +x.
+
+    A particle's anchored moment direction is a = Rᵀ m/|m| (R its rotation); it is
+    misaligned where a_x < 0.
+    """
+    m, rot = np.asarray(st["moments"], dtype=float), np.asarray(st["rot"], dtype=float)
+    n = m / np.linalg.norm(m, axis=1)[:, None]
+    a = np.einsum("pji,pj->pi", rotations.expm_many(rot), n)
+    angle = np.degrees(np.linalg.norm(rot, axis=1))
+    mis = a[:, 0] < 0
+    if not mis.any() or mis.all():
+        return None, f"{int(mis.sum())} of {len(mis)} misaligned: nothing to compare"
+    t_mis, t_ok = float(angle[mis].mean()), float(angle[~mis].mean())
+    raised = float(np.mean(n[mis, 0] - a[mis, 0]))
+    ok = bool(t_mis > STRONGLY[0] and t_mis > STRONGLY[1] * t_ok and raised > 0)
+    return ok, (f"{int(mis.sum())} of {len(mis)} misaligned turned {t_mis:.1f}° on average, "
+                f"the others {t_ok:.1f}°; their moments' x component raised by {raised:.2f}")
 
 
 def _mean_fall(table, b, zero) -> float:
@@ -116,6 +144,14 @@ def checks(demo, table, fields):
         demo.check("S_r significantly lower at B_x = 6 (mean fall below zero field's over 2σ)",
                    verdict if 6.0 in have else None,
                    f"mean fall {fall:.3f}, σ = {sigma:.3f}" if 6.0 in have else missing(6.0))
+    statement = (f"at B_x = 6, 30 %: the misaligned particles strongly rotated towards the "
+                 f"field (mean > {STRONGLY[0]:g}° and > {STRONGLY[1]:g}× the others', "
+                 "their moments turned towards +x)")
+    st = demo.state("cov-alternating", 0.3, (6.0, 0.0, 0.0)) if 6.0 in paper else None
+    if st is None:
+        demo.check(statement, None, "no state of 6 B0 at 30 %")
+    else:
+        demo.check(statement, *_misaligned_turned(st))
 
 
 def main(argv=None) -> int:

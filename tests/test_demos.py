@@ -897,13 +897,13 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
              (0.0, "S_r"): _branch(strain, s_r), (2.0, "S_r"): _branch(strain, s_r - 0.02),
              (4.0, "S_r"): _branch(strain, s_r - 0.03), (6.0, "S_r"): _branch(strain, s_r - 0.2)}
     fields = (0.0, 2.0, 4.0, 6.0)
-    assert [r[0] for r in run(table, fields)] == [True] * 6
+    assert [r[0] for r in run(table, fields)][:6] == [True] * 6
     table[(2.0, "force")] = _branch(strain, _plateau(strain) * 1.3)  # changes by 30 %
     table[(4.0, "force")] = table[(0.0, "force")]  # not less pronounced
     table[(6.0, "force")] = table[(0.0, "force")]  # the plateau remains
     table[(4.0, "S_r")] = _branch(strain, s_r - 0.2)
     table[(6.0, "S_r")] = table[(0.0, "S_r")]
-    assert [r[0] for r in run(table, fields)] == [True, False, False, False, False, False]
+    assert [r[0] for r in run(table, fields)][:6] == [True, False, False, False, False, False]
     table[(6.0, "S_r")] = _branch(strain, s_r - 0.07)  # a fall between σ and 2σ: undecided
     assert run(table, fields)[5][0] is None
     # the seeds' spread sets σ: with S_r's spread 0.11 at zero field, 4 B0's fall of 0.2 is
@@ -911,7 +911,7 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
     from types import SimpleNamespace
     wide = SimpleNamespace(strain=strain, mean=s_r, std=np.full(151, 0.11))
     table[(0.0, "S_r")] = [wide]
-    assert [r[0] for r in run(table, fields)][4:] == [True, False]
+    assert [r[0] for r in run(table, fields)][4:6] == [True, False]
     table[(0.0, "S_r")] = _branch(strain, s_r)
     for b in (2.0, 4.0):  # not computed: no verdict
         table[(b, "force")], table[(b, "S_r")] = _branch(strain, nan), _branch(strain, nan)
@@ -920,13 +920,47 @@ def test_fig09_checks_follow_the_paper(monkeypatch):
     for c in ("force", "S_r"):  # nor at 6 B0 (the tiny mode runs 0 and 2 only)
         table[(6.0, c)] = _branch(strain, nan)
     results = run(table, fields)
-    assert [r[0] for r in results][3:] == [None, None, None], results
+    assert [r[0] for r in results][3:6] == [None, None, None], results
     assert results[3][1] == "6 B0 not computed"
     table[(0.0, "force")] = _branch(strain, 300 * strain)  # no plateau at zero field
     assert run(table, fields)[0][0] is False
     ended = np.where(strain <= 0.2, _plateau(strain), np.nan)  # ends at 20 %: no ratio
     table[(0.0, "force")] = _branch(strain, ended)
     assert run(table, fields)[0][0] is None
+
+
+def test_fig09_misaligned_particles_turned_towards_the_field(monkeypatch):
+    """Fig. 9b: at 6 B0 and 30 % the particles anchored against the field turn strongly.
+
+    Ten particles, four anchored against +x (a_x < 0). PASS where those turn by 60° about z
+    (their moments towards +x) and the others by 5°; FAIL where all turn alike (the
+    misaligned ones not more than three times the others); SKIP without the state.
+    """
+    from scipy.spatial.transform import Rotation
+
+    states = {}
+    run = _field_checks(monkeypatch, "fig09_cov_alternating_Bx",
+                        state=lambda system, strain, field: states.get("st"))
+
+    def state(turn_mis, turn_ok):
+        a = np.tile([1.0, 0.0, 0.0], (10, 1))
+        a[:4] = [-1.0, 0.0, 0.0]
+        rot = np.zeros((10, 3))
+        rot[:4, 2], rot[4:, 2] = np.radians(turn_mis), np.radians(turn_ok)
+        m = np.array([Rotation.from_rotvec(r).apply(v) for r, v in zip(rot, a, strict=True)])
+        return {"moments": m, "rot": rot}
+
+    strain = np.linspace(0.0, 1.5, 151)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain))}
+    fields = (0.0, 2.0, 4.0, 6.0)
+    states["st"] = state(60.0, 5.0)  # a moment along −x turned by 60° about z: m_x −0.5
+    result = run(table, fields)[-1]
+    assert result[0] is True, result
+    assert result[1].startswith("4 of 10 misaligned turned 60.0° on average, the others 5.0°")
+    states["st"] = state(40.0, 20.0)  # all turn alike
+    assert run(table, fields)[-1][0] is False
+    states["st"] = None
+    assert run(table, fields)[-1] == (None, "no state of 6 B0 at 30 %")
 
 
 def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
