@@ -8,8 +8,10 @@
 # 10 % exceeds S_m at 0 for the largest field, and (panel d) "the minimum in S_r shifts to
 # lower strains when increasing the field strength and the overall value beyond the minimum
 # is increased": at the largest field against zero field, on loading; (panel b) the two
-# polarities unstretched at the largest field, sharing n_y > 0 with opposite n_x. A change of
-# an order parameter counts above 0.01.
+# polarities unstretched at the largest field, sharing n_y > 0 with opposite n_x; (panel c)
+# "for the stronger fields of B_y = 8 B0 and 10 B0, S_m is monotoneously increasing" with
+# strain: on loading it never falls more than 0.01 below its running maximum, at both
+# fields (SKIP for a field not computed). A change of an order parameter counts above 0.01.
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -21,7 +23,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure, plateau_removed
+from figures_common import FIELDS_COV, by_field, every, field_figure, plateau_removed
 
 from ferrofem.curves import plateau_ratio
 
@@ -59,6 +61,15 @@ def checks(demo, table, fields):
         up, plus, minus = (n[:, 1] > 0).mean(), (n[:, 0] > 0.1).mean(), (n[:, 0] < -0.1).mean()
         demo.check(statement, bool(up == 1.0 and min(plus, minus) >= POLARITY),
                    f"n_y > 0: {up:.0%}, n_x > 0.1: {plus:.0%}, n_x < −0.1: {minus:.0%}")
+    falls = {}
+    for b in (8.0, 10.0):
+        lo = table[(b, "S_m")][0] if b in fields else None
+        v = lo.mean[np.isfinite(lo.mean)] if lo is not None else np.array([])
+        falls[b] = float(np.max(np.maximum.accumulate(v) - v)) if v.size > 1 else np.nan
+    told = [bool(f <= ORDER_RESOLUTION) for f in falls.values() if np.isfinite(f)]
+    demo.check(f"S_m increases monotonically with strain at B_y = 8 and 10 B0 (never "
+               f"{ORDER_RESOLUTION} below its running maximum)",
+               every(told, len(told) < len(falls)), "largest fall " + by_field(falls))
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

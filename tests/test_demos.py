@@ -181,7 +181,7 @@ def test_a_field_check_judges_the_fields_it_has(monkeypatch):
              (10.0, "S_r"): _branch(strain, 0.3 + (strain - 0.06) ** 2)}
     results = run(table, (0.0, 2.0, 10.0))
     assert results[0] == (True, "0: 0.010, 10: 1.000 (2 B0 not computed)")
-    assert [r[0] for r in results] == [True, True, True, None], results  # no state: SKIP
+    assert [r[0] for r in results][:4] == [True, True, True, None], results  # no state: SKIP
     table[(0.0, "S_r")], table[(10.0, "S_r")] = table[(10.0, "S_r")], table[(0.0, "S_r")]
     results = run(table, (0.0, 2.0, 10.0))
     assert results[2] == (False, "minimum at 33 % against 6 %; mean S_r from 6 % on "
@@ -857,6 +857,26 @@ def test_fig12_plateau_kept_fails_and_missing_data_skips(monkeypatch):
     table[(10.0, "S_r")] = _branch(strain, nan)
     results = run(table, fields)
     assert results[1:3] == [(None, "10 % not reached"), (None, "no data")], results
+
+
+def test_fig12_s_m_monotone_at_the_strong_fields(monkeypatch):
+    """Fig. 12c: at 8 and 10 B0 S_m never falls more than 0.01 below its running maximum.
+
+    PASS with both fields rising; FAIL where one dips by 0.05 on the way; SKIP with 8 B0 not
+    computed (the statement is about both).
+    """
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
+    strain = np.linspace(0.0, 1.5, 151)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (8.0, "S_m"): _branch(strain, 0.3 + 0.1 * strain),
+             (10.0, "S_m"): _branch(strain, 0.27 + 0.14 * strain)}
+    fields = (0.0, 8.0, 10.0)
+    assert run(table, fields)[-1][0] is True
+    table[(8.0, "S_m")] = _branch(strain, 0.3 + 0.1 * strain
+                                  - 0.05 * np.exp(-((strain - 0.5) / 0.1) ** 2))
+    assert run(table, fields)[-1][0] is False
+    del table[(8.0, "S_m")]
+    assert run(table, (0.0, 10.0))[-1] == (None, "largest fall 10: 0.000 (8 B0 not computed)")
 
 
 def test_fig12_two_polarities_unstretched(monkeypatch):
