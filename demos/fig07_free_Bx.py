@@ -17,6 +17,11 @@
 # of zero field's (relative RMS difference; SKIP without cov⇉ members, which Figs. 2–6
 # compute); (5) S̃_m's fall on loading at the largest field under half of zero field's.
 #
+# (6) Panel b, at B_x = 1 B0 and 100 %: "the magnetic moments assume oblique angles instead
+# of performing full flips": under half as many moments near perpendicular to x (|n_x| <
+# 0.3) as at zero field there, and most of them oblique (0.3 ≤ |n_x| < 0.95); seed 1's
+# states, SKIP without them (the quick mode ends at 60 %).
+#
 # Run: `python demos/fig07_free_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
 # ensemble), `--tiny` (tests: zero and the weakest field only).
@@ -88,6 +93,22 @@ def checks(demo, table, fields):
                bool(h_one < a0 / 2) if have and np.isfinite(a0) and np.isfinite(h_one)
                else None,
                f"{h_one:.3g} against {a0:.3g}" if have else f"{one:g} B0 not computed")
+    statement = (f"at B_x = {one:g}, 100 %: oblique moments instead of full flips (|n_x| < 0.3 "
+                 "under half as often as at zero field, most 0.3–0.95)")
+    states = [demo.state("free", 1.0, (b, 0.0, 0.0)) for b in (one, lo)]
+    if any(st is None for st in states):
+        demo.check(statement, None, "no states at 100 % (of 1 B0 and zero field)")
+    else:
+        (p1, o1), (p0, _) = (_perpendicular_oblique(st) for st in states)
+        demo.check(statement, bool(p1 < p0 / 2 and o1 > 0.5),
+                   f"near perpendicular {p1:.0%} against {p0:.0%} at zero field; oblique {o1:.0%}")
+
+
+def _perpendicular_oblique(st) -> tuple[float, float]:
+    """The shares of moments near perpendicular to x (|n_x| < 0.3) and oblique (0.3–0.95)."""
+    m = np.asarray(st["moments"], dtype=float)
+    ax = np.abs(m[:, 0]) / np.linalg.norm(m, axis=1)
+    return float(np.mean(ax < 0.3)), float(np.mean((ax >= 0.3) & (ax < 0.95)))
 
 
 def main(argv=None) -> int:

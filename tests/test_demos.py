@@ -317,16 +317,16 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
              (3.0, "S_m_tilde"): _branch(strain, 0.95 - 0.1 * strain)}
     results = run(table, (0.0, 3.0))
     # (1 B0 is not among the fields: its two statements are SKIPs naming it)
-    assert [r[0] for r in results] == [True, True, True, True, True, None, None], results
+    assert [r[0] for r in results][:7] == [True, True, True, True, True, None, None], results
     assert results[5][1] == "1 B0 not computed"
     softer = cov + 1 - 40 * np.maximum(strain - 0.5, 0) / 0.1  # beyond the plateau: no matter
     table[(3.0, "force")] = _cycle(strain, softer, softer)
     assert run(table, (0.0, 3.0))[3][0] is True
     table[(1.0, "force")] = _cycle(strain, cov, cov - 0.5)  # no dip, a narrow loop
     table[(1.0, "S_m_tilde")] = table[(3.0, "S_m_tilde")]
-    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:] == [True, True]
+    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:7] == [True, True]
     table[(1.0, "force")] = _cycle(strain, dip, dip - 5)  # the zero field's dip and loop
-    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:] == [False, False]
+    assert [r[0] for r in run(table, (0.0, 1.0, 3.0))][5:7] == [False, False]
     table[(3.0, "force")] = _cycle(strain, dip + 1, dip - 5)  # the dip and a wider loop
     table[(3.0, "S_m_tilde")] = table[(0.0, "S_m_tilde")]
     results = run(table, (0.0, 3.0))
@@ -345,6 +345,35 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
     ended = np.where(strain <= 0.2, 300 * strain, np.nan)  # ends at 20 %: no plateau ratio
     table[(3.0, "force")] = _cycle(strain, ended, ended)
     assert run(table, (0.0, 3.0))[0][0] is None
+
+
+def test_fig07_oblique_moments_instead_of_flips_at_1_b0(monkeypatch):
+    """Fig. 7b: at 1 B0 and 100 % the moments oblique, not flipped as at zero field.
+
+    Twenty moments: at zero field half perpendicular to x (|n_x| = 0.1), half along it; at
+    1 B0 all at 55° (|n_x| = 0.57, oblique): PASS. At 1 B0 as many perpendicular as at zero
+    field: FAIL; without the states at 100 % (the quick mode's 60 %): SKIP.
+    """
+    def moments(perpendicular, oblique):
+        m = np.tile([1.0, 0.0, 0.0], (20, 1))
+        m[:perpendicular] = [0.1, 0.995, 0.0]
+        m[perpendicular:perpendicular + oblique] = [0.57, 0.82, 0.0]
+        return {"moments": m}
+
+    states = {0.0: moments(10, 0), 1.0: moments(0, 20)}
+    strain = np.linspace(0.0, 1.5, 151)
+    cov = _plateau(strain) + 100 * strain
+    run = _field_checks(monkeypatch, "fig07_free_Bx",
+                        curves=lambda system, column, grid=None: _cycle(strain, cov, cov),
+                        state=lambda system, strain, field: states.get(field[0]))
+    table = {(0.0, "force"): _cycle(strain, cov, cov), (3.0, "force"): _cycle(strain, cov, cov)}
+    result = run(table, (0.0, 1.0, 3.0))[-1]
+    assert result == (True, "near perpendicular 0% against 50% at zero field; oblique 100%")
+    states[1.0] = moments(10, 5)
+    assert run(table, (0.0, 1.0, 3.0))[-1][0] is False
+    states.clear()
+    assert run(table, (0.0, 1.0, 3.0))[-1] == (None, "no states at 100 % (of 1 B0 and zero "
+                                                     "field)")
 
 
 def test_fig10_checks_follow_the_paper(monkeypatch):
