@@ -88,6 +88,25 @@ class Checkpoints:
         self.scene, self.out, self.comm, self.rank = scene, Path(out), comm, comm.rank
         self.options, self.records, self.mesh_kept = options, records, mesh_kept
 
+    @classmethod
+    def opened(cls, scene, out: Path, comm, options: SolverOptions, records: RunRecords,
+               resume: bool) -> tuple[Checkpoints, Path | None]:
+        """The run's checkpoints, and the mesh file a resume reads (else None: the cache's).
+
+        Collective (it also waits for rank 0's preparation of `out`). With `resume` the
+        checkpoint is checked first (`precheck`, before any mesh is built: a refusal costs
+        nothing), and the run goes on on its own mesh/ copy where it has one.
+        """
+        own = records.path("mesh") / f"ferrogel-{scene.geometry_hash()}.msh"
+        mesh_kept = comm.bcast(own.exists() if comm.rank == 0 else None, root=0)
+        ckpt = cls(scene, out, comm, options, records, mesh_kept)
+        if resume:
+            ckpt.precheck()
+        if resume and mesh_kept:  # the mesh the checkpoints were written on
+            log.info("resuming on the run's own mesh %s", own)
+            return ckpt, own
+        return ckpt, None
+
     def path(self, *parts) -> Path:
         """A path inside the run's directory."""
         return self.out.joinpath(*parts)
@@ -125,13 +144,12 @@ class Checkpoints:
         mult = fg.multipliers()
         # the prescribed face values are not in z (`relax` ramps them from 0)
         arrays = {"dir_values": fg.dir_values, **(arrays or {})}
+        state = {"z": fg.z.getArray(readonly=True).copy()}
+        if mult is not None:  # ν = ½: the cell pressures are part of the state
+            state["pressure"] = mult
         problem = None
         try:
-            np.save(tmp / f"z_rank{self.rank}.npy", fg.z.getArray(readonly=True).copy())
-            if mult is not None:  # ν = ½: the cell pressures are part of the state
-                np.save(tmp / f"pressure_rank{self.rank}.npy", mult)
-            for name, values in arrays.items():
-                np.save(tmp / f"{name}_rank{self.rank}.npy", np.asarray(values))
+            self.write_rank_files(tmp, {**state, **arrays})
         except OSError as err:
             problem = f"rank {self.rank}: {err}"
         self._agree(problem)
@@ -165,6 +183,11 @@ class Checkpoints:
                 problem = f"rank 0: {err}"
         self._agree(problem)
         self.mesh_kept = True
+
+    def write_rank_files(self, folder: Path, arrays: dict) -> None:
+        """This rank's arrays as NAME_rankR.npy in `folder` (may raise OSError)."""
+        for name, values in arrays.items():
+            np.save(folder / f"{name}_rank{self.rank}.npy", np.asarray(values))
 
     def _agree(self, problem: str | None) -> None:
         """Collective: raise `CheckpointError` on every rank if any rank had a problem.

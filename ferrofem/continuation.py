@@ -24,6 +24,7 @@ import numpy as np
 
 from . import linalg, rigid
 from .errors import SolveError
+from .fire import FireState
 from .nonlinear import NonlinearSolver, SolveRecord
 from .options import SolverOptions
 from .quasinewton import shifted_h0
@@ -540,8 +541,6 @@ class Continuation:
 
     def _switch_saved(self, s: Setup, save, fire_v) -> list[SolveRecord]:
         """`switch_field` from a saved FIRE state in `s` (if any), saving as it goes."""
-        from .fire import FireState
-
         resume = None
         if s.fire is not None:
             resume = (FireState(**s.fire), fire_v)

@@ -36,16 +36,13 @@ from mpi4py import MPI
 
 import numpy as np
 
+from .checkpoints import CheckpointError, ResumeError
 from .scene import Scene
 
 log = logging.getLogger(__name__)
 
-
-def _collective_errors() -> tuple[type, ...]:
-    """The errors a member run raises on all its ranks alike (`run_members` goes on)."""
-    from .checkpoints import CheckpointError, ResumeError
-
-    return (ResumeError, CheckpointError)
+#: The errors a member run raises on all its ranks alike (`run_members` goes on after them).
+COLLECTIVE_ERRORS = (ResumeError, CheckpointError)
 
 #: The paper's four systems (each is the scene's `magnetics.coupling` of that name).
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
@@ -157,7 +154,7 @@ def run_members(base: Scene, ms: list[Member], out: Path, comm: MPI.Comm = MPI.C
                          sub.size)
             try:
                 s = run_stretch(sc, d, sub, resume=resume, **run_opts)
-            except _collective_errors() as err:  # raised on every rank of the member
+            except COLLECTIVE_ERRORS as err:  # raised on every rank of the member
                 s = {"status": f"failed: {type(err).__name__}: {err}"}
                 if sub.rank == 0:
                     log.error("ensemble: %s failed: %s", m.name, err)

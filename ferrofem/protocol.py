@@ -184,17 +184,10 @@ class StretchRun:
             if not self.resume:
                 self.records.clear()
                 io.atomic_write_text(self.records.path("scene.toml"), sc.to_toml())
-        own = self.records.path("mesh") / f"ferrogel-{sc.geometry_hash()}.msh"
-        # (the broadcast also waits for rank 0's clean-up above)
-        mesh_kept = comm.bcast(own.exists() if self.rank == 0 else None, root=0)
-        self.checkpoints = Checkpoints(sc, self.out, comm, self.options, self.records,
-                                       mesh_kept)
-        if self.resume:  # before the mesh is built: a refusal costs nothing
-            self.checkpoints.precheck()
-        on_own = self.resume and mesh_kept  # the mesh the checkpoints were written on
-        if on_own:
-            log.info("resuming on the run's own mesh %s", own)
-        fg = Ferrogel(sc, comm, mesh_path=own if on_own else None, options=self.options)
+        # (also waits for rank 0's clean-up above)
+        self.checkpoints, own = Checkpoints.opened(sc, self.out, comm, self.options,
+                                                   self.records, self.resume)
+        fg = Ferrogel(sc, comm, mesh_path=own, options=self.options)
         summary = {"versions": io.versions(), "scene_hash": sc.scene_hash(),
                    "geometry_hash": sc.geometry_hash(), "kind": "stretch",
                    "mesh": Checkpoints.mesh_stats(fg),

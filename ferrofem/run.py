@@ -112,13 +112,8 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = 
         if not resume:
             records.clear()  # an earlier run's files (`ferrofem run --overwrite`)
             io.atomic_write_text(out / "scene.toml", scene.to_toml())
-    own = records.path("mesh") / f"ferrogel-{scene.geometry_hash()}.msh"
-    mesh_kept = comm.bcast(own.exists() if comm.rank == 0 else None, root=0)
-    ckpt = Checkpoints(scene, out, comm, options, records, mesh_kept)
-    if resume:  # before the mesh is built: a refusal costs nothing
-        ckpt.precheck()
-    fg = Ferrogel(scene, comm, mesh_path=own if resume and mesh_kept else None,
-                  options=options)
+    ckpt, own = Checkpoints.opened(scene, out, comm, options, records, resume)
+    fg = Ferrogel(scene, comm, mesh_path=own, options=options)
     setup = fire_v = None
     wall_before = 0.0
     if resume:

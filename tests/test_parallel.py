@@ -197,7 +197,7 @@ def test_a_fire_set_up_stopped_on_2_ranks_resumes_to_the_same_steps(tmp_path_fac
 def test_a_checkpoint_failing_on_one_rank_stops_the_run_on_all(tmp_path_factory, monkeypatch):
     """A full disk on rank 1 alone: every rank raises `CheckpointError`, none waits for ever.
 
-    Rank 1's state file cannot be written (np.save raises there only); the ranks agree on
+    Rank 1's state files cannot be written (its `write_rank_files` raises); the ranks agree on
     the failure before the next collective call, so both leave the run with the same error
     (a rank left in a barrier would hang the job), and rank 0 keeps no half checkpoint.
     """
@@ -208,9 +208,9 @@ def test_a_checkpoint_failing_on_one_rank_stops_the_run_on_all(tmp_path_factory,
         tmp_path_factory, "full_disk",
         load={"kind": "stretch", "max_strain": 0.025, "step": 0.025})
     if world.rank == 1:
-        def full(*args, **kwargs):
+        def full(self, folder, arrays):
             raise OSError(28, "No space left on device")
-        monkeypatch.setattr(checkpoints.np, "save", full)
+        monkeypatch.setattr(checkpoints.Checkpoints, "write_rank_files", full)
     caught = None
     try:
         run_stretch(sc, base / "run", world)
