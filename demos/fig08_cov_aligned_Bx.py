@@ -103,7 +103,10 @@ def checks(demo, table, fields):
     shown = ", ".join(f"{b:g} B0: " + (f"{100 * e:.0f} %" if np.isfinite(e) else
                                        "none") for b, e in have.items())
     order = list(have.values())
-    later = [bool(b > a) for a, b in zip(order[:-1], order[1:], strict=True) if np.isfinite(a)]
+    # an onset of inf (no decline within the protocol) is latest: a weaker field without a
+    # decline before a stronger one's contradicts the statement; two without cannot decide
+    later = [None if np.isinf(a) and np.isinf(b) else bool(b > a)
+             for a, b in zip(order[:-1], order[1:], strict=True)]
     lacking = [b for b in fields if b not in have] + absent
     note = f" ({', '.join(f'{b:g}' for b in lacking)} B0 not computed)" if lacking else ""
     demo.check("the field postpones S_m's decline, the more the stronger (its onset, 0.05 "

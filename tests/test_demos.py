@@ -292,7 +292,11 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     assert run({**table, **two}, fields)[4] == (None, "onset at 0 B0: 61 %, 10 B0: 121 % "
                                                       "(6 B0 not computed)")
     order[(6.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # never declines
-    assert [r[0] for r in run({**table, **order}, fields)][5] is False
+    assert [r[0] for r in run({**table, **order}, fields)][4:] == [False, False]
+    order[(10.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # neither 6 nor 10 B0
+    assert [r[0] for r in run({**table, **order}, fields)][4:] == [None, False]
+    order[(6.0, "S_m")], order[(10.0, "S_m")] = decline(0.9), _branch(strain, np.full(151, 0.95))
+    assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, False]
     quick_order = {k: _branch(short, v[0].mean[:61]) for k, v in order.items()}
     assert run({**quick, **quick_order}, fields)[5] == (None, "the protocol ends at 60%")
 
