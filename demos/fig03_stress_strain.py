@@ -27,7 +27,9 @@
 # 8. "a small increase in the applied load leads to a huge deformation that is completely
 #    reversible": each magnetised system's members back at zero strain with a force under
 #    1 % of their largest loading force (the paper's protocol returns to the start; a
-#    member left in another state there shows it).
+#    member left in another state there shows it);
+# 9. "[the slope] becomes relatively constant": for each system the slopes over 60–100 % and
+#    over 100–150 % within 25 % of their mean (needs 150 %).
 #
 # With `--cycles N` (quick mode) each member loads and unloads N times; then also: the
 # loops after the first coincide (their force difference below 2 % of the peak force), and
@@ -152,6 +154,18 @@ def checks(demo, table, members, top: float) -> None:
                                                                   f"{top:.0%}")
     demo.check(f"the slopes over 100–150 % do not differ much among the systems (within "
                f"{SAME:.0%} of their mean)", ok, detail)
+    constant = {}
+    for s in SYSTEMS:
+        pair = {w: _per_member(members[s], lambda lo, un, w=w: mean_slope(lo, *w))
+                for w in (AFTER, END)}
+        constant[s] = (within({f"{a:.0%}–{b:.0%}": v for (a, b), v in pair.items()}, SAME)
+                       if top >= END[1] else (None, ""))
+    verdicts = [ok for ok, _ in constant.values()]
+    demo.check(f"after the plateau the slope becomes relatively constant (over 60–100 % and "
+               f"100–150 % within {SAME:.0%} of their mean, each system)",
+               False if False in verdicts else (True if all(verdicts) else None),
+               "; ".join(f"{LABELS[s]}: {d}" for s, (_, d) in constant.items())
+               if top >= END[1] else f"the protocol ends at {top:.0%}")
     back = {s: _per_member(members[s], returned) for s in MAGNETISED}
     verdicts = [below(back[s], REVERSIBLE) for s in MAGNETISED]
     demo.check("the plateau's deformation is completely reversible (back at 0 % the force "

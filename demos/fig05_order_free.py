@@ -14,7 +14,12 @@
 # 3. "where they almost vanish": both minima below 0.2 (from starts of 0.8–1);
 # 4. "from there on, both S̃_m and S̃_r increase again": each one's last value more than
 #    0.05 above its minimum;
-# 5. the two are strongly correlated (r > 0.5 over the loading branch).
+# 5. the two are strongly correlated (r > 0.5 over the loading branch);
+# 6. "at the highest strains, both order parameters again decrease slightly when the
+#    lateral contraction of the system squeezes the particles together": each one's last
+#    value more than 0.01 (an order parameter's resolution) below its largest after the
+#    minimum, and still above the minimum (so "slightly": less than the rise before it);
+#    a SKIP on a protocol that ends before 150 %, where the highest strains are not reached.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -37,6 +42,22 @@ MINIMUM = (0.25, 0.45)
 TOGETHER = 0.1
 #: Statement 3: "almost vanish".
 VANISH = 0.2
+#: Statement 6: a fall counts above an order parameter's resolution.
+LATE_FALL = 0.01
+
+
+def late_fall(loading) -> float:
+    """How far an order parameter falls at the end after rising from its minimum.
+
+    Its largest value after the minimum minus its last value; NaN if it does not end above
+    its minimum by more than that fall (a decrease that is not "slight": no rise left).
+    """
+    v = loading.mean[np.isfinite(loading.mean)]
+    if v.size < 3:
+        return float("nan")
+    i = int(np.argmin(v))
+    fall, rise = float(v[i:].max() - v[-1]), float(v[-1] - v[i])
+    return fall if fall < rise else float("nan")
 
 
 def preferences(states) -> dict[str, list[float]]:
@@ -96,6 +117,14 @@ def checks(demo, table, members, top: float, starts=None) -> None:
     demo.check("S̃_m and S̃_r increase again after their minima (last value > 0.05 above it)",
                (False if False in ok else (True if all(ok) else None)) if enough else None,
                f"rise S̃_m {rise['S_m_tilde']:.3g}, S̃_r {rise['S_r_tilde']:.3g}{far}")
+    fall = {c: Estimate([late_fall(lo) for lo, _ in members[c]]) for c in COLUMNS}
+    ok = [curves.inside(fall[c], LATE_FALL, float("inf")) for c in COLUMNS]
+    highest = top >= 1.5 - 1e-9
+    demo.check(f"at the highest strains both decrease slightly again (last value more than "
+               f"{LATE_FALL} below the largest after the minimum, still above the minimum)",
+               (False if False in ok else (True if all(ok) else None)) if highest else None,
+               f"fall S̃_m {fall['S_m_tilde']:.3g}, S̃_r {fall['S_r_tilde']:.3g}"
+               + ("" if highest else f" (the protocol ends at {top:.0%})"))
     sm, sr = table["S_m_tilde"][0], table["S_r_tilde"][0]
     both = np.isfinite(sm.mean) & np.isfinite(sr.mean)
     corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan

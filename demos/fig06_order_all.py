@@ -13,7 +13,10 @@
 # (c) the free system's S_m falls lowest (flip events), "a rapid initial decay up to a
 #     minimum and afterwards recovers": its last value more than 0.05 above its minimum;
 # (d) S_r's minimum comes later in the magnetised systems than in unmag (the chains hold
-#     together).
+#     together); it is "the minimum, where nearest-neighbor directions predominantly
+#     switch": in each system the strain where the neighbour vectors' axis component
+#     Q_∥∥ = ⟨2n∥² − 1⟩ first turns negative (the saved states, every 5 %; the seeds'
+#     estimate) within 0.1 strain of the averaged S_r's minimum.
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -36,7 +39,31 @@ ONSET_DROP = 0.05
 ONSET = {"unmag": (0.25, 0.45), "cov-aligned": (0.4, 0.6), "cov-alternating": (0.4, 0.6)}
 
 
-def checks(demo, table, members, top: float) -> None:
+#: (d) the switch of the neighbours' preferred direction "at" S_r's minimum: within this.
+SWITCH = 0.1
+
+
+def switch_strain(demo, system: str, seed: int, top: float) -> float:
+    """The first saved strain where the neighbour vectors prefer the plane across the axis.
+
+    Q_∥∥ < 0 (`ferrofem.observables.axis_preference`) on the first loading, from the states
+    every 5 %; +inf if it never turns, NaN without states.
+    """
+    from ferrofem import observables
+
+    seen = False
+    for e in np.arange(0.0, top + 1e-9, 0.05):
+        st = demo.state(system, float(e), seed=seed)
+        if st is None:
+            continue
+        seen = True
+        x = np.asarray(st["centers"]) + np.asarray(st["U"])
+        if observables.axis_preference(observables.nearest_neighbour_vectors(x)) < 0:
+            return float(st["strain"])
+    return float("inf") if seen else float("nan")
+
+
+def checks(demo, table, members, top: float, switches=None) -> None:
     """The statements (a)–(d) of the module docstring, for `demo.check`.
 
     Args:
@@ -44,6 +71,7 @@ def checks(demo, table, members, top: float) -> None:
         table: {(system, "S_m" | "S_r"): (loading, unloading)} averaged over the members.
         members: {(system, "S_m"): [(loading, unloading), ...]} one pair per member.
         top: the largest strain of the protocol.
+        switches: {system: [`switch_strain` per seed]} (None: no states saved).
     """
     upto = min(0.3, top)
     # (a) "a regime of high magnetic order at low strains": S_m close to 1 for unmag and cov⇉.
@@ -103,6 +131,18 @@ def checks(demo, table, members, top: float) -> None:
     demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)
                if (top >= 0.3 and reached) else None,
                ", ".join(f"{LABELS[s]} {v:.2f}" for s, v in where.items()))
+    statement = (f"S_r's minimum is where the neighbour directions switch (Q_∥∥ of the "
+                 f"neighbour vectors turns negative within {SWITCH} strain of it)")
+    if not switches:
+        demo.check(statement, None, "no states saved")
+    else:
+        at = {s: curves.onset_estimate(switches.get(s, []), top) for s in SYSTEMS}
+        ok = [curves.inside(at[s], where[s] - SWITCH, where[s] + SWITCH)
+              if np.isfinite(where[s]) else None for s in SYSTEMS]
+        demo.check(statement, False if False in ok else (True if all(ok) else None),
+                   ", ".join(f"{LABELS[s]} " + (f"beyond {top:.0%}" if at[s].lower is not None
+                                                 else f"{at[s]:.2g}")
+                             + f" against {where[s]:.2f}" for s in SYSTEMS))
 
 
 def main(argv=None) -> int:
@@ -130,7 +170,10 @@ def main(argv=None) -> int:
 
     members = {(s, c): demo.member_curves(s, c, grid=grid) for s in SYSTEMS
                for c in ("S_m",)}
-    checks(demo, table, members, demo.mode.scene.load.max_strain)
+    top = demo.mode.scene.load.max_strain
+    switches = {s: [switch_strain(demo, s, seed, top) for seed in demo.mode.seeds]
+                for s in SYSTEMS}
+    checks(demo, table, members, top, switches)
     return demo.finish()
 
 

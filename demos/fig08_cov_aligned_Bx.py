@@ -29,16 +29,13 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, every, field_figure
+from figures_common import BEYOND, FIELDS_COV, by_field, every, field_figure, stiffening
 
-from ferrofem.curves import Estimate, above, below, mean_slope, onset, plateau_ratio
+from ferrofem.curves import Estimate, below, onset, plateau_ratio
 
 #: "barely sensitive": S_r's mean difference from zero field's within 2σ, σ the seeds'
 #: spread of S_r and at least this (its range on loading is 0.2–1).
 BARELY = 0.05
-#: "beyond this point": slopes from the plateau's end (50 %) on, where the protocol reaches
-#: at least BEYOND[1] (the quick mode's 60 % leaves one step, too few to tell).
-BEYOND = (0.5, 0.8)
 
 
 def checks(demo, table, fields):
@@ -80,20 +77,9 @@ def checks(demo, table, fields):
                every(told, len(told) < len(off) or bool(absent)),
                "mean difference " + by_field({**off, **dict.fromkeys(absent, np.nan)})
                + f"; σ = {sigma:.3f}")
-    top = table[(fields[-1], "force")][0]
-    ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
-    end = float(zero.strain[ok].max()) if ok.any() else float("nan")
-    statement = (f"stiffer beyond the plateau at B_x = {fields[-1]:g} (mean slope from "
-                 f"{BEYOND[0]:.0%} on above zero field's)")
-    if not ok.any():
-        demo.check(statement, None, "no data")
-    elif end < BEYOND[1]:
-        demo.check(statement, None, f"the protocol ends at {end:.0%}")
-    else:
-        k0, k1 = (mean_slope(c, BEYOND[0], end) for c in (zero, top))
-        demo.check(statement, above(Estimate([k1]), Estimate([k0])),
-                   f"{k1:.4g} against {k0:.4g} F0 per unit strain over "
-                   f"{BEYOND[0]:.0%}–{end:.0%}")
+    stiffer, detail = stiffening(zero, table[(fields[-1], "force")][0])
+    demo.check(f"stiffer beyond the plateau at B_x = {fields[-1]:g} (mean slope from "
+               f"{BEYOND[0]:.0%} on above zero field's)", stiffer, detail)
     # (c) the crossover of S_m to its decline, postponed by the field, the more the stronger
     on = {b: onset(table[(b, "S_m")][0]) for b in fields}
     have = {b: e for b, e in on.items() if not np.isnan(e)}

@@ -12,7 +12,10 @@
 # largest field's value is then shown), and "a strong field removes this large
 # drop [of S_r] so that a relatively constant intermediate level of structural order
 # remains" (S_r's fall on loading, its largest minus its smallest value, under half of zero
-# field's).
+# field's). "A stiffening of the stress-strain behavior beyond the superelastic plateau, as in
+# the case of a parallel external magnetic field, however, cannot be observed": the largest
+# field's mean slope from 50 % on not above zero field's beyond the one-seed margins (the
+# rule of Fig. 8's stiffening, negated; SKIP on a protocol shorter than 80 %).
 #
 # Run: `python demos/fig11_cov_aligned_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -24,7 +27,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure, plateau_removed
+from figures_common import FIELDS_COV, by_field, field_figure, no_stiffening, plateau_removed
 
 from ferrofem.curves import plateau_ratio
 
@@ -69,6 +72,10 @@ def checks(demo, table, fields):
                    f"largest minus smallest S_r {d1:.3f} against {d0:.3f}")
     else:
         demo.check(statement, None, "no data")
+    passed, detail = no_stiffening(table[(fields[0], "force")][0],
+                                   table[(fields[-1], "force")][0])
+    demo.check(f"no stiffening beyond the plateau at B_y = {fields[-1]:g} (mean slope from "
+               "50 % on not above zero field's)", passed, detail)
 
 
 def main(argv=None) -> int:

@@ -12,6 +12,13 @@
 # "for the stronger fields of B_y = 8 B0 and 10 B0, S_m is monotoneously increasing" with
 # strain: on loading it never falls more than 0.01 below its running maximum, at both
 # fields (SKIP for a field not computed). A change of an order parameter counts above 0.01.
+# "Stronger fields are able to rotate the particles further, … leading to a lower value of
+# S_m at zero strain": the unstretched S_m lower at the largest field than at zero field,
+# and at no field above a weaker one's, each by more than 2σ (σ the zero-field seeds'
+# spread of the unstretched S_m, at least 0.01; SKIP while fields are missing). "Again, we
+# cannot observe significant stiffening of the system at high strains": the largest
+# field's mean slope from 50 % on not above zero field's beyond the one-seed margins (as in
+# Fig. 11).
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -23,7 +30,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, every, field_figure, plateau_removed
+from figures_common import FIELDS_COV, by_field, every, field_figure, no_stiffening, plateau_removed
 
 from ferrofem.curves import plateau_ratio
 
@@ -70,6 +77,28 @@ def checks(demo, table, fields):
     demo.check(f"S_m increases monotonically with strain at B_y = 8 and 10 B0 (never "
                f"{ORDER_RESOLUTION} below its running maximum)",
                every(told, len(told) < len(falls)), "largest fall " + by_field(falls))
+
+    start = {b: float(table[(b, "S_m")][0].mean[0]) for b in fields}
+    spread = getattr(table[(fields[0], "S_m")][0], "std", None)
+    sigma = max(float(spread[0]) if spread is not None and np.isfinite(spread[0]) else 0.0,
+                ORDER_RESOLUTION)
+    have = [b for b in fields if np.isfinite(start[b])]
+    told = [None if abs(start[a] - start[b]) <= 2 * sigma else bool(start[b] < start[a])
+            for a, b in zip(have[:-1], have[1:], strict=True) if start[b] > start[a]]
+    if len(have) > 1:
+        drop = start[have[0]] - start[have[-1]]
+        told.append(None if abs(drop) <= 2 * sigma else bool(drop > 0))
+    absent = [b for b in demo.paper_fields if b not in have]
+    demo.check("stronger fields lower the unstretched S_m (the largest field's below zero "
+               "field's, none above a weaker one's, by 2σ)",
+               every(told, bool(absent) or len(have) < 2),
+               "S_m at 0 % " + by_field({b: start.get(b, np.nan)
+                                         for b in sorted({*demo.paper_fields, *fields})})
+               + f"; σ = {sigma:.3f}")
+    passed, detail = no_stiffening(table[(fields[0], "force")][0],
+                                   table[(fields[-1], "force")][0])
+    demo.check(f"no significant stiffening beyond the plateau at B_y = {fields[-1]:g} (mean "
+               "slope from 50 % on not above zero field's)", passed, detail)
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

@@ -461,6 +461,44 @@ def plateau_removed(r0: float, r1: float) -> bool | None:
     return False if False in (grows, reaches) else (True if grows and reaches else None)
 
 
+#: "Beyond the plateau": slopes from its end (50 %) on, where the protocol reaches at least
+#: BEYOND[1] (the quick mode's 60 % leaves one step, too few to tell).
+BEYOND = (0.5, 0.8)
+
+
+def stiffening(zero, top) -> tuple[bool | None, str]:
+    """Whether `top`'s loading curve is stiffer beyond the plateau than `zero`'s.
+
+    The mean slopes from BEYOND[0] to the largest strain both reach, each a one-seed
+    `ferrofem.curves.Estimate`: True if `top`'s exceeds `zero`'s beyond the margins, False
+    if it lies below them, None within them or where the protocol ends before BEYOND[1].
+    Also the detail.
+    """
+    from ferrofem.curves import Estimate, above, mean_slope
+
+    ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
+    if not ok.any():
+        return None, "no data"
+    end = float(zero.strain[ok].max())
+    if end < BEYOND[1]:
+        return None, f"the protocol ends at {end:.0%}"
+    k0, k1 = (mean_slope(c, BEYOND[0], end) for c in (zero, top))
+    return (above(Estimate([k1]), Estimate([k0])),
+            f"{k1:.4g} against {k0:.4g} F0 per unit strain over {BEYOND[0]:.0%}–{end:.0%}")
+
+
+def no_stiffening(zero, top) -> tuple[bool | None, str]:
+    """The paper's "no significant stiffening" beyond the plateau (see `stiffening`).
+
+    False if `top` is stiffer beyond the margins; True if not (within them is "not
+    significant"); None where the protocol cannot tell.
+    """
+    stiffer, detail = stiffening(zero, top)
+    if detail == "no data" or detail.startswith("the protocol ends"):
+        return None, detail
+    return (stiffer is not True), detail
+
+
 def every(verdicts, missing: bool) -> bool | None:
     """The verdict on a statement about every field (or member).
 

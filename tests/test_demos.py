@@ -190,6 +190,39 @@ def test_a_field_check_judges_the_fields_it_has(monkeypatch):
     assert run(table, (0.0, 2.0, 10.0))[0][0] is None
 
 
+def test_fig12_unstretched_order_and_stiffening_follow_the_paper(monkeypatch):
+    """Fig. 12: stronger fields lower the unstretched S_m; no significant stiffening beyond.
+
+    S_m at 0 %: the largest field's below zero field's and no field's above a weaker one's,
+    each by more than 2σ (σ at least 0.01 without a seed spread); fields missing: SKIP
+    unless a computed one contradicts. The slope from 50 % on: 50 % stiffer FAILs, 10 %
+    passes (within the one-seed margins).
+    """
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By")
+    strain = np.linspace(0.0, 1.5, 151)
+    fields = (0.0, 4.0, 10.0)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (4.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, 1.1 * _plateau(strain)),
+             (0.0, "S_m"): _branch(strain, 0.9 - 0.1 * strain),
+             (4.0, "S_m"): _branch(strain, 0.7 - 0.1 * strain),
+             (10.0, "S_m"): _branch(strain, 0.3 + 0.1 * strain)}
+    results = run(table, fields)
+    assert results[5] == (True, "S_m at 0 % 0: 0.900, 4: 0.700, 10: 0.300; σ = 0.010")
+    assert results[6] == (True, "11 against 10 F0 per unit strain over 50%–150%")
+    table[(4.0, "S_m")] = _branch(strain, 0.95 - 0.1 * strain)  # 4 B0 above zero field's
+    assert run(table, fields)[5][0] is False
+    table[(4.0, "S_m")] = _branch(strain, 0.905 - 0.1 * strain)  # within 2σ: no verdict
+    assert run(table, fields)[5][0] is None
+    del table[(4.0, "S_m")]  # 4 B0 not computed: no verdict on "stronger fields"
+    assert run(table, fields)[5] == (None, "S_m at 0 % 0: 0.900, 10: 0.300 (4 B0 not "
+                                            "computed); σ = 0.010")
+    table[(10.0, "force")] = _branch(strain, _plateau(strain) + 5 * (strain > 0.5)
+                                     * (strain - 0.5))  # slope 15 against 10
+    assert run(table, fields)[6] == (False, "15 against 10 F0 per unit strain over "
+                                             "50%–150%")
+
+
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
     """Fig. 11c, d: S_m kept above 0.9 by a moderate field, S_r's drop halved by a strong one.
 
@@ -211,13 +244,20 @@ def test_fig11_order_checks_follow_the_paper(monkeypatch):
              (10.0, "S_r"): _branch(strain, 0.65 - 0.2 * strain)}
     fields = (0.0, 2.0, 10.0)
     results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, True, True], results
+    assert [r[0] for r in results][:4] == [True, True, True, True], results
     assert results[2][1] == "smallest S_m 0.960 at 2 B0 against 0.530 at 0, to 150 %"
+    # "a stiffening … beyond the superelastic plateau … cannot be observed": 500 against 10
+    # F0 per unit strain is one; 20 % stiffer lies within the one-seed margins (15 % each)
+    assert results[4] == (False, "500 against 10 F0 per unit strain over 50%–150%")
+    soft = {**table, (10.0, "force"): _branch(strain, 1.2 * _plateau(strain))}
+    assert run(soft, fields)[4] == (True, "12 against 10 F0 per unit strain over 50%–150%")
+    short = {k: _branch(strain[:61], v[0].mean[:61]) for k, v in table.items()}
+    assert run(short, fields)[4] == (None, "the protocol ends at 60%")
     assert results[3][1] == "largest minus smallest S_r 0.300 against 0.750"
     table[(2.0, "S_m")] = _branch(strain, 0.96 - 0.1 * strain)  # below 0.9 from 60 %
     table[(10.0, "S_r")] = _branch(strain, 0.65 - 0.3 * strain)  # falls by 0.45 > 0.75 / 2
     results = run(table, fields)
-    assert [r[0] for r in results] == [True, True, False, False], results
+    assert [r[0] for r in results][:4] == [True, True, False, False], results
     table[(2.0, "S_m")] = _branch(strain, 0.96 + 0 * strain)
     table[(0.0, "S_m")] = _branch(strain, 0.98 - 0.01 * strain)  # zero field's kept too
     assert run(table, fields)[2][0] is None  # so no verdict
@@ -507,9 +547,10 @@ def _fig03_checks(monkeypatch):
 def _fig03_member(strain, kind, seed=0):
     """One member's (loading, unloading) shaped as the paper describes kind's curve.
 
-    Magnetised: slope 3000 F0 to 10 %, a plateau of slope 150 to 50 %, then 300 (a partial
-    recovery), 150 beyond 100 %; free with a dip of 8 % around 40 % and a loop of 5 % of
-    the loading work; unmag: 900 then 500, 150 beyond 100 %. Seeds differ by 2 %.
+    Magnetised: slope 3000 F0 to 10 %, a plateau of slope 150 to 50 %, then 250 (a partial
+    recovery), 200 beyond 100 % (relatively constant); free with a dip of 8 % around 40 % and
+    a loop of 5 % of the loading work; unmag: 900 then 500, 200 beyond 50 %, 180 beyond
+    100 %. Seeds differ by 2 %.
     """
     def piecewise(k0, kp, ka, ke):
         F = np.where(strain < 0.1, k0 * strain, k0 * 0.1 + kp * (strain - 0.1))
@@ -518,9 +559,9 @@ def _fig03_member(strain, kind, seed=0):
 
     scale = 1 + 0.02 * seed
     if kind == "unmag":
-        F = scale * piecewise(900, 500, 300, 150)
+        F = scale * piecewise(900, 500, 200, 180)
         return _cycle(strain, F, F)
-    F = scale * piecewise(3000, 150, 300, 150)
+    F = scale * piecewise(3000, 150, 250, 200)
     if kind != "free":
         return _cycle(strain, F, F)
     dip = F - 0.08 * F.max() * np.exp(-((strain - 0.4) / 0.05) ** 2)
@@ -541,8 +582,8 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     systems = ("free", "cov-aligned", "cov-alternating", "unmag")
     members = {s: [_fig03_member(strain, s, k) for k in range(4)] for s in systems}
     results = run(members, 1.5)
-    assert len(results) == 15
-    assert [r[0] for r in results] == [True] * 15, results
+    assert len(results) == 16
+    assert [r[0] for r in results] == [True] * 16, results
     # against the paper: cov⇉ steeper at the start, without a plateau and with a loop;
     # cov⇆ not recovering; free without a dip; unmag much stiffer at the end
     bad = dict(members)
@@ -555,7 +596,7 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     bad["unmag"] = [_cycle(strain, stiff, stiff)] * 4
     verdicts = [r[0] for r in run(bad, 1.5)]
     assert verdicts == [False, True, False, True, True, False, True, False, False, False,
-                        True, False, False, False, True], verdicts
+                        True, False, False, False, True, True], verdicts
     # free without a plateau, unmag with one, cov⇆'s plateau not flat (slope ratio 0.2)
     worse = dict(members)
     worse["free"] = [_cycle(strain, 1000 * strain, 1000 * strain)] * 4
@@ -578,7 +619,7 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
     short = {s: [_cycle(strain[:61], lo.mean[:61], un.mean[:61]) for lo, un in ms]
              for s, ms in members.items()}
     verdicts = [r[0] for r in run(short, 0.6)]
-    assert verdicts[-5:-1] == [None] * 4 and verdicts[:-5] == [True] * 10, verdicts
+    assert verdicts[-6:-1] == [None] * 5 and verdicts[:-6] == [True] * 10, verdicts
     assert verdicts[-1] is True  # (back at 0 % after 60 % too)
     # free's members left 5 % of their largest force away from the start: not reversible;
     # members that did not unload: no verdict
@@ -609,6 +650,15 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
              "unmag": [looped(members["unmag"][0][0].mean, 0.0105)]}
     results = run(close, 1.5)
     assert results[8][0] is None and results[9][0] is None, results[8:10]
+    # "becomes relatively constant": unmag's slope 400 over 60–100 %, 150 beyond (45 % from
+    # their mean) FAILs (on the 60 % protocol it is a SKIP, above)
+    def bent(after):
+        F = np.where(strain < 0.5, 900 * np.minimum(strain, 0.1) + 500 * np.clip(
+            strain - 0.1, 0, 0.4), 290 + after * (strain - 0.5))
+        return [_cycle(strain, *(2 * [np.where(strain < 1.0, F, 290 + after * 0.5 + 150
+                                               * (strain - 1.0))]))] * 4
+    assert run({**members, "unmag": bent(400)}, 1.5)[14][0] is False
+    assert run({**members, "unmag": bent(180)}, 1.5)[14][0] is True
 
 
 def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
@@ -716,16 +766,16 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
     strain = np.linspace(0.0, 1.5, 151)
     along = {"S_m_tilde": [0.8, 0.82, 0.79], "S_r_tilde": [0.6, 0.65, 0.62]}
 
-    def dip(at, depth, end, seed=0):
+    def dip(at, depth, end, seed=0, late=0.1):  # `late` taken off over 140–150 %
         v = np.where(strain < at, 0.9 - (0.9 - depth) * strain / at,
                      depth + (end - depth) * (strain - at) / (1.5 - at))
-        return v + 0.005 * seed
+        return v + 0.005 * seed - late * np.clip((strain - 1.4) / 0.1, 0, 1)
 
-    def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along):
+    def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along, late=0.1):
         n = int(round(top / 0.01)) + 1
 
         def members(a, e):
-            return [_cycle(strain[:n], dip(a, depth, e, k)[:n], dip(a, depth, e, k)[:n])
+            return [_cycle(strain[:n], *(2 * [dip(a, depth, e, k, late)[:n]]))
                     for k in range(3)]
 
         m = {"S_m_tilde": members(at, end),
@@ -733,14 +783,20 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
         table = {c: m[c][0] for c in m}
         return run(table, m, top, starts)
 
-    assert case(0.35, 0.05, 0.6) == [True] * 6
-    assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, True]
-    assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, True]
-    assert case(0.35, 0.05, 0.6, top=0.2) == [True] + [None] * 5  # r needs 30 %
+    assert case(0.35, 0.05, 0.6) == [True] * 7
+    # (no rise left to fall from: the late fall is no verdict, "increase again" FAILs)
+    assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, None, True]
+    assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, None, True]
+    assert case(0.35, 0.05, 0.6, top=0.2) == [True] + [None] * 6  # r needs 30 %
     # S̃_r's minimum 0.3 strain away and S̃_r not rising again: "together", "increase
     # again" and (so) the correlation FAIL
     assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06) == [True, True, False, True, False,
-                                                              False]
+                                                              None, False]
+    # "at the highest strains, both … again decrease slightly" (by 0.052 over 140–150 % in
+    # the case above): not at all, or by less than an order parameter's resolution (0.01:
+    # 0.055 taken off a rise of 0.048), FAILs
+    assert case(0.35, 0.05, 0.6, late=0.0)[5] is False
+    assert case(0.35, 0.05, 0.6, late=0.055)[5] is False
     # the unstretched moments across x (Q̃_∥∥ < 0, while S̃ would still be high): FAIL
     across = {"S_m_tilde": [-0.7, -0.75, -0.72], "S_r_tilde": along["S_r_tilde"]}
     assert case(0.35, 0.05, 0.6, starts=across)[0] is False
@@ -748,6 +804,35 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
     unclear = {"S_m_tilde": [0.3, -0.3, 0.05], "S_r_tilde": along["S_r_tilde"]}
     assert case(0.35, 0.05, 0.6, starts=unclear)[0] is None
     assert case(0.35, 0.05, 0.6, starts=None)[0] is None
+
+
+def test_fig06_switch_strain_is_the_first_state_with_neighbours_across(monkeypatch):
+    """Q_∥∥ of the neighbour vectors read from the saved states: the first strain below 0.
+
+    Pairs 2 R apart along x up to 20 %, then along y (from 25 %): the switch at 25 %; a
+    missing state is passed over; never across: +inf; no state at all: NaN.
+    """
+    import importlib
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("fig06_order_all")
+    pairs = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 9.0, 0.0], [2.0, 9.0, 0.0]])
+    across = pairs[:, [1, 0, 2]]
+
+    def demo(turns_at, saved=lambda e: True):
+        def state(system, strain, seed):
+            if not saved(strain):
+                return None
+            x = across if strain >= turns_at - 1e-9 else pairs
+            return {"centers": x, "U": np.zeros_like(x), "strain": strain}
+        from types import SimpleNamespace
+        return SimpleNamespace(state=state)
+
+    assert module.switch_strain(demo(0.25), "free", 1, 1.5) == pytest.approx(0.25)
+    assert module.switch_strain(demo(0.25, lambda e: abs(e - 0.25) > 1e-9), "free", 1,
+                                1.5) == pytest.approx(0.3)
+    assert module.switch_strain(demo(2.0), "free", 1, 1.5) == np.inf
+    assert np.isnan(module.switch_strain(demo(0.25, lambda e: False), "free", 1, 1.5))
 
 
 def test_fig06_checks_follow_the_paper(monkeypatch):
@@ -782,7 +867,17 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
             table[(s, "S_r")] = _cycle(strain, sr, sr)
         return table, members
 
-    assert run(*tables(0.3), 1.5) == [True] * 11
+    results = run(*tables(0.3), 1.5)
+    assert results[:11] == [True] * 11 and results[11] is None, results  # no states: SKIP
+    # (d) "the minimum, where nearest-neighbor directions predominantly switch": the seeds'
+    # switch of Q_∥∥'s sign within 0.1 strain of the averaged S_r's minimum (10 % unmag,
+    # 35 % the others); a system whose neighbours switch later, or never, FAILs
+    near = {"unmag": [0.1, 0.1, 0.11], "cov-aligned": [0.35, 0.34, 0.35],
+            "cov-alternating": [0.35] * 3, "free": [0.35, 0.35, 0.36]}
+    assert run(*tables(0.3), 1.5, near) == [True] * 12
+    assert run(*tables(0.3), 1.5, {**near, "cov-aligned": [0.6, 0.65, 0.6]})[11] is False
+    assert run(*tables(0.3), 1.5, {**near, "unmag": [np.inf] * 3})[11] is False
+    assert run(*tables(0.3), 1.5, {**near, "free": [0.3, 0.45, 0.2]})[11] is None  # spread
     results = run(*tables(0.6), 1.5)  # unmag declines late: after cov
     assert results[4] is False and results[7] is False and results.count(False) == 2, results
     results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %, free's recovery too
@@ -904,12 +999,12 @@ def test_fig12_s_m_monotone_at_the_strong_fields(monkeypatch):
              (8.0, "S_m"): _branch(strain, 0.3 + 0.1 * strain),
              (10.0, "S_m"): _branch(strain, 0.27 + 0.14 * strain)}
     fields = (0.0, 8.0, 10.0)
-    assert run(table, fields)[-1][0] is True
+    assert run(table, fields)[4][0] is True
     table[(8.0, "S_m")] = _branch(strain, 0.3 + 0.1 * strain
                                   - 0.05 * np.exp(-((strain - 0.5) / 0.1) ** 2))
-    assert run(table, fields)[-1][0] is False
+    assert run(table, fields)[4][0] is False
     del table[(8.0, "S_m")]
-    assert run(table, (0.0, 10.0))[-1] == (None, "largest fall 10: 0.000 (8 B0 not computed)")
+    assert run(table, (0.0, 10.0))[4] == (None, "largest fall 10: 0.000 (8 B0 not computed)")
 
 
 def test_fig12_two_polarities_unstretched(monkeypatch):
