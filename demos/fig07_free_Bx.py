@@ -22,6 +22,18 @@
 # 0.3) as at zero field there, and most of them oblique (0.3 ≤ |n_x| < 0.95); seed 1's
 # states, SKIP without them (the quick mode ends at 60 %).
 #
+# (7) "turning on the field after the initial equilibration causes all magnetic moments to
+# point into the same direction along the field": unstretched, at every field computed, at
+# least 95 % of the moments with n_x > 0 (seed 1's states). (8) "An external magnetic field
+# of B_x = 1 B0 is sufficiently strong to smoothen the sharp local minimum in S̃_m": S̃_m's
+# smallest value on loading at 1 B0 above zero field's by more than 2σ. (9) "The minimum
+# where the most likely nearest-neighbor direction switches … is shifted slightly. Beyond
+# the minimum, S̃_r decreases with increasing B_x": at each field S̃_r's minimum within 0.1
+# strain of zero field's, and the mean S̃_r from zero field's minimum on lower at each
+# stronger field than at the weaker one by more than 2σ (none higher by 2σ; SKIP while a
+# field is missing, unless a computed one contradicts). σ is the zero-field seeds' spread
+# of the order parameter, averaged over loading, at least 0.01.
+#
 # Run: `python demos/fig07_free_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
 # ensemble), `--tiny` (tests: zero and the weakest field only).
@@ -32,7 +44,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, field_figure
+from figures_common import FIELDS_FREE, by_field, every, field_figure
 
 from ferrofem.curves import (
     CONSIDERABLE_HYSTERESIS,
@@ -40,6 +52,7 @@ from ferrofem.curves import (
     below,
     curve_distance,
     drawdown,
+    minimum_at,
     order_drop,
     plateau_ratio,
     relative_hysteresis,
@@ -102,6 +115,63 @@ def checks(demo, table, fields):
         (p1, o1), (p0, _) = (_perpendicular_oblique(st) for st in states)
         demo.check(statement, bool(p1 < p0 / 2 and o1 > 0.5),
                    f"near perpendicular {p1:.0%} against {p0:.0%} at zero field; oblique {o1:.0%}")
+    aligned = {}
+    for b in fields:
+        st = demo.state("free", 0.0, (b, 0.0, 0.0)) if b > 0 else None
+        if st is not None:
+            m = np.asarray(st["moments"], dtype=float)
+            aligned[b] = float(np.mean(m[:, 0] > 0))
+    absent = [b for b in demo.paper_fields if b > 0 and b not in aligned]
+    demo.check(f"the field turns all moments along it (unstretched, n_x > 0 for at least "
+               f"{ALIGNED:.0%} at every field)",
+               every([bool(a >= ALIGNED) for a in aligned.values()], bool(absent)),
+               "share with n_x > 0: " + by_field({**aligned, **dict.fromkeys(absent, np.nan)}))
+    sm0, sm1 = table[(lo, "S_m_tilde")][0], table[(one, "S_m_tilde")][0] if have else None
+    sigma = _spread(sm0)
+    statement = (f"B_x = {one:g} smoothens S̃_m's minimum (its smallest value above zero "
+                 "field's by 2σ)")
+    if sm1 is None or not np.isfinite(sm1.mean).any():
+        demo.check(statement, None, f"{one:g} B0 not computed")
+    else:
+        k0, k1 = float(np.nanmin(sm0.mean)), float(np.nanmin(sm1.mean))
+        demo.check(statement, None if abs(k1 - k0) <= 2 * sigma else bool(k1 > k0),
+                   f"smallest S̃_m {k1:.3f} against {k0:.3f}; σ = {sigma:.3f}")
+    sr = {b: table[(b, "S_r_tilde")][0] for b in fields
+          if np.isfinite(table[(b, "S_r_tilde")][0].mean).any()}
+    absent = [b for b in demo.paper_fields if b not in sr]
+    statement = ("S̃_r's minimum shifted slightly (within 0.1 strain of zero field's), S̃_r "
+                 "beyond it lower at each stronger field (by 2σ)")
+    if lo not in sr or len(sr) < 2:
+        demo.check(statement, None, "fewer than two fields computed")
+    else:
+        e0 = minimum_at(sr[lo])
+        where = {b: minimum_at(c) for b, c in sr.items()}
+        past = {b: float(np.nanmean(np.where(c.strain >= e0, c.mean, np.nan)))
+                for b, c in sr.items()}
+        sigma = _spread(sr[lo])
+        told = [bool(abs(where[b] - e0) < SHIFT) for b in sr if b != lo]
+        have_b = list(sr)
+        told += [None if abs(past[a] - past[b]) <= 2 * sigma else bool(past[b] < past[a])
+                 for a, b in zip(have_b[:-1], have_b[1:], strict=True)]
+        demo.check(statement, every(told, bool(absent)),
+                   "minimum at " + ", ".join(f"{b:g} B0: {100 * w:.0f} %"
+                                             for b, w in where.items())
+                   + f"; mean S̃_r from {100 * e0:.0f} % on "
+                   + by_field({**past, **dict.fromkeys(absent, np.nan)})
+                   + f"; σ = {sigma:.3f}")
+
+
+#: (7) "all magnetic moments … along the field": at least this share with n_x > 0.
+ALIGNED = 0.95
+#: (9) "shifted slightly": S̃_r's minimum within this strain of zero field's.
+SHIFT = 0.1
+
+
+def _spread(loading) -> float:
+    """σ of statements (8), (9): the seeds' spread averaged over loading, at least 0.01."""
+    std = getattr(loading, "std", None)
+    ok = std is not None and np.isfinite(std).any()
+    return max(float(np.nanmean(std)) if ok else 0.0, 0.01)
 
 
 def _perpendicular_oblique(st) -> tuple[float, float]:

@@ -391,6 +391,66 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
     assert run(table, (0.0, 3.0))[0][0] is None
 
 
+def test_fig07_alignment_and_order_checks_follow_the_paper(monkeypatch):
+    """Fig. 7 (7)–(9): moments turned along the field, S̃_m's minimum smoothened at 1 B0,
+    S̃_r's minimum shifted slightly and S̃_r beyond it lower at stronger fields.
+
+    Each PASSes, FAILs and is a SKIP where fields (or states) are missing; σ is 0.01
+    without a seed spread.
+    """
+    strain = np.linspace(0.0, 1.5, 151)
+    turned = {1.0: 1.0, 3.0: 1.0}  # the share of moments with n_x > 0, unstretched
+
+    def state(system, e, field):
+        share = turned.get(field[0])
+        if share is None or e != 0.0:
+            return None
+        n = 20
+        m = np.tile([1.0, 0.0, 0.0], (n, 1))
+        m[: int(round((1 - share) * n)), 0] = -1.0
+        return {"moments": m}
+
+    nan = np.full(151, np.nan)
+    cov = _cycle(strain, nan, nan)
+    run = _field_checks(monkeypatch, "fig07_free_Bx", state=state,
+                        curves=lambda system, column, grid=None: cov)
+
+    def valley(at, depth, beyond):  # an order parameter with its minimum at `at`
+        return np.where(strain < at, 0.9 - (0.9 - depth) * strain / at,
+                        depth + (beyond - depth) * np.minimum((strain - at) / 0.2, 1))
+
+    force = _cycle(strain, _plateau(strain), _plateau(strain))
+    table = {(b, "force"): force for b in (0.0, 1.0, 2.0, 3.0)}
+    table.update({(0.0, "S_m_tilde"): _branch(strain, valley(0.35, 0.05, 0.8)),
+                  (1.0, "S_m_tilde"): _branch(strain, valley(0.35, 0.5, 0.8)),
+                  (0.0, "S_r_tilde"): _branch(strain, valley(0.3, 0.05, 0.8)),
+                  (1.0, "S_r_tilde"): _branch(strain, valley(0.32, 0.05, 0.7)),
+                  (2.0, "S_r_tilde"): _branch(strain, valley(0.28, 0.05, 0.6)),
+                  (3.0, "S_r_tilde"): _branch(strain, valley(0.3, 0.05, 0.5))})
+    fields = (0.0, 1.0, 2.0, 3.0)
+    turned[2.0] = 1.0
+    results = run(table, fields)
+    assert [r[0] for r in results][8:] == [True, True, True], results[8:]
+    turned[1.0] = 0.5  # half the moments left against the field at 1 B0
+    assert run(table, fields)[8] == (False, "share with n_x > 0: 1: 0.500, 2: 1.000, "
+                                            "3: 1.000")
+    del turned[2.0]  # 2 B0's state missing: SKIP where the others agree, FAIL where not
+    assert run(table, fields)[8][0] is False
+    turned[1.0] = 1.0
+    assert run(table, fields)[8][0] is None
+    table[(1.0, "S_m_tilde")] = _branch(strain, valley(0.35, 0.055, 0.8))  # as deep: SKIP
+    assert run(table, fields)[9][0] is None
+    table[(1.0, "S_m_tilde")] = _branch(strain, valley(0.35, 0.0, 0.8))  # deeper: FAIL
+    assert run(table, fields)[9][0] is False
+    table[(3.0, "S_r_tilde")] = _branch(strain, valley(0.3, 0.05, 0.75))  # above 2 B0's
+    assert run(table, fields)[10][0] is False
+    table[(3.0, "S_r_tilde")] = _branch(strain, valley(0.5, 0.05, 0.5))  # minimum shifted
+    assert run(table, fields)[10][0] is False
+    table[(3.0, "S_r_tilde")] = _branch(strain, valley(0.3, 0.05, 0.5))
+    del table[(2.0, "S_r_tilde")]  # 2 B0 missing: no verdict on "each stronger field"
+    assert run(table, fields)[10][0] is None
+
+
 def test_fig07_oblique_moments_instead_of_flips_at_1_b0(monkeypatch):
     """Fig. 7b: at 1 B0 and 100 % the moments oblique, not flipped as at zero field.
 
@@ -411,12 +471,12 @@ def test_fig07_oblique_moments_instead_of_flips_at_1_b0(monkeypatch):
                         curves=lambda system, column, grid=None: _cycle(strain, cov, cov),
                         state=lambda system, strain, field: states.get(field[0]))
     table = {(0.0, "force"): _cycle(strain, cov, cov), (3.0, "force"): _cycle(strain, cov, cov)}
-    result = run(table, (0.0, 1.0, 3.0))[-1]
+    result = run(table, (0.0, 1.0, 3.0))[7]
     assert result == (True, "near perpendicular 0% against 50% at zero field; oblique 100%")
     states[1.0] = moments(10, 5)
-    assert run(table, (0.0, 1.0, 3.0))[-1][0] is False
+    assert run(table, (0.0, 1.0, 3.0))[7][0] is False
     states.clear()
-    assert run(table, (0.0, 1.0, 3.0))[-1] == (None, "no states at 100 % (of 1 B0 and zero "
+    assert run(table, (0.0, 1.0, 3.0))[7] == (None, "no states at 100 % (of 1 B0 and zero "
                                                      "field)")
 
 
