@@ -18,7 +18,14 @@
 # field's and its loop (relative to the loading work) below it, beyond the margins (SKIP
 # where 2 B0 is not computed); (9) "both order parameters are again strongly correlated":
 # r(S̃_m, S̃_r) over loading above 0.5 (Fig. 5's threshold) at every field below the largest
-# (at the largest both stay nearly constant, and a correlation says nothing).
+# (at the largest both stay nearly constant, and a correlation says nothing); (10) at
+# B_y = 2 B0 unstretched "a significant portion of the particles is already detached,
+# their carried magnetic moments already flipped": at least 10 % of the moments nearer to
+# y than to x, and at least 10 % of the particles with their nearest neighbour off the
+# chain axis (|r̂_x| < cos 45°; unstretched at zero field every neighbour lies along it);
+# seed 1's state, SKIP without it; (11) "increasing the field … lowers the slope of the
+# initial steep increase" gradually: no field's initial slope above a weaker field's beyond
+# the one-seed margins (SKIP while a field is missing, unless one contradicts).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -69,8 +76,11 @@ def checks(demo, table, fields):
         at = {b: minimum_at(table[(b, "S_m_tilde")][0]) for b in (lo, *mids)}
         shown = ", ".join(f"{b:g} B0: {100 * e:.0f} %" for b, e in at.items())
         strains = list(at.values())
-        demo.check(statement, bool(all(np.diff(strains) < 0)) if np.all(np.isfinite(strains))
-                   else None, f"minimum at {shown}")
+        lacking = [b for b in demo.paper_fields[1:-1] if b not in mids]
+        demo.check(statement, every([bool(d < 0) for d in np.diff(strains)],
+                                    bool(lacking) or not np.all(np.isfinite(strains))),
+                   f"minimum at {shown}" + (f" ({', '.join(f'{b:g}' for b in lacking)} B0 "
+                                            "not computed)" if lacking else ""))
     statement = f"the moments reoriented towards y unstretched at B_y = {hi:g} (>= 90 %)"
     st = demo.state("free", 0.0, (0.0, hi, 0.0))
     if st is None:
@@ -97,6 +107,31 @@ def checks(demo, table, fields):
             True if flatter and narrower else None)
         demo.check(statement, verdict, f"slope ratio {r0:.3g} -> {r2:.3g}, loop "
                    f"{h[lo]:.3g} -> {h[two]:.3g} of the loading work")
+    statement = (f"at B_y = {two:g} unstretched a significant portion detached, their "
+                 f"moments flipped (>= {PORTION:.0%} nearer to y; >= {PORTION:.0%} with the "
+                 "nearest neighbour off the axis)")
+    st = demo.state("free", 0.0, (0.0, two, 0.0))
+    if st is None:
+        demo.check(statement, None, f"no unstretched state at {two:g} B0")
+    else:
+        from ferrofem import observables
+
+        m = np.asarray(st["moments"], dtype=float)
+        flipped = float(np.mean(np.abs(m[:, 1]) > np.abs(m[:, 0])))
+        x = np.asarray(st["centers"]) + np.asarray(st["U"])
+        r_hat = observables.nearest_neighbour_vectors(x)
+        off = float(np.mean(np.abs(r_hat[:, 0]) < np.sqrt(0.5)))
+        demo.check(statement, bool(flipped >= PORTION and off >= PORTION),
+                   f"moments nearer to y {flipped:.0%}, neighbours off the axis {off:.0%} "
+                   f"of {len(m)}")
+    k = {b: mean_slope(table[(b, "force")][0], 0.0, 0.02) for b in fields}
+    have = [b for b in fields if np.isfinite(k[b])]
+    told = [not above(Estimate([k[b]]), Estimate([k[a]]))
+            for a, b in zip(have[:-1], have[1:], strict=True)]
+    lacking = [b for b in demo.paper_fields if b not in have]
+    demo.check("the initial slope lowered gradually (none above a weaker field's beyond the "
+               "margins)", every(told, bool(lacking) or len(have) < 2),
+               "over 0–2 % " + by_field({b: k.get(b, np.nan) for b in demo.paper_fields}))
     r = {}
     for b in fields[:-1]:
         sm, sr = table[(b, "S_m_tilde")][0].mean, table[(b, "S_r_tilde")][0].mean
@@ -105,6 +140,10 @@ def checks(demo, table, fields):
     told = [bool(v > 0.5) for v in r.values() if np.isfinite(v)]
     demo.check("S̃_m and S̃_r strongly correlated at the fields below the largest (r > 0.5)",
                every(told, len(told) < len(r)), "r at " + by_field(r))
+
+
+#: (10) "a significant portion": at least this share.
+PORTION = 0.1
 
 
 def main(argv=None) -> int:

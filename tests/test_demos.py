@@ -490,9 +490,11 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     slope ratio at 3 B0 are SKIPs within the one-seed margins (15 %) too.
     """
     moments = {"m": np.tile([0.1, 0.99, 0.0], (20, 1))}
+    line = np.column_stack([2.0 * np.arange(20), np.zeros(20), np.zeros(20)])  # one chain
     run = _field_checks(monkeypatch, "fig10_free_By",
                         state=lambda system, strain, field: (
-                            None if moments["m"] is None else {"moments": moments["m"]}))
+                            None if moments["m"] is None else
+                            {"moments": moments["m"], "centers": line, "U": 0 * line}))
     strain = np.linspace(0.0, 0.6, 61)
 
     def dip(at):  # falls from 0.9 to 0.2 at strain `at`, back to 0.9 at 60 %
@@ -511,12 +513,25 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     results = run(table, fields)
     assert [r[0] for r in results][:8] == [True, True, True, True, True, True, True, None], \
         results
-    assert results[8] == (None, "r at 0: 1.000 (1 B0 not computed)"), results[8]
+    assert results[10] == (None, "r at 0: 1.000 (1 B0 not computed)"), results[10]
     table[(1.0, "S_r_tilde")] = _branch(strain, dip(0.25))  # correlated at both fields
-    assert run(table, fields)[8][0] is True
+    assert run(table, fields)[10][0] is True
     table[(1.0, "S_r_tilde")] = _branch(strain, 1.1 - dip(0.25))  # anticorrelated at 1 B0
-    assert run(table, fields)[8][0] is False
+    assert run(table, fields)[10][0] is False
     del table[(1.0, "S_r_tilde")]
+    # (10) at 2 B0 unstretched: the moments turned (100 %), but every neighbour on the
+    # chain's axis: not detached, FAIL; a fifth of them off the axis: PASS
+    assert results[8] == (False, "moments nearer to y 100%, neighbours off the axis 0% of 20")
+    line[:4] = [[0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [40.0, 0.0, 0.0], [40.0, 2.0, 0.0]]
+    assert run(table, fields)[8][0] is True
+    # (11) the initial slope: 1000 F0 at 0, 300 at 3 B0, none at 1 B0 (no force there): a
+    # SKIP while one is missing; 1 B0 steeper than zero field's: FAIL
+    assert results[9][0] is None and "1 B0 not computed" in results[9][1], results[9]
+    table[(1.0, "force")] = _cycle(strain, 0.9 * plateau, 0.9 * plateau)
+    assert run(table, fields)[9][0] is True
+    table[(1.0, "force")] = _cycle(strain, 1.5 * plateau, 1.5 * plateau)
+    assert run(table, fields)[9][0] is False
+    del table[(1.0, "force")]
     assert results[4][1] == "minimum at 0 B0: 35 %, 1 B0: 25 %"
     assert results[5][1] == "100 % of 20 nearer to y than to x"
     assert results[7][1] == "2 B0 not computed"
@@ -530,6 +545,8 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     table[(2.0, "force")] = _cycle(strain, plateau, plateau - 12)  # a wider loop: FAIL
     assert run(table, two)[7][0] is False
     del table[(2.0, "force")], table[(2.0, "S_m_tilde")]
+    assert run(table, two)[4] == (None, "minimum at 0 B0: 35 %, 1 B0: 25 % (2 B0 not "
+                                        "computed)")  # a field between missing: SKIP
     table[(3.0, "force")] = _cycle(strain, 300 * strain, 300 * strain - 8)  # a loop of 3 %
     assert run(table, fields)[6][0] is False
     table[(3.0, "force")] = _cycle(strain, 300 * strain, np.full(61, np.nan))  # no unloading
