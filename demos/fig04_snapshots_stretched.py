@@ -5,7 +5,10 @@
 # of 100 %). Free: moments flipped towards perpendicular directions (flip events); cov and
 # unmag: the particles (axes shown for unmag) rotate under the inhomogeneous stresses. The
 # caption's statements checked (margins as in Fig. 3, over the seeds' states): free at 35 %
-# has about half of its moments flipped (30–70 % with |n_x| < 0.7); cov⇉ and cov⇆ at 100 %
+# has about half of its moments flipped (30–70 % with |n_x| < 0.7) and, the caption's
+# "about half of the particles are detached from the chains", about half of its particles
+# with their nearest neighbour off the chain axis (30–70 % with |r̂_x| < cos 45°;
+# unstretched every neighbour lies along it); cov⇉ and cov⇆ at 100 %
 # show significant particle rotations (mean angle > 10°), and unmag "a similar pattern"
 # (its mean angle within a factor 1.5 of theirs). The quick mode ends at 60 %: the
 # statements at 100 % are SKIPs there.
@@ -31,6 +34,9 @@ SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 #: "about half" as 30–70 % of them.
 FLIPPED_NX = 0.7
 HALF = (0.3, 0.7)
+#: A particle counts as detached when its nearest neighbour lies more than 45° off the
+#: chain axis.
+OFF_AXIS = np.sqrt(0.5)
 #: "significant particle rotations" at 100 %: a mean rotation angle above 10°; unmag's
 #: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
 SIGNIFICANT_DEG = 10.0
@@ -58,6 +64,18 @@ def checks(demo, states, top: float) -> None:
                f"(|n_x| < {FLIPPED_NX}: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
                curves.inside(f, *HALF) if top >= 0.35 else None,
                f"fraction {f:.3g} over {f.n} seed(s)")
+    def detached(st):
+        from ferrofem import observables
+
+        x = np.asarray(st["centers"]) + np.asarray(st["U"])
+        r = observables.nearest_neighbour_vectors(x)
+        return float((np.abs(r[:, 0]) < OFF_AXIS).mean())
+
+    d = Estimate([detached(st) for st in states["free"]])
+    demo.check(f"free at 35 %: about half of the particles detached (nearest neighbour off "
+               f"the chain axis, |r̂_x| < cos 45°: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
+               curves.inside(d, *HALF) if top >= 0.35 else None,
+               f"fraction {d:.3g} over {d.n} seed(s)")
     angle = {s: Estimate([_mean_angle(st) for st in states[s]]) for s in SYSTEMS[1:]}
     for s in ("cov-aligned", "cov-alternating"):
         demo.check(f"{LABELS[s]} at 100 %: significant particle rotations (mean angle > "

@@ -392,10 +392,9 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig07_alignment_and_order_checks_follow_the_paper(monkeypatch):
-    """Fig. 7 (7)–(9): moments turned along the field, S̃_m's minimum smoothened at 1 B0,
-    S̃_r's minimum shifted slightly and S̃_r beyond it lower at stronger fields.
+    """Fig. 7 (7)–(9): moments along the field, S̃_m smoothened at 1 B0, S̃_r beyond lower.
 
-    Each PASSes, FAILs and is a SKIP where fields (or states) are missing; σ is 0.01
+    S̃_r's minimum shifted slightly, and S̃_r beyond it lower at stronger fields. Each PASSes, FAILs and is a SKIP where fields (or states) are missing; σ is 0.01
     without a seed spread.
     """
     strain = np.linspace(0.0, 1.5, 151)
@@ -810,27 +809,36 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
     """
     run = _module_checks(monkeypatch, "fig04_snapshots_stretched")
 
-    def state(flipped, angle, seed):
+    def state(flipped, angle, seed, detached=None):
         m = np.tile([1.0, 0.0, 0.0], (10, 1))
         m[:flipped] = [0.1, 1.0, 0.0]
         rot = np.tile([0.0, 0.0, angle * (1 + 0.01 * seed)], (10, 1))
-        return {"moments": m, "rot": rot}
+        # a chain along x 2 R apart; the first `detached` particles (an even number) in
+        # pairs side by side across it, far from the chain
+        k = flipped - flipped % 2 if detached is None else detached
+        x = np.column_stack([2.0 * np.arange(10), np.zeros(10), np.zeros(10)])
+        for i in range(k):
+            x[i] = [100.0 + 10 * (i // 2), 2.0 * (i % 2), 0.0]
+        return {"moments": m, "rot": rot, "centers": x, "U": np.zeros_like(x)}
 
     good = {"free": [state(5, 0.1, k) for k in range(3)],
             "cov-aligned": [state(0, 0.5, k) for k in range(3)],
             "cov-alternating": [state(0, 0.5, k) for k in range(3)],
             "unmag": [state(0, 0.6, k) for k in range(3)]}
-    assert run(good, 1.5) == [True, True, True, True]
+    assert run(good, 1.5) == [True, True, True, True, True]  # (4 of 10 detached)
     bad = {"free": [state(9, 0.1, k) for k in range(3)],
            "cov-aligned": [state(0, 0.05, k) for k in range(3)],
            "cov-alternating": [state(0, 0.05, k) for k in range(3)],
            "unmag": [state(0, 0.6, k) for k in range(3)]}
-    assert run(bad, 1.5) == [False, False, False, False]
-    assert run(good, 0.6) == [True, None, None, None]
-    assert run(good, 0.3)[0] is None
-    assert run({**good, "free": []}, 1.5)[0] is None
+    assert run(bad, 1.5) == [False, False, False, False, False]  # (8 of 10 detached)
+    assert run(good, 0.6) == [True, True, None, None, None]
+    assert run(good, 0.3)[:2] == [None, None]
+    assert run({**good, "free": []}, 1.5)[:2] == [None, None]
     straddling = [state(2 + k, 0.1, k) for k in range(3)]  # 20, 30, 40 %: 30 % ± 25 %
     assert run({**good, "free": straddling}, 1.5)[0] is None
+    # the moments flipped but the particles still in their chain: not detached
+    attached = [state(5, 0.1, k, detached=0) for k in range(3)]
+    assert run({**good, "free": attached}, 1.5)[:2] == [True, False]
 
 
 def test_fig05_checks_follow_the_paper(monkeypatch):
