@@ -394,8 +394,9 @@ def test_fig07_checks_follow_the_paper(monkeypatch):
 def test_fig07_alignment_and_order_checks_follow_the_paper(monkeypatch):
     """Fig. 7 (7)–(9): moments along the field, S̃_m smoothened at 1 B0, S̃_r beyond lower.
 
-    S̃_r's minimum shifted slightly, and S̃_r beyond it lower at stronger fields. Each PASSes, FAILs and is a SKIP where fields (or states) are missing; σ is 0.01
-    without a seed spread.
+    S̃_r's minimum shifted slightly, and S̃_r beyond it lower at stronger fields. Each
+    PASSes, FAILs and is a SKIP where fields (or states) are missing; σ is 0.01 without a
+    seed spread.
     """
     strain = np.linspace(0.0, 1.5, 151)
     turned = {1.0: 1.0, 3.0: 1.0}  # the share of moments with n_x > 0, unstretched
