@@ -15,11 +15,12 @@
 # 4. "from there on, both S̃_m and S̃_r increase again": each one's last value more than
 #    0.05 above its minimum;
 # 5. the two are strongly correlated (r > 0.5 over the loading branch);
-# 6. "at the highest strains, both order parameters again decrease slightly when the
-#    lateral contraction of the system squeezes the particles together": each one's last
-#    value more than 0.01 (an order parameter's resolution) below its largest after the
-#    minimum, and still above the minimum (so "slightly": less than the rise before it);
-#    a SKIP on a protocol that ends before 150 %, where the highest strains are not reached.
+# 6. "Finally, at the highest strains, both order parameters again decrease slightly when
+#    the lateral contraction of the system squeezes the particles together": each one's
+#    last value more than 0.01 (an order parameter's resolution) below its largest at the
+#    highest strains (from 120 % on), and "slightly": that fall under half of the rise
+#    from the minimum to that largest value (the seeds' estimates); a SKIP on a protocol
+#    that ends before 150 %, where the highest strains are not reached.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -42,22 +43,26 @@ MINIMUM = (0.25, 0.45)
 TOGETHER = 0.1
 #: Statement 3: "almost vanish".
 VANISH = 0.2
-#: Statement 6: a fall counts above an order parameter's resolution.
+#: Statement 6: a fall counts above an order parameter's resolution; "the highest strains"
+#: from HIGHEST on; "slightly": under SLIGHT of the rise before it.
 LATE_FALL = 0.01
+HIGHEST = 1.2
+SLIGHT = 0.5
 
 
-def late_fall(loading) -> float:
-    """How far an order parameter falls at the end after rising from its minimum.
+def late_fall(loading) -> tuple[float, float]:
+    """(fall, rise): how far an order parameter falls at the end of its rise.
 
-    Its largest value after the minimum minus its last value; NaN if it does not end above
-    its minimum by more than that fall (a decrease that is not "slight": no rise left).
+    fall: its largest value from `HIGHEST` on minus its last value; rise: that largest
+    value minus the minimum before it. NaN where the branch does not reach `HIGHEST`.
     """
-    v = loading.mean[np.isfinite(loading.mean)]
-    if v.size < 3:
-        return float("nan")
-    i = int(np.argmin(v))
-    fall, rise = float(v[i:].max() - v[-1]), float(v[-1] - v[i])
-    return fall if fall < rise else float("nan")
+    ok = np.isfinite(loading.mean)
+    v, e = loading.mean[ok], loading.strain[ok]
+    late = e >= HIGHEST - 1e-9
+    if v.size < 3 or not late.any():
+        return float("nan"), float("nan")
+    j = int(np.flatnonzero(late)[0] + np.argmax(v[late]))
+    return float(v[j] - v[-1]), float(v[j] - v[: j + 1].min())
 
 
 def preferences(states) -> dict[str, list[float]]:
@@ -117,14 +122,20 @@ def checks(demo, table, members, top: float, starts=None) -> None:
     demo.check("S̃_m and S̃_r increase again after their minima (last value > 0.05 above it)",
                (False if False in ok else (True if all(ok) else None)) if enough else None,
                f"rise S̃_m {rise['S_m_tilde']:.3g}, S̃_r {rise['S_r_tilde']:.3g}{far}")
-    fall = {c: Estimate([late_fall(lo) for lo, _ in members[c]]) for c in COLUMNS}
-    ok = [curves.inside(fall[c], LATE_FALL, float("inf")) for c in COLUMNS]
+    pairs = {c: [late_fall(lo) for lo, _ in members[c]] for c in COLUMNS}
+    fall = {c: Estimate([f for f, _ in pairs[c]]) for c in COLUMNS}
+    share = {c: Estimate([f / r if r > 0 else np.nan for f, r in pairs[c]], tolerance=0.0)
+             for c in COLUMNS}
+    ok = [v for c in COLUMNS for v in (curves.inside(fall[c], LATE_FALL, float("inf")),
+                                       curves.below(share[c], SLIGHT))]
     highest = top >= 1.5 - 1e-9
     demo.check(f"at the highest strains both decrease slightly again (last value more than "
-               f"{LATE_FALL} below the largest after the minimum, still above the minimum)",
+               f"{LATE_FALL} below the largest from {HIGHEST:.0%} on, by under "
+               f"{SLIGHT:.0%} of the rise before it)",
                (False if False in ok else (True if all(ok) else None)) if highest else None,
-               f"fall S̃_m {fall['S_m_tilde']:.3g}, S̃_r {fall['S_r_tilde']:.3g}"
-               + ("" if highest else f" (the protocol ends at {top:.0%})"))
+               f"fall S̃_m {fall['S_m_tilde']:.3g} ({share['S_m_tilde']:.2g} of its rise), "
+               f"S̃_r {fall['S_r_tilde']:.3g} ({share['S_r_tilde']:.2g})" if highest
+               else f"the protocol ends at {top:.0%}")
     sm, sr = table["S_m_tilde"][0], table["S_r_tilde"][0]
     both = np.isfinite(sm.mean) & np.isfinite(sr.mean)
     corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan

@@ -13,10 +13,12 @@
 # (c) the free system's S_m falls lowest (flip events), "a rapid initial decay up to a
 #     minimum and afterwards recovers": its last value more than 0.05 above its minimum;
 # (d) S_r's minimum comes later in the magnetised systems than in unmag (the chains hold
-#     together); it is "the minimum, where nearest-neighbor directions predominantly
-#     switch": in each system the strain where the neighbour vectors' axis component
-#     Q_∥∥ = ⟨2n∥² − 1⟩ first turns negative (the saved states, every 5 %; the seeds'
-#     estimate) within 0.1 strain of the averaged S_r's minimum.
+#     together); and "all curves have a minimum at the point where the preferred direction
+#     switches from parallel to the stretching axis towards perpendicular" (the caption):
+#     in each system the strain where the neighbour vectors' nematic tensor of Eq. 4 first
+#     prefers a perpendicular direction (Q_xx below the largest eigenvalue of its y–z
+#     block; the saved states, every 5 %; the seeds' estimate) within 0.1 strain of the
+#     averaged S_r's minimum.
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -44,23 +46,26 @@ SWITCH = 0.1
 
 
 def switch_strain(demo, system: str, seed: int, top: float) -> float:
-    """The first saved strain where the neighbour vectors prefer the plane across the axis.
+    """The first saved strain where the neighbour vectors prefer a direction across the axis.
 
-    Q_∥∥ < 0 (`ferrofem.observables.axis_preference`) on the first loading, from the states
-    every 5 %; +inf if it never turns, NaN without states.
+    Their nematic tensor Q (Eq. 4, `ferrofem.observables.nematic_tensor`) with Q_xx below
+    the largest eigenvalue of its y–z block, on the first loading, from the states every
+    5 %. +inf if it never turns on a run whose states reach `top`; NaN without states, or
+    where they end before `top` without a switch (an unfinished run cannot tell).
     """
     from ferrofem import observables
 
-    seen = False
+    last = float("nan")
     for e in np.arange(0.0, top + 1e-9, 0.05):
         st = demo.state(system, float(e), seed=seed)
         if st is None:
             continue
-        seen = True
+        last = float(st["strain"])
         x = np.asarray(st["centers"]) + np.asarray(st["U"])
-        if observables.axis_preference(observables.nearest_neighbour_vectors(x)) < 0:
-            return float(st["strain"])
-    return float("inf") if seen else float("nan")
+        q = observables.nematic_tensor(observables.nearest_neighbour_vectors(x))
+        if q[0, 0] < np.linalg.eigvalsh(q[1:, 1:])[-1]:
+            return last
+    return float("inf") if last >= top - 0.05 - 1e-9 else float("nan")
 
 
 def checks(demo, table, members, top: float, switches=None) -> None:
@@ -131,19 +136,23 @@ def checks(demo, table, members, top: float, switches=None) -> None:
     demo.check("the S_r minimum comes later in the magnetised systems than in unmag", bool(later)
                if (top >= 0.3 and reached) else None,
                ", ".join(f"{LABELS[s]} {v:.2f}" for s, v in where.items()))
-    statement = (f"S_r's minimum is where the neighbour directions switch (Q_∥∥ of the "
-                 f"neighbour vectors turns negative within {SWITCH} strain of it)")
+    statement = (f"S_r's minimum is where the neighbours' preferred direction switches "
+                 f"from the axis to across it (within {SWITCH} strain of it)")
     if not switches:
         demo.check(statement, None, "no states saved")
     else:
         at = {s: curves.onset_estimate(switches.get(s, []), top) for s in SYSTEMS}
-        ok = [curves.inside(at[s], where[s] - SWITCH, where[s] + SWITCH)
-              if np.isfinite(where[s]) else None for s in SYSTEMS]
+        ok, shown = [], []
+        for s in SYSTEMS:
+            if at[s].n == 0 or not np.isfinite(where[s]):
+                ok.append(None)
+                shown.append(f"{LABELS[s]}: no states")
+                continue
+            ok.append(curves.inside(at[s], where[s] - SWITCH, where[s] + SWITCH))
+            shown.append(f"{LABELS[s]} " + (f"beyond {top:.0%}" if at[s].lower is not None
+                                             else f"{at[s]:.2g}") + f" against {where[s]:.2f}")
         demo.check(statement, False if False in ok else (True if all(ok) else None),
-                   ", ".join(f"{LABELS[s]} " + (f"beyond {top:.0%}" if at[s].lower is not None
-                                                 else f"{at[s]:.2g}")
-                             + f" against {where[s]:.2f}" for s in SYSTEMS))
-
+                   ", ".join(shown))
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""

@@ -145,10 +145,16 @@ def checks(demo, table, fields):
         demo.check(statement, None, "fewer than two fields computed")
     else:
         e0 = minimum_at(sr[lo])
+        # only curves as long as zero field's count (a shorter one is a member not computed
+        # that far): the means beyond the minimum then cover the same strains
+        reach = {b: float(np.nanmax(np.where(np.isfinite(c.mean), c.strain, np.nan)))
+                 for b, c in sr.items()}
+        sr = {b: c for b, c in sr.items() if reach[b] >= reach[lo] - 1e-9}
+        absent += [b for b in reach if b not in sr]
         where = {b: minimum_at(c) for b, c in sr.items()}
         past = {b: float(np.nanmean(np.where(c.strain >= e0, c.mean, np.nan)))
                 for b, c in sr.items()}
-        sigma = _spread(sr[lo])
+        sigma = _spread(table[(lo, "S_r_tilde")][0])
         told = [bool(abs(where[b] - e0) < SHIFT) for b in sr if b != lo]
         have_b = list(sr)
         told += [None if abs(past[a] - past[b]) <= 2 * sigma else bool(past[b] < past[a])

@@ -88,11 +88,24 @@ def checks(demo, table, fields):
                  for b in have), default=float("nan"))
     shown = ", ".join(f"{b:g} B0: " + (f"{100 * e:.0f} %" if np.isfinite(e) else
                                        "none") for b, e in have.items())
-    order = list(have.values())
-    # an onset of inf (no decline within the protocol) is latest: a weaker field without a
-    # decline before a stronger one's contradicts the statement; two without cannot decide
-    later = [None if np.isinf(a) and np.isinf(b) else bool(b > a)
-             for a, b in zip(order[:-1], order[1:], strict=True)]
+    # an onset of inf: no decline up to where that field's curve ends (`ends`). A weaker
+    # field that has not declined by the strain where a stronger one does contradicts the
+    # statement; one whose curve ends before it, or two without a decline, cannot decide
+    ends = {b: float(np.nanmax(np.where(np.isfinite(table[(b, "S_m")][0].mean),
+                                        table[(b, "S_m")][0].strain, np.nan))) for b in have}
+
+    def postponed(a, b):  # fields a < b
+        oa, ob = have[a], have[b]
+        if np.isinf(oa) and np.isinf(ob):
+            return None
+        if np.isinf(oa):
+            return False if ob < ends[a] else None
+        if np.isinf(ob):
+            return True if ends[b] > oa else None
+        return bool(ob > oa)
+
+    order = list(have)
+    later = [postponed(a, b) for a, b in zip(order[:-1], order[1:], strict=True)]
     lacking = [b for b in fields if b not in have] + absent
     note = f" ({', '.join(f'{b:g}' for b in lacking)} B0 not computed)" if lacking else ""
     demo.check("the field postpones S_m's decline, the more the stronger (its onset, 0.05 "

@@ -24,8 +24,11 @@
 # y than to x, and at least 10 % of the particles with their nearest neighbour off the
 # chain axis (|r̂_x| < cos 45°; unstretched at zero field every neighbour lies along it);
 # seed 1's state, SKIP without it; (11) "increasing the field … lowers the slope of the
-# initial steep increase" gradually: no field's initial slope above a weaker field's beyond
-# the one-seed margins (SKIP while a field is missing, unless one contradicts).
+# initial steep increase" gradually: each field's initial slope below the weaker field's
+# beyond the one-seed margins (a SKIP within them or while a field is missing, a FAIL
+# where one is steeper beyond them). The detachment of (10) is read from the neighbours:
+# a particle detached along its chain keeps its neighbour on the axis, so the share is a
+# lower bound.
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -77,8 +80,9 @@ def checks(demo, table, fields):
         shown = ", ".join(f"{b:g} B0: {100 * e:.0f} %" for b, e in at.items())
         strains = list(at.values())
         lacking = [b for b in demo.paper_fields[1:-1] if b not in mids]
-        demo.check(statement, every([bool(d < 0) for d in np.diff(strains)],
-                                    bool(lacking) or not np.all(np.isfinite(strains))),
+        known = bool(np.all(np.isfinite(strains)))
+        demo.check(statement, every([bool(d < 0) for d in np.diff(strains)] if known else [],
+                                    bool(lacking) or not known),
                    f"minimum at {shown}" + (f" ({', '.join(f'{b:g}' for b in lacking)} B0 "
                                             "not computed)" if lacking else ""))
     statement = f"the moments reoriented towards y unstretched at B_y = {hi:g} (>= 90 %)"
@@ -126,11 +130,11 @@ def checks(demo, table, fields):
                    f"of {len(m)}")
     k = {b: mean_slope(table[(b, "force")][0], 0.0, 0.02) for b in fields}
     have = [b for b in fields if np.isfinite(k[b])]
-    told = [not above(Estimate([k[b]]), Estimate([k[a]]))
+    told = [below(Estimate([k[b]]), Estimate([k[a]]))
             for a, b in zip(have[:-1], have[1:], strict=True)]
     lacking = [b for b in demo.paper_fields if b not in have]
-    demo.check("the initial slope lowered gradually (none above a weaker field's beyond the "
-               "margins)", every(told, bool(lacking) or len(have) < 2),
+    demo.check("the initial slope lowered gradually (lower at each stronger field, beyond "
+               "the one-seed margins)", every(told, bool(lacking) or len(have) < 2),
                "over 0–2 % " + by_field({b: k.get(b, np.nan) for b in demo.paper_fields}))
     r = {}
     for b in fields[:-1]:

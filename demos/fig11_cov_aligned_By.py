@@ -75,7 +75,7 @@ def checks(demo, table, fields):
     passed, detail = no_stiffening(table[(fields[0], "force")][0],
                                    table[(fields[-1], "force")][0])
     demo.check(f"no stiffening beyond the plateau at B_y = {fields[-1]:g} (mean slope from "
-               "50 % on not above zero field's)", passed, detail)
+               "50 % on not above zero field's beyond the one-seed margins)", passed, detail)
 
 
 def main(argv=None) -> int:

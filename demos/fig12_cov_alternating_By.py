@@ -83,7 +83,8 @@ def checks(demo, table, fields):
     sigma = max(float(spread[0]) if spread is not None and np.isfinite(spread[0]) else 0.0,
                 ORDER_RESOLUTION)
     have = [b for b in fields if np.isfinite(start[b])]
-    told = [None if abs(start[a] - start[b]) <= 2 * sigma else bool(start[b] < start[a])
+    # a stronger field's S_m above a weaker one's by 2σ contradicts; within 2σ: no verdict
+    told = [False if start[b] - start[a] > 2 * sigma else None
             for a, b in zip(have[:-1], have[1:], strict=True) if start[b] > start[a]]
     if len(have) > 1:
         drop = start[have[0]] - start[have[-1]]
@@ -98,7 +99,8 @@ def checks(demo, table, fields):
     passed, detail = no_stiffening(table[(fields[0], "force")][0],
                                    table[(fields[-1], "force")][0])
     demo.check(f"no significant stiffening beyond the plateau at B_y = {fields[-1]:g} (mean "
-               "slope from 50 % on not above zero field's)", passed, detail)
+               "slope from 50 % on not above zero field's beyond the one-seed margins)", passed,
+               detail)
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

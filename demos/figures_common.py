@@ -466,6 +466,21 @@ def plateau_removed(r0: float, r1: float) -> bool | None:
 BEYOND = (0.5, 0.8)
 
 
+def _beyond_slopes(zero, top):
+    """(k_zero, k_top, detail): the mean slopes from BEYOND[0] on; None, None, why if unknown."""
+    from ferrofem.curves import mean_slope
+
+    ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
+    if not ok.any():
+        return None, None, "no data"
+    end = float(zero.strain[ok].max())
+    if end < BEYOND[1]:
+        return None, None, f"the protocol ends at {end:.0%}"
+    k0, k1 = (mean_slope(c, BEYOND[0], end) for c in (zero, top))
+    return k0, k1, (f"{k1:.4g} against {k0:.4g} F0 per unit strain over "
+                    f"{BEYOND[0]:.0%}–{end:.0%}")
+
+
 def stiffening(zero, top) -> tuple[bool | None, str]:
     """Whether `top`'s loading curve is stiffer beyond the plateau than `zero`'s.
 
@@ -474,29 +489,27 @@ def stiffening(zero, top) -> tuple[bool | None, str]:
     if it lies below them, None within them or where the protocol ends before BEYOND[1].
     Also the detail.
     """
-    from ferrofem.curves import Estimate, above, mean_slope
+    from ferrofem.curves import Estimate, above
 
-    ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
-    if not ok.any():
-        return None, "no data"
-    end = float(zero.strain[ok].max())
-    if end < BEYOND[1]:
-        return None, f"the protocol ends at {end:.0%}"
-    k0, k1 = (mean_slope(c, BEYOND[0], end) for c in (zero, top))
-    return (above(Estimate([k1]), Estimate([k0])),
-            f"{k1:.4g} against {k0:.4g} F0 per unit strain over {BEYOND[0]:.0%}–{end:.0%}")
+    k0, k1, detail = _beyond_slopes(zero, top)
+    if k0 is None:
+        return None, detail
+    return above(Estimate([k1]), Estimate([k0])), detail
 
 
 def no_stiffening(zero, top) -> tuple[bool | None, str]:
     """The paper's "no significant stiffening" beyond the plateau (see `stiffening`).
 
-    False if `top` is stiffer beyond the margins; True if not (within them is "not
-    significant"); None where the protocol cannot tell.
+    False if `top` is stiffer beyond the margins; True otherwise: a difference within them
+    is "not significant" (the one check where the margins decide for a PASS, as the
+    statement is that none can be seen); None where the protocol cannot tell.
     """
-    stiffer, detail = stiffening(zero, top)
-    if detail == "no data" or detail.startswith("the protocol ends"):
+    from ferrofem.curves import Estimate, above
+
+    k0, k1, detail = _beyond_slopes(zero, top)
+    if k0 is None:
         return None, detail
-    return (stiffer is not True), detail
+    return above(Estimate([k1]), Estimate([k0])) is not True, detail
 
 
 def every(verdicts, missing: bool) -> bool | None:

@@ -337,6 +337,13 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
     assert [r[0] for r in run({**table, **order}, fields)][4:] == [None, False]
     order[(6.0, "S_m")], order[(10.0, "S_m")] = decline(0.9), _branch(strain, np.full(151, 0.95))
     assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, False]
+    # 6 B0 still running without a decline, 10 B0 declining at 110 %: a 6 B0 curve ending at
+    # 80 % cannot tell; one ending at 130 % without a decline contradicts "the stronger,
+    # the longer"
+    order[(10.0, "S_m")] = decline(1.1)
+    for end, verdict in ((0.8, None), (1.3, False)):
+        order[(6.0, "S_m")] = _branch(strain, np.where(strain <= end, 0.95, np.nan))
+        assert run({**table, **order}, fields)[4][0] is verdict, end
     quick_order = {k: _branch(short, v[0].mean[:61]) for k, v in order.items()}
     assert run({**quick, **quick_order}, fields)[5] == (None, "the protocol ends at 60%")
 
@@ -449,6 +456,12 @@ def test_fig07_alignment_and_order_checks_follow_the_paper(monkeypatch):
     table[(3.0, "S_r_tilde")] = _branch(strain, valley(0.3, 0.05, 0.5))
     del table[(2.0, "S_r_tilde")]  # 2 B0 missing: no verdict on "each stronger field"
     assert run(table, fields)[10][0] is None
+    # 2 B0 still running, its curve ending at 25 % (before zero field's minimum) or at 40 %:
+    # a field not computed that far: no verdict, not a FAIL
+    for end in (0.25, 0.4):
+        table[(2.0, "S_r_tilde")] = _branch(strain, np.where(strain <= end, valley(
+            0.28, 0.05, 0.6), np.nan))
+        assert run(table, fields)[10][0] is None, end
 
 
 def test_fig07_oblique_moments_instead_of_flips_at_1_b0(monkeypatch):
@@ -522,13 +535,15 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     # (10) at 2 B0 unstretched: the moments turned (100 %), but every neighbour on the
     # chain's axis: not detached, FAIL; a fifth of them off the axis: PASS
     assert results[8] == (False, "moments nearer to y 100%, neighbours off the axis 0% of 20")
-    line[:4] = [[0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [40.0, 0.0, 0.0], [40.0, 2.0, 0.0]]
+    line[:4] = [[0.0, 50.0, 0.0], [0.0, 52.0, 0.0], [9.0, 50.0, 0.0], [9.0, 52.0, 0.0]]
     assert run(table, fields)[8][0] is True
     # (11) the initial slope: 1000 F0 at 0, 300 at 3 B0, none at 1 B0 (no force there): a
     # SKIP while one is missing; 1 B0 steeper than zero field's: FAIL
     assert results[9][0] is None and "1 B0 not computed" in results[9][1], results[9]
-    table[(1.0, "force")] = _cycle(strain, 0.9 * plateau, 0.9 * plateau)
+    table[(1.0, "force")] = _cycle(strain, 0.6 * plateau, 0.6 * plateau)
     assert run(table, fields)[9][0] is True
+    table[(1.0, "force")] = _cycle(strain, 0.9 * plateau, 0.9 * plateau)  # within margins
+    assert run(table, fields)[9][0] is None
     table[(1.0, "force")] = _cycle(strain, 1.5 * plateau, 1.5 * plateau)
     assert run(table, fields)[9][0] is False
     del table[(1.0, "force")]
@@ -870,19 +885,21 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
         return run(table, m, top, starts)
 
     assert case(0.35, 0.05, 0.6) == [True] * 7
-    # (no rise left to fall from: the late fall is no verdict, "increase again" FAILs)
-    assert case(0.8, 0.4, 0.41) == [True, False, True, False, False, None, True]
+    # (no rise, no late fall: "increase again" and "decrease slightly" FAIL)
+    assert case(0.8, 0.4, 0.41, late=0.0) == [True, False, True, False, False, False, True]
     assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, None, True]
     assert case(0.35, 0.05, 0.6, top=0.2) == [True] + [None] * 6  # r needs 30 %
     # S̃_r's minimum 0.3 strain away and S̃_r not rising again: "together", "increase
     # again" and (so) the correlation FAIL
-    assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06) == [True, True, False, True, False,
-                                                              None, False]
+    assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06, late=0.0) == [
+        True, True, False, True, False, False, False]
     # "at the highest strains, both … again decrease slightly" (by 0.052 over 140–150 % in
     # the case above): not at all, or by less than an order parameter's resolution (0.01:
     # 0.055 taken off a rise of 0.048), FAILs
     assert case(0.35, 0.05, 0.6, late=0.0)[5] is False
     assert case(0.35, 0.05, 0.6, late=0.055)[5] is False
+    # a fall of most of the rise (0.5 off 0.55) is no "slight" decrease: FAIL
+    assert case(0.35, 0.05, 0.6, late=0.5)[5] is False
     # the unstretched moments across x (Q̃_∥∥ < 0, while S̃ would still be high): FAIL
     across = {"S_m_tilde": [-0.7, -0.75, -0.72], "S_r_tilde": along["S_r_tilde"]}
     assert case(0.35, 0.05, 0.6, starts=across)[0] is False
@@ -919,6 +936,9 @@ def test_fig06_switch_strain_is_the_first_state_with_neighbours_across(monkeypat
                                 1.5) == pytest.approx(0.3)
     assert module.switch_strain(demo(2.0), "free", 1, 1.5) == np.inf
     assert np.isnan(module.switch_strain(demo(0.25, lambda e: False), "free", 1, 1.5))
+    # a run whose states end at 20 % without a switch cannot tell: NaN, not "beyond 150 %"
+    assert np.isnan(module.switch_strain(demo(2.0, lambda e: e <= 0.2 + 1e-9), "free", 1,
+                                         1.5))
 
 
 def test_fig06_checks_follow_the_paper(monkeypatch):
@@ -964,6 +984,10 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     assert run(*tables(0.3), 1.5, {**near, "cov-aligned": [0.6, 0.65, 0.6]})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "unmag": [np.inf] * 3})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "free": [0.3, 0.45, 0.2]})[11] is None  # spread
+    # a system without states: no verdict for it, while another system's FAIL stands
+    results = run(*tables(0.3), 1.5, {**near, "free": [np.nan] * 3})
+    assert results[11] is None
+    assert run(*tables(0.3), 1.5, {**near, "free": [], "unmag": [0.6] * 3})[11] is False
     results = run(*tables(0.6), 1.5)  # unmag declines late: after cov
     assert results[4] is False and results[7] is False and results.count(False) == 2, results
     results = run(*tables(0.3), 0.5)  # the cov onsets need 60 %, free's recovery too
