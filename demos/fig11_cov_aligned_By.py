@@ -3,7 +3,9 @@
 #
 # The paper: the field rotates the particles (moments anchored) towards y, weakening the
 # attraction along the stretching axis, and the plateau is gradually removed. Checked: a
-# plateau at zero field, and the slope ratio grows with the field (gone at the largest).
+# plateau at zero field, and the slope ratio grows with the field (gone at the largest),
+# larger at each stronger field beyond the one-seed margins ("gradual"; SKIP while one
+# of the paper's fields is missing).
 # Panels c, d: "already a moderate magnetic field strength can maintain a state of global
 # polar magnetic order up to the maximum elongation" (S_m at a moderate field, the weakest
 # computed of 2 and 4 B0 — the text: "a field of B_y = 2 B0 is already quite successful" —
@@ -27,7 +29,14 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, field_figure, no_stiffening, plateau_removed
+from figures_common import (
+    FIELDS_COV,
+    by_field,
+    field_figure,
+    gradually_removed,
+    no_stiffening,
+    plateau_removed,
+)
 
 from ferrofem.curves import plateau_ratio
 
@@ -76,6 +85,9 @@ def checks(demo, table, fields):
                                    table[(fields[-1], "force")][0])
     demo.check(f"no stiffening beyond the plateau at B_y = {fields[-1]:g} (mean slope from "
                "50 % on not above zero field's beyond the one-seed margins)", passed, detail)
+    passed, detail = gradually_removed(demo, ratios)
+    demo.check("the plateau removed gradually (the slope ratio larger at each stronger "
+               "field, beyond the one-seed margins)", passed, detail)
 
 
 def main(argv=None) -> int:

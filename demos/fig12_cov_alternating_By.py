@@ -4,7 +4,8 @@
 # The paper: both polarities rotate towards y (clockwise and counter-clockwise), the
 # plateau is gradually removed as for cov⇉, and for B_y ≳ 8 B0 the y direction is preferred
 # already unstretched, so S_m grows with strain from the start. Checked: the plateau is
-# removed at the largest field (slope ratio ≥ 1/3, larger than at zero field), S_m at
+# removed at the largest field (slope ratio ≥ 1/3, larger than at zero field) and
+# "gradually" (larger at each stronger field beyond the one-seed margins), S_m at
 # 10 % exceeds S_m at 0 for the largest field, and (panel d) "the minimum in S_r shifts to
 # lower strains when increasing the field strength and the overall value beyond the minimum
 # is increased": at the largest field against zero field, on loading; (panel b) the two
@@ -30,7 +31,15 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, every, field_figure, no_stiffening, plateau_removed
+from figures_common import (
+    FIELDS_COV,
+    by_field,
+    every,
+    field_figure,
+    gradually_removed,
+    no_stiffening,
+    plateau_removed,
+)
 
 from ferrofem.curves import plateau_ratio
 
@@ -101,6 +110,9 @@ def checks(demo, table, fields):
     demo.check(f"no significant stiffening beyond the plateau at B_y = {fields[-1]:g} (mean "
                "slope from 50 % on not above zero field's beyond the one-seed margins)", passed,
                detail)
+    passed, detail = gradually_removed(demo, ratios)
+    demo.check("the plateau removed gradually (the slope ratio larger at each stronger "
+               "field, beyond the one-seed margins)", passed, detail)
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

@@ -512,6 +512,26 @@ def no_stiffening(zero, top) -> tuple[bool | None, str]:
     return above(Estimate([k1]), Estimate([k0])) is not True, detail
 
 
+def gradually_removed(demo, ratios: dict) -> tuple[bool | None, str]:
+    """"Gradually removes the superelastic plateau": the slope ratio larger at each field.
+
+    Each ratio is one member's (one-seed margins, as `plateau_removed`): True if it grows
+    beyond the margins at every step between the computed fields, False if it falls beyond
+    them at one; None within them, or while one of the paper's fields is missing (unless a
+    computed one already contradicts). Also the detail.
+    """
+    from ferrofem.curves import Estimate, above, below
+
+    have = [b for b, r in ratios.items() if np.isfinite(r)]
+    told = []
+    for a, b in zip(have[:-1], have[1:], strict=True):
+        ra, rb = Estimate([ratios[a]]), Estimate([ratios[b]])
+        told.append(False if below(rb, ra) else above(rb, ra))
+    absent = [b for b in demo.paper_fields if b not in have]
+    return (every(told, bool(absent) or len(have) < 2),
+            by_field({b: ratios.get(b, np.nan) for b in demo.paper_fields}))
+
+
 def every(verdicts, missing: bool) -> bool | None:
     """The verdict on a statement about every field (or member).
 

@@ -221,6 +221,20 @@ def test_fig12_unstretched_order_and_stiffening_follow_the_paper(monkeypatch):
                                      * (strain - 0.5))  # slope 15 against 10
     assert run(table, fields)[6] == (False, "15 against 10 F0 per unit strain over "
                                              "50%–150%")
+    # "gradually removes": the slope ratio larger at each stronger field (0.01, 0.12, 1.0)
+    def ratio(k):  # slope 1000 to 10 %, then k: a slope ratio of k / 1000
+        return _branch(strain, np.where(strain < 0.1, 1000 * strain, 100 + k * (strain - 0.1)))
+    table.update({(0.0, "force"): ratio(10), (4.0, "force"): ratio(120),
+                  (10.0, "force"): ratio(1000)})
+    assert run(table, fields)[7] == (True, "0: 0.010, 4: 0.120, 10: 1.000")
+    table[(4.0, "force")] = ratio(1000)  # 4 B0 as 10 B0: no verdict on "at each"
+    assert run(table, fields)[7][0] is None
+    table[(4.0, "force")] = ratio(5)  # 4 B0 flatter than zero field: FAIL
+    assert run(table, fields)[7][0] is False
+    assert run(table, (0.0, 4.0, 6.0, 10.0))[7][0] is False  # (6 B0 missing: still FAIL)
+    table[(4.0, "force")] = ratio(120)
+    assert run(table, (0.0, 4.0, 6.0, 10.0))[7] == (None, "0: 0.010, 4: 0.120, 10: 1.000 "
+                                                        "(6 B0 not computed)")
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
