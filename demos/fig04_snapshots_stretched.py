@@ -21,7 +21,7 @@
 import sys
 
 import numpy as np
-from figures_common import LABELS, Demo, parser, pyplot, snapshot
+from figures_common import LABELS, Demo, detached_share, parser, pyplot, snapshot
 
 from ferrofem import curves
 from ferrofem.curves import Estimate
@@ -34,9 +34,6 @@ SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 #: "about half" as 30–70 % of them.
 FLIPPED_NX = 0.7
 HALF = (0.3, 0.7)
-#: A particle counts as detached when its nearest neighbour lies more than 45° off the
-#: chain axis.
-OFF_AXIS = np.sqrt(0.5)
 #: "significant particle rotations" at 100 %: a mean rotation angle above 10°; unmag's
 #: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
 SIGNIFICANT_DEG = 10.0
@@ -64,14 +61,7 @@ def checks(demo, states, top: float) -> None:
                f"(|n_x| < {FLIPPED_NX}: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
                curves.inside(f, *HALF) if top >= 0.35 else None,
                f"fraction {f:.3g} over {f.n} seed(s)")
-    def detached(st):
-        from ferrofem import observables
-
-        x = np.asarray(st["centers"]) + np.asarray(st["U"])
-        r = observables.nearest_neighbour_vectors(x)
-        return float((np.abs(r[:, 0]) < OFF_AXIS).mean())
-
-    d = Estimate([detached(st) for st in states["free"]])
+    d = Estimate([detached_share(st) for st in states["free"]])
     demo.check(f"free at 35 %: about half of the particles detached (nearest neighbour off "
                f"the chain axis, |r̂_x| < cos 45°: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
                curves.inside(d, *HALF) if top >= 0.35 else None,

@@ -32,7 +32,7 @@ import sys
 import numpy as np
 from figures_common import Demo, parser, pyplot
 
-from ferrofem import curves
+from ferrofem import curves, observables
 from ferrofem.curves import Estimate
 
 COLUMNS = ("S_m_tilde", "S_r_tilde")
@@ -67,8 +67,6 @@ def late_fall(loading) -> tuple[float, float]:
 
 def preferences(states) -> dict[str, list[float]]:
     """Q̃_∥∥ of the moments and of the nearest-neighbour vectors, one per state (seed)."""
-    from ferrofem import observables
-
     out = {"S_m_tilde": [], "S_r_tilde": []}
     for st in states:
         x = np.asarray(st["centers"]) + np.asarray(st["U"])

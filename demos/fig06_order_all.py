@@ -30,7 +30,7 @@ import sys
 import numpy as np
 from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
 
-from ferrofem import curves
+from ferrofem import curves, observables
 from ferrofem.curves import Estimate, minimum_at
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
@@ -53,8 +53,6 @@ def switch_strain(demo, system: str, seed: int, top: float) -> float:
     5 %. +inf if it never turns on a run whose states reach `top`; NaN without states, or
     where they end before `top` without a switch (an unfinished run cannot tell).
     """
-    from ferrofem import observables
-
     last = float("nan")
     for e in np.arange(0.0, top + 1e-9, 0.05):
         st = demo.state(system, float(e), seed=seed)

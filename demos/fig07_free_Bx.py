@@ -44,7 +44,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, by_field, every, field_figure
+from figures_common import FIELDS_FREE, by_field, every, field_figure, seed_spread
 
 from ferrofem.curves import (
     CONSIDERABLE_HYSTERESIS,
@@ -127,7 +127,7 @@ def checks(demo, table, fields):
                every([bool(a >= ALIGNED) for a in aligned.values()], bool(absent)),
                "share with n_x > 0: " + by_field({**aligned, **dict.fromkeys(absent, np.nan)}))
     sm0, sm1 = table[(lo, "S_m_tilde")][0], table[(one, "S_m_tilde")][0] if have else None
-    sigma = _spread(sm0)
+    sigma = seed_spread(sm0, ORDER_FLOOR)
     statement = (f"B_x = {one:g} smoothens S̃_m's minimum (its smallest value above zero "
                  "field's by 2σ)")
     if sm1 is None or not np.isfinite(sm1.mean).any():
@@ -154,7 +154,7 @@ def checks(demo, table, fields):
         where = {b: minimum_at(c) for b, c in sr.items()}
         past = {b: float(np.nanmean(np.where(c.strain >= e0, c.mean, np.nan)))
                 for b, c in sr.items()}
-        sigma = _spread(table[(lo, "S_r_tilde")][0])
+        sigma = seed_spread(table[(lo, "S_r_tilde")][0], ORDER_FLOOR)
         told = [bool(abs(where[b] - e0) < SHIFT) for b in sr if b != lo]
         have_b = list(sr)
         told += [None if abs(past[a] - past[b]) <= 2 * sigma else bool(past[b] < past[a])
@@ -171,13 +171,8 @@ def checks(demo, table, fields):
 ALIGNED = 0.95
 #: (9) "shifted slightly": S̃_r's minimum within this strain of zero field's.
 SHIFT = 0.1
-
-
-def _spread(loading) -> float:
-    """σ of statements (8), (9): the seeds' spread averaged over loading, at least 0.01."""
-    std = getattr(loading, "std", None)
-    ok = std is not None and np.isfinite(std).any()
-    return max(float(np.nanmean(std)) if ok else 0.0, 0.01)
+#: (8), (9): σ at least an order parameter's resolution.
+ORDER_FLOOR = 0.01
 
 
 def _perpendicular_oblique(st) -> tuple[float, float]:

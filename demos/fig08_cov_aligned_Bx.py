@@ -29,7 +29,15 @@
 import sys
 
 import numpy as np
-from figures_common import BEYOND, FIELDS_COV, by_field, every, field_figure, stiffening
+from figures_common import (
+    BEYOND,
+    FIELDS_COV,
+    by_field,
+    every,
+    field_figure,
+    seed_spread,
+    stiffening,
+)
 
 from ferrofem.curves import Estimate, below, onset, plateau_ratio
 
@@ -62,9 +70,7 @@ def checks(demo, table, fields):
     # (d) "S_r … is barely sensitive to a change in the external magnetic field strength":
     # the mean difference over loading at each field within 2σ of zero field's
     s0 = table[(fields[0], "S_r")][0]
-    spread = getattr(s0, "std", None)
-    sigma = max(float(np.nanmean(spread)) if spread is not None and np.isfinite(spread).any()
-                else 0.0, BARELY)
+    sigma = seed_spread(s0, BARELY)
     off = {}
     for b in fields[1:]:
         lo = table[(b, "S_r")][0]

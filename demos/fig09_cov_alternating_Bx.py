@@ -23,7 +23,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_COV, by_field, every, field_figure
+from figures_common import FIELDS_COV, by_field, every, field_figure, seed_spread
 
 from ferrofem import rotations
 from ferrofem.curves import Estimate, above, below, mean_slope, plateau_ratio
@@ -127,9 +127,7 @@ def checks(demo, table, fields):
     else:
         demo.check(statement, None, missing(6.0))
     z = table[(zero, "S_r")][0]
-    spread = getattr(z, "std", None)
-    sigma = max(float(np.nanmean(spread)) if spread is not None and np.isfinite(spread).any()
-                else 0.0, SAME_ORDER)
+    sigma = seed_spread(z, SAME_ORDER)
     weak = [x for x in (2.0, 4.0) if x in paper]
     if weak:
         d = {x: _mean_fall(table, x, zero) for x in weak}

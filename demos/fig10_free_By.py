@@ -40,7 +40,7 @@
 import sys
 
 import numpy as np
-from figures_common import FIELDS_FREE, by_field, every, field_figure
+from figures_common import FIELDS_FREE, by_field, detached_share, every, field_figure
 
 from ferrofem.curves import (
     CONSIDERABLE_HYSTERESIS,
@@ -118,13 +118,9 @@ def checks(demo, table, fields):
     if st is None:
         demo.check(statement, None, f"no unstretched state at {two:g} B0")
     else:
-        from ferrofem import observables
-
         m = np.asarray(st["moments"], dtype=float)
         flipped = float(np.mean(np.abs(m[:, 1]) > np.abs(m[:, 0])))
-        x = np.asarray(st["centers"]) + np.asarray(st["U"])
-        r_hat = observables.nearest_neighbour_vectors(x)
-        off = float(np.mean(np.abs(r_hat[:, 0]) < np.sqrt(0.5)))
+        off = detached_share(st)
         demo.check(statement, bool(flipped >= PORTION and off >= PORTION),
                    f"moments nearer to y {flipped:.0%}, neighbours off the axis {off:.0%} "
                    f"of {len(m)}")

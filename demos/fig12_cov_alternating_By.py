@@ -86,7 +86,6 @@ def checks(demo, table, fields):
     demo.check(f"S_m increases monotonically with strain at B_y = 8 and 10 B0 (never "
                f"{ORDER_RESOLUTION} below its running maximum)",
                every(told, len(told) < len(falls)), "largest fall " + by_field(falls))
-
     start = {b: float(table[(b, "S_m")][0].mean[0]) for b in fields}
     spread = getattr(table[(fields[0], "S_m")][0], "std", None)
     sigma = max(float(spread[0]) if spread is not None and np.isfinite(spread[0]) else 0.0,

@@ -26,7 +26,8 @@ from mpi4py import MPI
 
 import numpy as np
 
-from ferrofem import ensemble, rotations
+from ferrofem import ensemble, observables, rotations
+from ferrofem.curves import Estimate, above, below, mean_slope
 from ferrofem.scene import Scene, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -455,8 +456,6 @@ def plateau_removed(r0: float, r1: float) -> bool | None:
     Each ratio is one member's, so both comparisons are made beyond the one-seed margins
     (`ferrofem.curves.Estimate`); None where a margin decides neither way.
     """
-    from ferrofem.curves import Estimate, above
-
     grows, reaches = above(Estimate([r1]), Estimate([r0])), above(Estimate([r1]), 1 / 3)
     return False if False in (grows, reaches) else (True if grows and reaches else None)
 
@@ -468,8 +467,6 @@ BEYOND = (0.5, 0.8)
 
 def _beyond_slopes(zero, top):
     """(k_zero, k_top, detail): the mean slopes from BEYOND[0] on; None, None, why if unknown."""
-    from ferrofem.curves import mean_slope
-
     ok = np.isfinite(zero.mean) & np.isfinite(top.mean)
     if not ok.any():
         return None, None, "no data"
@@ -489,8 +486,6 @@ def stiffening(zero, top) -> tuple[bool | None, str]:
     if it lies below them, None within them or where the protocol ends before BEYOND[1].
     Also the detail.
     """
-    from ferrofem.curves import Estimate, above
-
     k0, k1, detail = _beyond_slopes(zero, top)
     if k0 is None:
         return None, detail
@@ -504,8 +499,6 @@ def no_stiffening(zero, top) -> tuple[bool | None, str]:
     is "not significant" (the one check where the margins decide for a PASS, as the
     statement is that none can be seen); None where the protocol cannot tell.
     """
-    from ferrofem.curves import Estimate, above
-
     k0, k1, detail = _beyond_slopes(zero, top)
     if k0 is None:
         return None, detail
@@ -520,8 +513,6 @@ def gradually_removed(demo, ratios: dict) -> tuple[bool | None, str]:
     them at one; None within them, or while one of the paper's fields is missing (unless a
     computed one already contradicts). Also the detail.
     """
-    from ferrofem.curves import Estimate, above, below
-
     have = [b for b, r in ratios.items() if np.isfinite(r)]
     told = []
     for a, b in zip(have[:-1], have[1:], strict=True):
@@ -530,6 +521,31 @@ def gradually_removed(demo, ratios: dict) -> tuple[bool | None, str]:
     absent = [b for b in demo.paper_fields if b not in have]
     return (every(told, bool(absent) or len(have) < 2),
             by_field({b: ratios.get(b, np.nan) for b in demo.paper_fields}))
+
+
+def seed_spread(loading, floor: float) -> float:
+    """σ of an order parameter: the seeds' standard deviation averaged over `loading`.
+
+    At least `floor` (one seed has no spread to measure; `Demo.curves` gives ``std``).
+    """
+    std = getattr(loading, "std", None)
+    ok = std is not None and np.isfinite(std).any()
+    return max(float(np.nanmean(std)) if ok else 0.0, floor)
+
+
+#: A particle counts as detached from its chain when its nearest neighbour lies more than
+#: 45° off the chain axis (unstretched every neighbour lies along it).
+OFF_AXIS = np.sqrt(0.5)
+
+
+def detached_share(st) -> float:
+    """The share of a state's particles whose nearest neighbour lies off the chain axis.
+
+    A particle detached along its chain keeps its neighbour on the axis: a lower bound.
+    """
+    x = np.asarray(st["centers"]) + np.asarray(st["U"])
+    r = observables.nearest_neighbour_vectors(x)
+    return float(np.mean(np.abs(r[:, 0]) < OFF_AXIS))
 
 
 def every(verdicts, missing: bool) -> bool | None:
