@@ -20,7 +20,11 @@
 #    last value more than 0.01 (an order parameter's resolution) below its largest at the
 #    highest strains (from 120 % on), and "slightly": that fall under half of the rise
 #    from the minimum to that largest value (the seeds' estimates); a SKIP on a protocol
-#    that ends before 150 %, where the highest strains are not reached.
+#    that ends before 150 %, where the highest strains are not reached;
+# 7. "the hysteretic behavior observed for the stress-strain curves … shows up as well in
+#    the order parameters": for S̃_m and S̃_r the mean distance between the loading and
+#    unloading branches (`ferrofem.curves.loop_gap`, the seeds' estimate) above 0.02, where
+#    the reversible systems' S_m and S_r loops stay on the full sample (0.001–0.012).
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -48,6 +52,11 @@ VANISH = 0.2
 LATE_FALL = 0.01
 HIGHEST = 1.2
 SLIGHT = 0.5
+#: Statement 7: an order parameter's loop is open above this mean distance between the
+#: branches; the systems without hysteresis (cov⇉, cov⇆, unmag) have 0.001–0.012 for S_m
+#: and S_r on the full sample, free 0.06–0.08 for S̃_m (benchmarks/RESULTS.md, "Seed spread
+#: of the figure measures").
+OPEN_LOOP = 0.02
 
 
 def late_fall(loading) -> tuple[float, float]:
@@ -77,7 +86,7 @@ def preferences(states) -> dict[str, list[float]]:
 
 
 def checks(demo, table, members, top: float, starts=None) -> None:
-    """Statements 1–5 of the module docstring, for `demo.check`.
+    """Statements 1–7 of the module docstring, for `demo.check`.
 
     Args:
         demo: has ``check(statement, passed, detail)``.
@@ -139,6 +148,12 @@ def checks(demo, table, members, top: float, starts=None) -> None:
     corr = float(np.corrcoef(sm.mean[both], sr.mean[both])[0, 1]) if both.sum() > 2 else np.nan
     demo.check("S̃_m and S̃_r are strongly correlated (r > 0.5)",
                bool(corr > 0.5) if top >= 0.3 else None, f"r = {corr:.3f}")
+    gap = {c: Estimate([curves.loop_gap(lo, un) for lo, un in members[c]]) for c in COLUMNS}
+    ok = [curves.above(gap[c], OPEN_LOOP) for c in COLUMNS]
+    demo.check(f"the hysteresis shows up in the order parameters too (mean distance between "
+               f"loading and unloading > {OPEN_LOOP}, S̃_m and S̃_r)",
+               False if False in ok else (True if all(ok) else None),
+               f"S̃_m {gap['S_m_tilde']:.3g}, S̃_r {gap['S_r_tilde']:.3g}")
 
 
 def main(argv=None) -> int:

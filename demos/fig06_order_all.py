@@ -18,7 +18,14 @@
 #     in each system the strain where the neighbour vectors' nematic tensor of Eq. 4 first
 #     prefers a perpendicular direction (Q_xx below the largest eigenvalue of its y–z
 #     block; the saved states, every 5 %; the seeds' estimate) within 0.1 strain of the
-#     averaged S_r's minimum.
+#     averaged S_r's minimum;
+# (e) unmag: after the crossover "a regime of approximately linear decay of S_m", and "the
+#     behavior in the cov⇉ and cov⇆ systems is very similar": from the onset of (b) to the
+#     end (at least 0.3 strain of it, from 60 % on), S_m's rms distance from its straight-line fit under
+#     a tenth of the fit's fall over that range, in each of the three systems;
+# (f) free: "S_m … afterwards recovers to reach a relatively low but constant level": over
+#     100–150 % its mean below half its start, and its range (largest minus smallest) under
+#     0.1.
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -43,6 +50,48 @@ ONSET = {"unmag": (0.25, 0.45), "cov-aligned": (0.4, 0.6), "cov-alternating": (0
 
 #: (d) the switch of the neighbours' preferred direction "at" S_r's minimum: within this.
 SWITCH = 0.1
+
+
+#: (e) "approximately linear": the rms misfit of the line under this share of its fall,
+#: over at least `LINEAR_SPAN` strain after the onset. On the full sample unmag has 0.04–0.07,
+#: cov⇉ 0.01–0.04, cov⇆ 0.03–0.07; a decay that levels off within 0.1 strain has 0.2–0.3.
+LINEAR = 0.1
+LINEAR_SPAN = 0.3
+#: (f) the free system's late level: over this window, "relatively low" as below half its
+#: start, "constant" as a range under an order parameter's 0.1.
+LEVEL = (1.0, 1.5)
+LOW, CONSTANT = 0.5, 0.1
+
+
+def linear_misfit(loading, drop: float = ONSET_DROP) -> float:
+    """How far S_m's decline departs from a straight line: rms misfit over the fit's fall.
+
+    From the onset (`ferrofem.curves.onset`) to the last strain. NaN where the branch has
+    no onset or less than `LINEAR_SPAN` strain after it; +inf where the fitted line does
+    not fall (no decay).
+    """
+    on = curves.onset(loading, drop)
+    if not np.isfinite(on):
+        return float("nan")
+    ok = np.isfinite(loading.mean) & (loading.strain >= on - 1e-12)
+    e, v = loading.strain[ok], loading.mean[ok]
+    if e.size < 5 or e[-1] - e[0] < LINEAR_SPAN - 1e-9:
+        return float("nan")
+    slope, icept = np.polyfit(e, v, 1)
+    fall = -slope * (e[-1] - e[0])
+    if fall <= 0:
+        return float("inf")
+    return float(np.sqrt(np.mean((v - (slope * e + icept)) ** 2)) / fall)
+
+
+def late_level(loading) -> tuple[float, float, float]:
+    """(mean, range, start) of an order parameter over `LEVEL`; NaN where not reached."""
+    ok = np.isfinite(loading.mean)
+    sel = ok & (loading.strain >= LEVEL[0] - 1e-12) & (loading.strain <= LEVEL[1] + 1e-12)
+    if not ok.any() or loading.strain[ok].max() < LEVEL[1] - 1e-9:
+        return float("nan"), float("nan"), float("nan")
+    v = loading.mean[sel]
+    return float(v.mean()), float(np.ptp(v)), float(loading.mean[ok][0])
 
 
 def switch_strain(demo, system: str, seed: int, top: float) -> float:
@@ -151,6 +200,28 @@ def checks(demo, table, members, top: float, switches=None) -> None:
                                              else f"{at[s]:.2g}") + f" against {where[s]:.2f}")
         demo.check(statement, False if False in ok else (True if all(ok) else None),
                    ", ".join(shown))
+    # (e) the decline is approximately linear
+    lin = {s: Estimate([linear_misfit(lo) for lo, _ in members[(s, "S_m")]]) for s in ONSET}
+    ok = [curves.below(lin[s], LINEAR) for s in ONSET]
+    enough = top >= max(b for _, b in ONSET.values()) + LINEAR_SPAN - 1e-9
+    demo.check(f"unmag, and alike cov⇉ and cov⇆: S_m decays approximately linearly after "
+               f"its onset (rms misfit of a line under {LINEAR:.0%} of its fall)",
+               (False if False in ok else (True if all(ok) else None)) if enough else None,
+               ", ".join(f"{LABELS[s]} {lin[s]:.2g}" for s in ONSET)
+               + ("" if enough else f"; the protocol ends at {top:.0%}"))
+    # (f) free's late level
+    lv = [late_level(lo) for lo, _ in members[("free", "S_m")]]
+    mean = Estimate([m for m, _, _ in lv])
+    spread = Estimate([r for _, r, _ in lv])
+    share = Estimate([m / s0 for m, _, s0 in lv])
+    ok = [curves.below(share, LOW), curves.below(spread, CONSTANT)]
+    enough = top >= LEVEL[1] - 1e-9
+    demo.check(f"free: S_m reaches a relatively low but constant level (over "
+               f"{LEVEL[0]:.0%}–{LEVEL[1]:.0%} below {LOW:g} of its start, range under "
+               f"{CONSTANT:g})",
+               (False if False in ok else (True if all(ok) else None)) if enough else None,
+               f"level {mean:.3g} ({share:.2g} of the start), range {spread:.2g}"
+               if enough else f"the protocol ends at {top:.0%}")
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""

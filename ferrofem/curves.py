@@ -73,6 +73,21 @@ def hysteresis_area(loading, unloading) -> float:
     return float(np.trapz(loading.mean[ok] - unloading.mean[ok], e))
 
 
+def loop_gap(loading, unloading) -> float:
+    """The mean |loading − unloading| of an order parameter over the loop's strains.
+
+    An order parameter's loop has no sign to integrate (it may cross itself), so its
+    hysteresis is the mean distance between the branches. NaN under the same conditions as
+    `hysteresis_area`: the unloading branch covering every strain loaded, same members.
+    """
+    ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
+    loaded = np.isfinite(loading.mean)
+    if (ok.sum() < 2 or (loaded & ~np.isfinite(unloading.mean)).any()
+            or (loading.count[loaded] != unloading.count[loaded]).any()):
+        return float("nan")
+    return float(np.mean(np.abs(loading.mean[ok] - unloading.mean[ok])))
+
+
 def drawdown(loading) -> float:
     """The loading curve's largest fall below its running maximum (F0): a dip's depth.
 

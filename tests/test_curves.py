@@ -52,6 +52,18 @@ def test_hysteresis_area_between_two_branches_and_nan_when_incomplete():
     assert np.isnan(curves.hysteresis_area(lo, other))  # other members than loading's
 
 
+def test_loop_gap_is_the_mean_distance_between_the_branches_and_nan_when_incomplete():
+    lo = branch(GRID, 0.9 - GRID)
+    crossing = branch(GRID, 0.9 - GRID + np.where(GRID < 0.3, 0.02, -0.04))
+    # a loop that crosses itself: the distances add, they do not cancel as an area would
+    expected = np.mean(np.where(GRID < 0.3, 0.02, 0.04))
+    assert curves.loop_gap(lo, crossing) == pytest.approx(expected, rel=1e-12)
+    assert curves.loop_gap(lo, lo) == 0.0
+    partial = branch(GRID, np.where(GRID >= 0.3, 0.9 - GRID, np.nan))
+    assert np.isnan(curves.loop_gap(lo, partial))
+    assert np.isnan(curves.loop_gap(lo, branch(GRID, 0.9 - GRID, count=2)))
+
+
 def test_drawdown_is_the_deepest_fall_below_the_running_maximum():
     F = np.concatenate([np.linspace(0, 20, 6), np.linspace(20, 13, 8), np.linspace(13, 25, 17)])
     lo = branch(GRID, F)

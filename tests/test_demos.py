@@ -886,27 +886,40 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
                      depth + (end - depth) * (strain - at) / (1.5 - at))
         return v + 0.005 * seed - late * np.clip((strain - 1.4) / 0.1, 0, 1)
 
-    def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along, late=0.1):
+    def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along, late=0.1,
+             loop=0.06, unloaded=True):
+        """`loop`: the unloading branch lies up to this far below the loading one (each
+        seed's, or one for all)."""
         n = int(round(top / 0.01)) + 1
+        bump = np.sin(np.pi * strain[:n] / top)  # mean 2/π
+        loops = np.broadcast_to(loop, (3,))
 
         def members(a, e):
-            return [_cycle(strain[:n], *(2 * [dip(a, depth, e, k, late)[:n]]))
-                    for k in range(3)]
+            los = [dip(a, depth, e, k, late)[:n] for k in range(3)]
+            return [_cycle(strain[:n], lo, lo - w * bump if unloaded else np.nan * lo)
+                    for lo, w in zip(los, loops, strict=True)]
 
         m = {"S_m_tilde": members(at, end),
              "S_r_tilde": members(at if at_r is None else at_r, end if end_r is None else end_r)}
         table = {c: m[c][0] for c in m}
         return run(table, m, top, starts)
 
-    assert case(0.35, 0.05, 0.6) == [True] * 7
+    assert case(0.35, 0.05, 0.6) == [True] * 8
     # (no rise, no late fall: "increase again" and "decrease slightly" FAIL)
-    assert case(0.8, 0.4, 0.41, late=0.0) == [True, False, True, False, False, False, True]
-    assert case(0.35, 0.05, 0.6, top=0.5) == [True, None, None, None, None, None, True]
-    assert case(0.35, 0.05, 0.6, top=0.2) == [True] + [None] * 6  # r needs 30 %
+    assert case(0.8, 0.4, 0.41, late=0.0)[:7] == [True, False, True, False, False, False,
+                                                   True]
+    assert case(0.35, 0.05, 0.6, top=0.5)[:7] == [True, None, None, None, None, None, True]
+    assert case(0.35, 0.05, 0.6, top=0.2)[:7] == [True] + [None] * 6  # r needs 30 %
     # S̃_r's minimum 0.3 strain away and S̃_r not rising again: "together", "increase
     # again" and (so) the correlation FAIL
-    assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06, late=0.0) == [
+    assert case(0.35, 0.05, 0.6, at_r=0.65, end_r=0.06, late=0.0)[:7] == [
         True, True, False, True, False, False, False]
+    # the hysteresis in the order parameters: a loop 0.038 apart on average PASSes, a
+    # reversible one (0.006 apart) FAILs; one still unloading, or seeds straddling 0.02,
+    # cannot tell
+    assert case(0.35, 0.05, 0.6, loop=0.01)[7] is False
+    assert case(0.35, 0.05, 0.6, unloaded=False)[7] is None
+    assert case(0.35, 0.05, 0.6, loop=(0.0, 0.04, 0.08))[7] is None  # 0.025 ± 0.05
     # "at the highest strains, both … again decrease slightly" (by 0.052 over 140–150 % in
     # the case above): not at all, or by less than an order parameter's resolution (0.01:
     # 0.055 taken off a rise of 0.048), FAILs
@@ -970,7 +983,9 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     def decline(start, at, seed=0):
         return start - 0.5 * np.maximum(strain - at, 0.0) + 0.002 * seed
 
-    free = np.where(strain < 0.4, 0.9 - 2 * strain, 0.1 + 0.2 * (strain - 0.4))
+    # falls to 0.1 at 40 %, recovers to 0.35 by 90 % and stays there
+    free = np.where(strain < 0.4, 0.9 - 2 * strain,
+                    np.minimum(0.1 + 0.5 * (strain - 0.4), 0.35))
 
     def tables(unmag_at, s_m=(), s_r_at=()):
         """The averaged table and S_m's members; `s_m`, `s_r_at`: changes per system."""
@@ -994,7 +1009,7 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     # 35 % the others); a system whose neighbours switch later, or never, FAILs
     near = {"unmag": [0.1, 0.1, 0.11], "cov-aligned": [0.35, 0.34, 0.35],
             "cov-alternating": [0.35] * 3, "free": [0.35, 0.35, 0.36]}
-    assert run(*tables(0.3), 1.5, near) == [True] * 12
+    assert run(*tables(0.3), 1.5, near) == [True] * 14
     assert run(*tables(0.3), 1.5, {**near, "cov-aligned": [0.6, 0.65, 0.6]})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "unmag": [np.inf] * 3})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "free": [0.3, 0.45, 0.2]})[11] is None  # spread
@@ -1044,6 +1059,18 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     assert results[:11] == [True] * 10 + [False], results
     results = run(*tables(0.3, s_r_at={"unmag": 2.0}), 1.5)
     assert results[:11] == [True] * 10 + [None], results
+    # (e) unmag's S_m decaying fast and then levelling off (exponentially, over 0.05
+    # strain) is no linear decay: FAIL; with too little strain after the onsets: SKIP
+    levelling = 1.0 - 0.5 * (1.0 - np.exp(-np.maximum(strain - 0.3, 0.0) / 0.05))
+    assert run(*tables(0.3, s_m={"unmag": levelling}), 1.5)[12] is False
+    assert run(*tables(0.3), 0.5)[12] is None
+    # (f) free recovering to 0.8 of 0.9 (not low), or still rising by 0.25 over 100–150 %
+    # (not constant): FAIL; a protocol that ends before 150 %: SKIP
+    high = np.where(strain < 0.4, 0.9 - 2 * strain, np.minimum(0.1 + 2 * (strain - 0.4), 0.8))
+    assert run(*tables(0.3, s_m={"free": high}), 1.5)[13] is False
+    rising = np.where(strain < 0.4, 0.9 - 2 * strain, 0.1 + 0.5 * (strain - 0.4))
+    assert run(*tables(0.3, s_m={"free": rising}), 1.5)[13] is False
+    assert run(*tables(0.3), 1.2)[13] is None
     # a system's members not computed: its own statements and those that compare it with
     # others ("later", "free lowest", cov⇆ below cov⇉) are SKIPs
     recorded = _module_checks(monkeypatch, "fig06_order_all", recorded=True)
