@@ -21,8 +21,9 @@
 #     averaged S_r's minimum;
 # (e) unmag: after the crossover "a regime of approximately linear decay of S_m", and "the
 #     behavior in the cov⇉ and cov⇆ systems is very similar": from the onset of (b) to the
-#     end (at least 0.3 strain of it, from 60 % on), S_m's rms distance from its straight-line fit under
-#     a tenth of the fit's fall over that range, in each of the three systems;
+#     end (at least 0.3 strain of it, from 60 % on), S_m's rms distance from its
+#     straight-line fit under a tenth of the fit's fall over that range, in each of the
+#     three systems;
 # (f) free: "S_m … afterwards recovers to reach a relatively low but constant level": over
 #     100–150 % its mean below half its start, and its range (largest minus smallest) under
 #     0.1.

@@ -888,8 +888,8 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
 
     def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along, late=0.1,
              loop=0.06, unloaded=True):
-        """`loop`: the unloading branch lies up to this far below the loading one (each
-        seed's, or one for all)."""
+        # `loop`: the unloading branch lies up to this far below the loading one (each
+        # seed's, or one for all)
         n = int(round(top / 0.01)) + 1
         bump = np.sin(np.pi * strain[:n] / top)  # mean 2/π
         loops = np.broadcast_to(loop, (3,))
