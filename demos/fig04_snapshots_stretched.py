@@ -10,8 +10,13 @@
 # with their nearest neighbour off the chain axis (30–70 % with |r̂_x| < cos 45°;
 # unstretched every neighbour lies along it); cov⇉ and cov⇆ at 100 %
 # show significant particle rotations (mean angle > 10°), and unmag "a similar pattern"
-# (its mean angle within a factor 1.5 of theirs). The quick mode ends at 60 %: the
-# statements at 100 % are SKIPs there.
+# (its mean angle within a factor 1.5 of theirs). The text: "these particle rotations,
+# however, do not apparently lead to a configuration that minimizes the magnetic
+# interaction energy": at the stretched positions, the dipole energy the rotations gain
+# (the moments as they are against the moments as unstretched) is under half of what
+# turning the moments freely to their lowest energy would gain
+# (`ferrofem.magnetics.search_directions`); above 90 % of it, the rotations would minimise
+# it (FAIL). The quick mode ends at 60 %: the statements at 100 % are SKIPs there.
 #
 # Run: `python demos/fig04_snapshots_stretched.py` (quick), `--full`, `--tiny` (tests).
 
@@ -38,19 +43,48 @@ HALF = (0.3, 0.7)
 #: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
 SIGNIFICANT_DEG = 10.0
 SIMILAR = 1.5
+#: "do not … minimize the magnetic interaction energy": the rotations gain under this share
+#: of the dipole energy a free turn of the moments would (FAIL above `MINIMISED`).
+NOT_MINIMISED, MINIMISED = 0.5, 0.9
+#: random starts of the lowest-energy search (besides the all-+x one): on the full sample
+#: the starts' lowest energies differ by under 3 %.
+SEARCH_STARTS = 2
+
+
+def magnetic_gain(unstretched, stretched) -> float:
+    """The share of the available dipole energy the particle rotations gain.
+
+    At the stretched positions x: (E(x, m₀) − E(x, m)) / (E(x, m₀) − E_min(x)), m₀ the
+    moments of the unstretched state (the rotations since undone), m the stretched ones,
+    E_min the lowest energy over free moment directions of the same magnitude (no field).
+    NaN where nothing is to gain (no moments).
+    """
+    from ferrofem import magnetics
+
+    x = np.asarray(stretched["centers"]) + np.asarray(stretched["U"])
+    m, m0 = np.asarray(stretched["moments"]), np.asarray(unstretched["moments"])
+    size = float(np.linalg.norm(m, axis=1).mean())
+    if size == 0.0:
+        return float("nan")
+    e, e0 = magnetics.dipole_energy(x, m), magnetics.dipole_energy(x, m0)
+    _, energies = magnetics.search_directions(x, size, starts=SEARCH_STARTS)
+    room = e0 - min(min(energies), e)
+    return float((e0 - e) / room) if room > 0 else float("nan")
 
 
 def _mean_angle(st) -> float:
     return float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())
 
 
-def checks(demo, states, top: float) -> None:
+def checks(demo, states, top: float, gains=None) -> None:
     """The caption's statements, for `demo.check`, over the seeds' states.
 
     Args:
         demo: has ``check(statement, passed, detail)``.
         states: {system: [state at the figure's strain, one per seed computed]}.
         top: the largest strain of the protocol.
+        gains: {cov system: [`magnetic_gain` per seed]} at the figure's strain (None: not
+            measured).
     """
     def fraction(st):
         m = np.asarray(st["moments"])
@@ -79,6 +113,15 @@ def checks(demo, states, top: float) -> None:
     demo.check(f"unmag at 100 %: rotations similar to cov⇉'s and cov⇆'s although unmagnetised "
                f"(mean angles within a factor {SIMILAR:g})", ok,
                f"unmag {angle['unmag']:.3g}°, cov {cov:.3g}°: ratio {r:.3g}"
+               + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
+    gain = {s: Estimate((gains or {}).get(s, [])) for s in ("cov-aligned", "cov-alternating")}
+    ok = [True if curves.below(g, NOT_MINIMISED) else
+          (False if curves.above(g, MINIMISED) else None) for g in gain.values()]
+    demo.check(f"cov⇉, cov⇆ at 100 %: the rotations do not minimise the magnetic energy "
+               f"(they gain under {NOT_MINIMISED:.0%} of the dipole energy a free turn of the "
+               f"moments would)",
+               (False if False in ok else (True if all(ok) else None)) if top >= 1.0 else None,
+               ", ".join(f"{LABELS[s]} {g:.2g}" for s, g in gain.items())
                + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
 
 
@@ -112,7 +155,12 @@ def main(argv=None) -> int:
     demo.save_figure(fig, "fig04_snapshots_stretched")
 
     seeds = {s: [demo.state(s, at[s], seed=k) for k in demo.mode.seeds] for s in SYSTEMS}
-    checks(demo, {s: [x for x in v if x is not None] for s, v in seeds.items()}, top)
+    gains = {}
+    for s in ("cov-aligned", "cov-alternating"):
+        starts = [demo.state(s, 0.0, seed=k) for k in demo.mode.seeds]
+        gains[s] = [magnetic_gain(a, b) for a, b in zip(starts, seeds[s], strict=True)
+                    if a is not None and b is not None and top >= 1.0]
+    checks(demo, {s: [x for x in v if x is not None] for s, v in seeds.items()}, top, gains)
     return demo.finish()
 
 

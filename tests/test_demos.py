@@ -855,13 +855,13 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
             "cov-aligned": [state(0, 0.5, k) for k in range(3)],
             "cov-alternating": [state(0, 0.5, k) for k in range(3)],
             "unmag": [state(0, 0.6, k) for k in range(3)]}
-    assert run(good, 1.5) == [True, True, True, True, True]  # (4 of 10 detached)
+    assert run(good, 1.5)[:5] == [True, True, True, True, True]  # (4 of 10 detached)
     bad = {"free": [state(9, 0.1, k) for k in range(3)],
            "cov-aligned": [state(0, 0.05, k) for k in range(3)],
            "cov-alternating": [state(0, 0.05, k) for k in range(3)],
            "unmag": [state(0, 0.6, k) for k in range(3)]}
-    assert run(bad, 1.5) == [False, False, False, False, False]  # (8 of 10 detached)
-    assert run(good, 0.6) == [True, True, None, None, None]
+    assert run(bad, 1.5)[:5] == [False, False, False, False, False]  # (8 of 10 detached)
+    assert run(good, 0.6) == [True, True, None, None, None, None]
     assert run(good, 0.3)[:2] == [None, None]
     assert run({**good, "free": []}, 1.5)[:2] == [None, None]
     straddling = [state(2 + k, 0.1, k) for k in range(3)]  # 20, 30, 40 %: 30 % ± 25 %
@@ -869,6 +869,43 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
     # the moments flipped but the particles still in their chain: not detached
     attached = [state(5, 0.1, k, detached=0) for k in range(3)]
     assert run({**good, "free": attached}, 1.5)[:2] == [True, False]
+
+
+def test_fig04_rotations_do_not_minimise_the_magnetic_energy(monkeypatch):
+    """The share of the dipole energy the rotations gain: measured, and judged.
+
+    Six moments in a row along x, unstretched side by side (along y, the costly order):
+    turned 10° towards the head-to-tail minimum they gain a little of the way (PASS), turned
+    onto it all of it (FAIL), half-way in between a share the check cannot place (SKIP).
+    """
+    import importlib
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("fig04_snapshots_stretched")
+    run = _module_checks(monkeypatch, "fig04_snapshots_stretched")
+    x = np.column_stack([2.5 * np.arange(6), np.zeros(6), np.zeros(6)])
+
+    def state(deg):
+        a = np.radians(deg)
+        m = 10.0 * np.tile([np.sin(a), np.cos(a), 0.0], (6, 1))
+        return {"centers": x, "U": np.zeros_like(x), "moments": m,
+                "rot": np.tile([0.0, 0.0, a], (6, 1))}
+
+    start = state(0.0)
+    gain = {d: module.magnetic_gain(start, state(d)) for d in (10.0, 50.0, 90.0)}
+    assert gain[90.0] == pytest.approx(1.0, abs=1e-6)  # the row head to tail is the minimum
+    assert 0.0 < gain[10.0] < 0.2 and 0.4 < gain[50.0] < 0.9, gain
+    states = {s: [state(30.0)] for s in ("free", "cov-aligned", "cov-alternating", "unmag")}
+
+    def verdict(deg, top=1.5):
+        g = [gain[deg] * (1 + 0.01 * k) for k in range(3)]
+        return run(states, top, {"cov-aligned": g, "cov-alternating": g})[-1]
+
+    assert verdict(10.0) is True
+    assert verdict(90.0) is False
+    assert verdict(50.0) is None
+    assert verdict(10.0, top=0.6) is None  # the protocol ends before 100 %
+    assert run(states, 1.5)[-1] is None  # not measured
 
 
 def test_fig05_checks_follow_the_paper(monkeypatch):
