@@ -17,7 +17,9 @@
 # "the stronger the field … the longer": the onset (S_m 0.05 below its start) later at each
 # stronger field computed; and "for all considered field strengths the particles eventually
 # begin to rotate": every field's S_m declines before the protocol's end (150 %; SKIP on a
-# shorter protocol).
+# shorter protocol). Panel b, "a field of B_x = 10 B0 can effectively prevent the particle
+# rotations" at 100 %: the particle axes' mean tilt from the x axis (arccos |n_x|) at the
+# largest field under half of zero field's, beyond the one-seed margins (seed 1).
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -44,6 +46,16 @@ from ferrofem.curves import Estimate, below, onset, plateau_ratio
 #: "barely sensitive": S_r's mean difference from zero field's within 2σ, σ the seeds'
 #: spread of S_r and at least this (its range on loading is 0.2–1).
 BARELY = 0.05
+#: "effectively prevent the particle rotations": the axes' mean tilt at 100 % under this
+#: share of zero field's.
+PREVENTED = 0.5
+
+
+def tilt(st) -> float:
+    """The mean angle of the moments (particle axes) from the x axis, in degrees."""
+    m = np.asarray(st["moments"], dtype=float)
+    nx = np.abs(m[:, 0]) / np.linalg.norm(m, axis=1)
+    return float(np.degrees(np.arccos(np.clip(nx, 0.0, 1.0))).mean())
 
 
 def checks(demo, table, fields):
@@ -124,6 +136,16 @@ def checks(demo, table, fields):
                every(rotate, not full_path or bool(lacking)),
                f"onset at {shown}{note}" if full_path else f"the protocol ends at {reach:.0%}")
 
+    # (b) the largest field prevents the rotations at 100 %
+    st0 = demo.state("cov-aligned", 1.0, (fields[0], 0.0, 0.0))
+    st1 = demo.state("cov-aligned", 1.0, (fields[-1], 0.0, 0.0))
+    t0, t1 = (Estimate([tilt(st)]) if st is not None else Estimate([]) for st in (st0, st1))
+    demo.check(f"B_x = {fields[-1]:g} prevents the particle rotations (the axes' mean tilt "
+               f"at 100 % under {PREVENTED:g} of zero field's)",
+               below(t1, Estimate([PREVENTED * t0.value])) if t0.n and t1.n else None,
+               f"{t1:.3g}° against {t0:.3g}°" if t0.n and t1.n else
+               "no state at 100 %: " + ", ".join(f"{b:g} B0" for b, st in
+                                            ((fields[0], st0), (fields[-1], st1)) if st is None))
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""

@@ -339,18 +339,18 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
 
     order = {(0.0, "S_m"): decline(0.5), (6.0, "S_m"): decline(0.9),
              (10.0, "S_m"): decline(1.1)}
-    assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, True]
+    assert [r[0] for r in run({**table, **order}, fields)][4:6] == [True, True]
     order[(6.0, "S_m")] = decline(1.2)  # 6 B0 later than 10 B0
-    assert [r[0] for r in run({**table, **order}, fields)][4:] == [False, True]
+    assert [r[0] for r in run({**table, **order}, fields)][4:6] == [False, True]
     two = {k: v for k, v in order.items() if k[0] != 6.0}  # 6 B0 not computed: no verdict
     assert run({**table, **two}, fields)[4] == (None, "onset at 0 B0: 61 %, 10 B0: 121 % "
                                                       "(6 B0 not computed)")
     order[(6.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # never declines
-    assert [r[0] for r in run({**table, **order}, fields)][4:] == [False, False]
+    assert [r[0] for r in run({**table, **order}, fields)][4:6] == [False, False]
     order[(10.0, "S_m")] = _branch(strain, np.full(151, 0.95))  # neither 6 nor 10 B0
-    assert [r[0] for r in run({**table, **order}, fields)][4:] == [None, False]
+    assert [r[0] for r in run({**table, **order}, fields)][4:6] == [None, False]
     order[(6.0, "S_m")], order[(10.0, "S_m")] = decline(0.9), _branch(strain, np.full(151, 0.95))
-    assert [r[0] for r in run({**table, **order}, fields)][4:] == [True, False]
+    assert [r[0] for r in run({**table, **order}, fields)][4:6] == [True, False]
     # 6 B0 still running without a decline, 10 B0 declining at 110 %: a 6 B0 curve ending at
     # 80 % cannot tell; one ending at 130 % without a decline contradicts "the stronger,
     # the longer"
@@ -360,6 +360,34 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
         assert run({**table, **order}, fields)[4][0] is verdict, end
     quick_order = {k: _branch(short, v[0].mean[:61]) for k, v in order.items()}
     assert run({**quick, **quick_order}, fields)[5] == (None, "the protocol ends at 60%")
+
+
+def test_fig08_strong_field_prevents_the_rotations(monkeypatch):
+    """Fig. 8b: the axes' mean tilt at 100 % under half of zero field's at the largest field.
+
+    Tilted 5° against 30°: PASS; 25° against 30°: FAIL; 13° (within the one-seed margins
+    of 15°): SKIP; a state missing: SKIP.
+    """
+    strain = np.linspace(0.0, 1.5, 151)
+    table = {(b, c): _branch(strain, _plateau(strain) if c == "force" else 1.0 - 0.3 * strain)
+             for b in (0.0, 10.0) for c in ("force", "S_m", "S_r")}
+
+    def state(deg):
+        a = np.radians(deg)
+        return {"moments": np.tile([np.cos(a), np.sin(a), 0.0], (8, 1))}
+
+    def verdict(zero, strong):
+        tilts = {0.0: zero, 10.0: strong}
+        run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx",
+                            state=lambda system, strain, field: (
+                                None if tilts[field[0]] is None else state(tilts[field[0]])))
+        return run(table, (0.0, 10.0))[-1]
+
+    assert verdict(30.0, 5.0)[0] is True
+    assert verdict(30.0, 25.0)[0] is False
+    assert verdict(30.0, 13.0)[0] is None
+    passed, detail = verdict(30.0, None)
+    assert passed is None and detail == "no state at 100 %: 10 B0"
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
