@@ -19,7 +19,12 @@
 # spread of the unstretched S_m, at least 0.01; SKIP while fields are missing). "Again, we
 # cannot observe significant stiffening of the system at high strains": the largest
 # field's mean slope from 50 % on not above zero field's beyond the one-seed margins (as in
-# Fig. 11).
+# Fig. 11). The text on the snapshot, panel b: "the external magnetic field of
+# B_y = 10 B0 has rotated the particles by a significant amount, but the chains are still
+# relatively ordered and aligned along the stretching axis": unstretched at the largest
+# field, the particles' mean rotation above 10° (Fig. 4's "significant") beyond the
+# one-seed margin, and the neighbour vectors' nematic tensor (Eq. 4) preferring the axis,
+# Q_xx above the largest eigenvalue of its y–z block by more than 0.1.
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -41,7 +46,8 @@ from figures_common import (
     plateau_removed,
 )
 
-from ferrofem.curves import plateau_ratio
+from ferrofem import observables
+from ferrofem.curves import Estimate, above, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -112,6 +118,31 @@ def checks(demo, table, fields):
     passed, detail = gradually_removed(demo, ratios)
     demo.check("the plateau removed gradually (the slope ratio larger at each stronger "
                "field, beyond the one-seed margins)", passed, detail)
+    check_chains_kept(demo, fields[-1])
+
+
+#: "rotated by a significant amount": a mean rotation above this (as Fig. 4's check);
+#: "aligned along the stretching axis": the neighbours' Q_xx ahead by more than `AHEAD`.
+SIGNIFICANT_DEG = 10.0
+AHEAD = 0.1
+
+
+def check_chains_kept(demo, b):
+    """Unstretched at B_y = b: the particles rotated, their chains still along the axis."""
+    statement = (f"at B_y = {b:g} unstretched the particles are rotated (mean > "
+                 f"{SIGNIFICANT_DEG:g}°) but the chains still lie along the axis (the "
+                 f"neighbours' Q_xx ahead of the y–z block's by > {AHEAD})")
+    st = demo.state("cov-alternating", 0.0, (0.0, b, 0.0))
+    if st is None:
+        demo.check(statement, None, "no unstretched state")
+        return
+    angle = Estimate([float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())])
+    x = np.asarray(st["centers"]) + np.asarray(st["U"])
+    q = observables.nematic_tensor(observables.nearest_neighbour_vectors(x))
+    ahead = float(q[0, 0] - np.linalg.eigvalsh(q[1:, 1:])[-1])
+    ok = [above(angle, SIGNIFICANT_DEG), bool(ahead > AHEAD)]
+    demo.check(statement, False if False in ok else (True if all(ok) else None),
+               f"mean rotation {angle:.3g}°; Q_xx {q[0, 0]:.3f}, ahead by {ahead:.3f}")
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

@@ -1226,8 +1226,11 @@ def test_fig12_s_m_monotone_at_the_strong_fields(monkeypatch):
 def test_fig12_two_polarities_unstretched(monkeypatch):
     """Panel b: n_y > 0 for all, half with n_x > 0 and half with n_x < 0; one polarity FAILs."""
     moments = {"m": np.array([[0.7, 0.7, 0.0], [-0.7, 0.7, 0.0]] * 8)}
+    x = np.column_stack([2.0 * np.arange(16), np.zeros(16), np.zeros(16)])
     run = _field_checks(monkeypatch, "fig12_cov_alternating_By",
-                        state=lambda system, strain, field: {"moments": moments["m"]})
+                        state=lambda system, strain, field: {
+                            "moments": moments["m"], "centers": x, "U": 0 * x,
+                            "rot": np.tile([0.0, 0.0, 0.8], (16, 1))})
     strain = np.linspace(0.0, 0.6, 61)
     table = {(0.0, "force"): _branch(strain, _plateau(strain)),
              (10.0, "force"): _branch(strain, 500 * strain),
@@ -1238,6 +1241,41 @@ def test_fig12_two_polarities_unstretched(monkeypatch):
                                                 "n_x < −0.1: 50%")
     moments["m"] = np.array([[0.7, 0.7, 0.0]] * 16)  # one polarity only
     assert run(table, (0.0, 10.0))[3][0] is False
+
+
+def test_fig12_particles_rotated_but_chains_along_the_axis(monkeypatch):
+    """Panel b's text: rotated by > 10° on average, the neighbours still along x.
+
+    Two chains along x (PASS); the same particles barely rotated (3°: FAIL); rotated but
+    rearranged into pairs across the axis (FAIL); 9.5° (within the one-seed margin of
+    10°): SKIP; no unstretched state: SKIP.
+    """
+    along = np.array([[2.0 * i, 6.0 * j, 0.0] for j in range(2) for i in range(8)])
+    across = along[:, [1, 0, 2]]
+    case = {"x": along, "deg": 40.0}
+
+    def state(system, strain, field):
+        if case["x"] is None:
+            return None
+        x = case["x"]
+        return {"centers": x, "U": 0 * x, "moments": np.tile([0.7, 0.7, 0.0], (16, 1)),
+                "rot": np.tile([0.0, 0.0, np.radians(case["deg"])], (16, 1))}
+
+    run = _field_checks(monkeypatch, "fig12_cov_alternating_By", state=state)
+    strain = np.linspace(0.0, 0.6, 61)
+    table = {(0.0, "force"): _branch(strain, _plateau(strain)),
+             (10.0, "force"): _branch(strain, 500 * strain),
+             (10.0, "S_m"): _branch(strain, 0.3 + strain)}
+
+    def verdict(**kw):
+        case.update({"x": along, "deg": 40.0, **kw})
+        return run(table, (0.0, 10.0))[-1][0]
+
+    assert verdict() is True
+    assert verdict(deg=3.0) is False
+    assert verdict(x=across) is False
+    assert verdict(deg=9.5) is None
+    assert verdict(x=None) is None
 
 
 def test_fig09_checks_follow_the_paper(monkeypatch):
