@@ -23,8 +23,8 @@
 #    that ends before 150 %, where the highest strains are not reached;
 # 7. "the hysteretic behavior observed for the stress-strain curves … shows up as well in
 #    the order parameters": for S̃_m and S̃_r the mean distance between the loading and
-#    unloading branches (`ferrofem.curves.loop_gap`, the seeds' estimate) above 0.02, where
-#    the reversible systems' S_m and S_r loops stay on the full sample (0.001–0.012).
+#    unloading branches (`ferrofem.curves.loop_gap`, the seeds' estimate) above 0.02; the
+#    reversible systems' S_m and S_r loops on the full sample average 0.001–0.012.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -53,9 +53,9 @@ LATE_FALL = 0.01
 HIGHEST = 1.2
 SLIGHT = 0.5
 #: Statement 7: an order parameter's loop is open above this mean distance between the
-#: branches; the systems without hysteresis (cov⇉, cov⇆, unmag) have 0.001–0.012 for S_m
-#: and S_r on the full sample, free 0.06–0.08 for S̃_m (benchmarks/RESULTS.md, "Seed spread
-#: of the figure measures").
+#: branches. On the full sample the systems without hysteresis (cov⇉, cov⇆, unmag) average
+#: 0.001–0.012 for S_m and S_r (single seeds up to 0.034), free's seeds 0.055–0.100 for S̃_m
+#: (benchmarks/RESULTS.md, "Seed spread of the figure measures").
 OPEN_LOOP = 0.02
 
 

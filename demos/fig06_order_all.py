@@ -55,7 +55,8 @@ SWITCH = 0.1
 
 #: (e) "approximately linear": the rms misfit of the line under this share of its fall,
 #: over at least `LINEAR_SPAN` strain after the onset. On the full sample unmag has 0.04–0.07,
-#: cov⇉ 0.01–0.04, cov⇆ 0.03–0.07; a decay that levels off within 0.1 strain has 0.2–0.3.
+#: cov⇉ 0.01–0.04, cov⇆ 0.03–0.07; an exponential decay to a level (decay length 0.05,
+#: 0.1, 0.2 strain) has 0.53, 0.34, 0.20.
 LINEAR = 0.1
 LINEAR_SPAN = 0.3
 #: (f) the free system's late level: over this window, "relatively low" as below half its
