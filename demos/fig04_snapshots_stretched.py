@@ -12,11 +12,15 @@
 # show significant particle rotations (mean angle > 10°), and unmag "a similar pattern"
 # (its mean angle within a factor 1.5 of theirs). The text: "these particle rotations,
 # however, do not apparently lead to a configuration that minimizes the magnetic
-# interaction energy": at the stretched positions, the dipole energy the rotations gain
-# (the moments as they are against the moments as unstretched) is under half of what
-# turning the moments freely to their lowest energy would gain
-# (`ferrofem.magnetics.search_directions`); above 90 % of it, the rotations would minimise
-# it (FAIL). The quick mode ends at 60 %: the statements at 100 % are SKIPs there.
+# interaction energy. In fact, the primary reason for these rotations is not the magnetic
+# interaction between particles, but inhomogeneities in the stiffness": at the stretched
+# positions, the dipole energy the cov rotations gain (the moments as they are against the
+# moments as unstretched) is no larger than the gain of the rotations the same sample makes
+# unmagnetised (unmag's, the stiffness alone, applied to the same unstretched moments):
+# their difference, over |E| of the unrotated moments, under 0.1 (FAIL above it, beyond
+# the seeds' margins). The detail adds the share of the lowest dipole energy the
+# rotations reach (`ferrofem.magnetics.search_directions`, the moments turned freely).
+# The quick mode ends at 60 %: the statements at 100 % are SKIPs there.
 #
 # Run: `python demos/fig04_snapshots_stretched.py` (quick), `--full`, `--tiny` (tests).
 
@@ -43,33 +47,46 @@ HALF = (0.3, 0.7)
 #: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
 SIGNIFICANT_DEG = 10.0
 SIMILAR = 1.5
-#: "do not … minimize the magnetic interaction energy": the rotations gain under this share
-#: of the dipole energy a free turn of the moments would (FAIL above `MINIMISED`).
-NOT_MINIMISED, MINIMISED = 0.5, 0.9
+#: "the primary reason for these rotations is not the magnetic interaction": the cov
+#: rotations' dipole-energy gain above unmag's rotations' by under this share of |E|.
+MAGNETIC = 0.1
 #: random starts of the lowest-energy search (besides the all-+x one): on the full sample
 #: the starts' lowest energies differ by under 3 %.
 SEARCH_STARTS = 2
 
 
-def magnetic_gain(unstretched, stretched) -> float:
-    """The share of the available dipole energy the particle rotations gain.
+def magnetic_gains(start, stretched, unmag_start, unmag_stretched) -> dict[str, float]:
+    """What the particle rotations do to the dipole energy at the stretched positions x.
 
-    At the stretched positions x: (E(x, m₀) − E(x, m)) / (E(x, m₀) − E_min(x)), m₀ the
-    moments of the unstretched state (the rotations since undone), m the stretched ones,
-    E_min the lowest energy over free moment directions of the same magnitude (no field).
-    NaN where nothing is to gain (no moments).
+    With m₀ the unstretched moments (the rotations since undone), m the stretched ones, and
+    m_u = R_u R_u0ᵀ m₀ the unstretched moments turned by the same sample's unmagnetised
+    rotations (`rot` of unmag's states, same seed, same particles):
+
+    - ``own``: (E(x, m₀) − E(x, m)) / |E(x, m₀)|, the gain of the rotations made;
+    - ``matrix``: (E(x, m₀) − E(x, m_u)) / |E(x, m₀)|, the gain of the stiffness's rotations;
+    - ``share``: (E(x, m₀) − E(x, m)) / (E(x, m₀) − E_min(x)), E_min the lowest energy over
+      free directions of the same magnitude (no field): how far towards the minimum.
+
+    NaN throughout without moments.
     """
     from ferrofem import magnetics
+    from ferrofem.rotations import expm_many
 
     x = np.asarray(stretched["centers"]) + np.asarray(stretched["U"])
-    m, m0 = np.asarray(stretched["moments"]), np.asarray(unstretched["moments"])
+    m, m0 = np.asarray(stretched["moments"]), np.asarray(start["moments"])
     size = float(np.linalg.norm(m, axis=1).mean())
-    if size == 0.0:
-        return float("nan")
-    e, e0 = magnetics.dipole_energy(x, m), magnetics.dipole_energy(x, m0)
+    nan = {"own": float("nan"), "matrix": float("nan"), "share": float("nan")}
+    e0 = magnetics.dipole_energy(x, m0)
+    if size == 0.0 or e0 == 0.0:
+        return nan
+    rel = np.einsum("pij,pkj->pik", expm_many(np.asarray(unmag_stretched["rot"])),
+                    expm_many(np.asarray(unmag_start["rot"])))
+    mu = np.einsum("pij,pj->pi", rel, m0)
+    e, eu = magnetics.dipole_energy(x, m), magnetics.dipole_energy(x, mu)
     _, energies = magnetics.search_directions(x, size, starts=SEARCH_STARTS)
     room = e0 - min(min(energies), e)
-    return float((e0 - e) / room) if room > 0 else float("nan")
+    return {"own": float((e0 - e) / abs(e0)), "matrix": float((e0 - eu) / abs(e0)),
+            "share": float((e0 - e) / room) if room > 0 else float("nan")}
 
 
 def _mean_angle(st) -> float:
@@ -83,7 +100,7 @@ def checks(demo, states, top: float, gains=None) -> None:
         demo: has ``check(statement, passed, detail)``.
         states: {system: [state at the figure's strain, one per seed computed]}.
         top: the largest strain of the protocol.
-        gains: {cov system: [`magnetic_gain` per seed]} at the figure's strain (None: not
+        gains: {cov system: [`magnetic_gains` per seed]} at the figure's strain (None: not
             measured).
     """
     def fraction(st):
@@ -114,16 +131,20 @@ def checks(demo, states, top: float, gains=None) -> None:
                f"(mean angles within a factor {SIMILAR:g})", ok,
                f"unmag {angle['unmag']:.3g}°, cov {cov:.3g}°: ratio {r:.3g}"
                + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
-    gain = {s: Estimate((gains or {}).get(s, [])) for s in ("cov-aligned", "cov-alternating")}
-    ok = [True if curves.below(g, NOT_MINIMISED) else
-          (False if curves.above(g, MINIMISED) else None) for g in gain.values()]
-    demo.check(f"cov⇉, cov⇆ at 100 %: the rotations do not minimise the magnetic energy "
-               f"(they gain under {NOT_MINIMISED:.0%} of the dipole energy a free turn of the "
-               f"moments would)",
+    cov = ("cov-aligned", "cov-alternating")
+    per = {s: (gains or {}).get(s, []) for s in cov}
+    extra = {s: Estimate([g["own"] - g["matrix"] for g in per[s]]) for s in cov}
+    ok = [curves.below(extra[s], MAGNETIC) for s in cov]
+    shown = ", ".join(
+        f"{LABELS[s]} {extra[s]:.2g} (own {Estimate([g['own'] for g in per[s]]):.2g}, "
+        f"unmag's rotations {Estimate([g['matrix'] for g in per[s]]):.2g}; "
+        f"{Estimate([g['share'] for g in per[s]]):.2g} of the way to the lowest energy)"
+        for s in cov)
+    demo.check(f"cov⇉, cov⇆ at 100 %: the rotations are not driven by the magnetic "
+               f"interaction (their dipole-energy gain above that of the unmagnetised "
+               f"sample's rotations by under {MAGNETIC:g} of |E|)",
                (False if False in ok else (True if all(ok) else None)) if top >= 1.0 else None,
-               ", ".join(f"{LABELS[s]} {g:.2g}" for s, g in gain.items())
-               + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
-
+               shown + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
@@ -156,10 +177,13 @@ def main(argv=None) -> int:
 
     seeds = {s: [demo.state(s, at[s], seed=k) for k in demo.mode.seeds] for s in SYSTEMS}
     gains = {}
-    for s in ("cov-aligned", "cov-alternating"):
-        starts = [demo.state(s, 0.0, seed=k) for k in demo.mode.seeds]
-        gains[s] = [magnetic_gain(a, b) for a, b in zip(starts, seeds[s], strict=True)
-                    if a is not None and b is not None and top >= 1.0]
+    if top >= 1.0:
+        starts = {s: [demo.state(s, 0.0, seed=k) for k in demo.mode.seeds]
+                  for s in ("cov-aligned", "cov-alternating", "unmag")}
+        for s in ("cov-aligned", "cov-alternating"):
+            gains[s] = [magnetic_gains(*four) for four in
+                        zip(starts[s], seeds[s], starts["unmag"], seeds["unmag"], strict=True)
+                        if all(st is not None for st in four)]
     checks(demo, {s: [x for x in v if x is not None] for s, v in seeds.items()}, top, gains)
     return demo.finish()
 

@@ -24,7 +24,7 @@
 # 7. "the hysteretic behavior observed for the stress-strain curves … shows up as well in
 #    the order parameters": for S̃_m and S̃_r the mean distance between the loading and
 #    unloading branches (`ferrofem.curves.loop_gap`, the seeds' estimate) above 0.02; the
-#    reversible systems' S_m and S_r loops on the full sample average 0.001–0.012.
+#    reversible systems' S̃ loops on the full sample stay under 0.017 per seed.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -53,9 +53,10 @@ LATE_FALL = 0.01
 HIGHEST = 1.2
 SLIGHT = 0.5
 #: Statement 7: an order parameter's loop is open above this mean distance between the
-#: branches. On the full sample the systems without hysteresis (cov⇉, cov⇆, unmag) average
-#: 0.001–0.012 for S_m and S_r (single seeds up to 0.034), free's seeds 0.055–0.100 for S̃_m
-#: (benchmarks/RESULTS.md, "Seed spread of the figure measures").
+#: branches. On the full sample the systems without hysteresis (cov⇉, cov⇆, unmag) have
+#: S̃_m and S̃_r loops of 0.000–0.017 per seed (S_m and S_r up to 0.041), free's seeds
+#: 0.055–0.100 for S̃_m and 0.042–0.085 for S̃_r (benchmarks/RESULTS.md, "Seed spread of
+#: the figure measures").
 OPEN_LOOP = 0.02
 
 

@@ -203,13 +203,18 @@ def checks(demo, table, members, top: float, switches=None) -> None:
         demo.check(statement, False if False in ok else (True if all(ok) else None),
                    ", ".join(shown))
     # (e) the decline is approximately linear
-    lin = {s: Estimate([linear_misfit(lo) for lo, _ in members[(s, "S_m")]]) for s in ONSET}
-    ok = [curves.below(lin[s], LINEAR) for s in ONSET]
+    misfits = {s: [linear_misfit(lo) for lo, _ in members[(s, "S_m")]] for s in ONSET}
+    lin = {s: Estimate(v) for s, v in misfits.items()}
+    # a member whose decline does not fall along a line at all (+inf) contradicts it; the
+    # estimate over the seeds would drop it as not finite
+    ok = [False if np.isinf(misfits[s]).any() else curves.below(lin[s], LINEAR)
+          for s in ONSET]
     enough = top >= max(b for _, b in ONSET.values()) + LINEAR_SPAN - 1e-9
     demo.check(f"unmag, and alike cov⇉ and cov⇆: S_m decays approximately linearly after "
                f"its onset (rms misfit of a line under {LINEAR:.0%} of its fall)",
                (False if False in ok else (True if all(ok) else None)) if enough else None,
-               ", ".join(f"{LABELS[s]} {lin[s]:.2g}" for s in ONSET)
+               ", ".join(f"{LABELS[s]} " + ("no decay in a member" if np.isinf(misfits[s]).any()
+                                            else f"{lin[s]:.2g}") for s in ONSET)
                + ("" if enough else f"; the protocol ends at {top:.0%}"))
     # (f) free's late level
     lv = [late_level(lo) for lo, _ in members[("free", "S_m")]]

@@ -19,7 +19,9 @@
 # begin to rotate": every field's S_m declines before the protocol's end (150 %; SKIP on a
 # shorter protocol). Panel b, "a field of B_x = 10 B0 can effectively prevent the particle
 # rotations" at 100 %: the particle axes' mean tilt from the x axis (arccos |n_x|) at the
-# largest field under half of zero field's, beyond the one-seed margins (seed 1).
+# largest field under half of zero field's and under 10° (Fig. 4's "significant"), beyond
+# the one-seed margins (seed 1). The tilt, not the whole rotation angle: the snapshot shows
+# the axes, and a field along x exerts no torque on a roll about x.
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -47,8 +49,9 @@ from ferrofem.curves import Estimate, below, onset, plateau_ratio
 #: spread of S_r and at least this (its range on loading is 0.2–1).
 BARELY = 0.05
 #: "effectively prevent the particle rotations": the axes' mean tilt at 100 % under this
-#: share of zero field's.
+#: share of zero field's, and under `SIGNIFICANT_DEG` (Fig. 4's significant rotation).
 PREVENTED = 0.5
+SIGNIFICANT_DEG = 10.0
 
 
 def tilt(st) -> float:
@@ -140,9 +143,12 @@ def checks(demo, table, fields):
     st0 = demo.state("cov-aligned", 1.0, (fields[0], 0.0, 0.0))
     st1 = demo.state("cov-aligned", 1.0, (fields[-1], 0.0, 0.0))
     t0, t1 = (Estimate([tilt(st)]) if st is not None else Estimate([]) for st in (st0, st1))
+    ok = ([below(t1, Estimate([PREVENTED * t0.value])), below(t1, SIGNIFICANT_DEG)]
+          if t0.n and t1.n else [None])
     demo.check(f"B_x = {fields[-1]:g} prevents the particle rotations (the axes' mean tilt "
-               f"at 100 % under {PREVENTED:g} of zero field's)",
-               below(t1, Estimate([PREVENTED * t0.value])) if t0.n and t1.n else None,
+               f"at 100 % under {PREVENTED:g} of zero field's and under "
+               f"{SIGNIFICANT_DEG:g}°)", False if False in ok else
+               (True if all(ok) else None),
                f"{t1:.3g}° against {t0:.3g}°" if t0.n and t1.n else
                "no state at 100 %: " + ", ".join(f"{b:g} B0" for b, st in
                                             ((fields[0], st0), (fields[-1], st1)) if st is None))

@@ -23,8 +23,9 @@
 # B_y = 10 B0 has rotated the particles by a significant amount, but the chains are still
 # relatively ordered and aligned along the stretching axis": unstretched at the largest
 # field, the particles' mean rotation above 10° (Fig. 4's "significant") beyond the
-# one-seed margin, and the neighbour vectors' nematic tensor (Eq. 4) preferring the axis,
-# Q_xx above the largest eigenvalue of its y–z block by more than 0.1.
+# one-seed margin, and the neighbour vectors' nematic tensor (Eq. 4) with its principal
+# axis within 15° of x and its Q_xx above the largest eigenvalue of its y–z block by more
+# than 0.1 (a chain axis turned as a whole, as cov⇉'s at 10 B0 by 34°, FAILs).
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -122,8 +123,12 @@ def checks(demo, table, fields):
 
 
 #: "rotated by a significant amount": a mean rotation above this (as Fig. 4's check);
-#: "aligned along the stretching axis": the neighbours' Q_xx ahead by more than `AHEAD`.
+#: "aligned along the stretching axis": the neighbours' principal axis within `AXIS_DEG` of
+#: x, and their Q_xx ahead of the y–z block's largest eigenvalue by more than `AHEAD` (an
+#: axis, not a tie). Unstretched at 10 B0 on the full sample cov⇆'s axis lies along x
+#: (ahead by 0.60), cov⇉'s 34° off it (its chain segments turned; zero field: 1.49).
 SIGNIFICANT_DEG = 10.0
+AXIS_DEG = 15.0
 AHEAD = 0.1
 
 
@@ -131,7 +136,8 @@ def check_chains_kept(demo, b):
     """Unstretched at B_y = b: the particles rotated, their chains still along the axis."""
     statement = (f"at B_y = {b:g} unstretched the particles are rotated (mean > "
                  f"{SIGNIFICANT_DEG:g}°) but the chains still lie along the axis (the "
-                 f"neighbours' Q_xx ahead of the y–z block's by > {AHEAD})")
+                 f"neighbours' principal axis within {AXIS_DEG:g}° of x, Q_xx ahead by > "
+                 f"{AHEAD})")
     st = demo.state("cov-alternating", 0.0, (0.0, b, 0.0))
     if st is None:
         demo.check(statement, None, "no unstretched state")
@@ -140,9 +146,12 @@ def check_chains_kept(demo, b):
     x = np.asarray(st["centers"]) + np.asarray(st["U"])
     q = observables.nematic_tensor(observables.nearest_neighbour_vectors(x))
     ahead = float(q[0, 0] - np.linalg.eigvalsh(q[1:, 1:])[-1])
-    ok = [above(angle, SIGNIFICANT_DEG), bool(ahead > AHEAD)]
+    axis = np.linalg.eigh(q)[1][:, -1]
+    off = float(np.degrees(np.arccos(min(abs(axis[0]), 1.0))))
+    ok = [above(angle, SIGNIFICANT_DEG), bool(ahead > AHEAD and off < AXIS_DEG)]
     demo.check(statement, False if False in ok else (True if all(ok) else None),
-               f"mean rotation {angle:.3g}°; Q_xx {q[0, 0]:.3f}, ahead by {ahead:.3f}")
+               f"mean rotation {angle:.3g}°; principal axis {off:.0f}° off x, Q_xx "
+               f"{q[0, 0]:.3f}, ahead by {ahead:.3f}")
 
 
 #: Each polarity holds at least this fraction of the moments (the sample's chains alternate

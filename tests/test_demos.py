@@ -365,8 +365,8 @@ def test_fig08_force_checks_follow_the_paper(monkeypatch):
 def test_fig08_strong_field_prevents_the_rotations(monkeypatch):
     """Fig. 8b: the axes' mean tilt at 100 % under half of zero field's at the largest field.
 
-    Tilted 5° against 30°: PASS; 25° against 30°: FAIL; 13° (within the one-seed margins
-    of 15°): SKIP; a state missing: SKIP.
+    Tilted 5° against 30°: PASS; 25° against 30°, or 20° against 60° (under half, but
+    above 10°): FAIL; 9.5° (within its one-seed margin of 10°): SKIP; a state missing: SKIP.
     """
     strain = np.linspace(0.0, 1.5, 151)
     table = {(b, c): _branch(strain, _plateau(strain) if c == "force" else 1.0 - 0.3 * strain)
@@ -385,7 +385,8 @@ def test_fig08_strong_field_prevents_the_rotations(monkeypatch):
 
     assert verdict(30.0, 5.0)[0] is True
     assert verdict(30.0, 25.0)[0] is False
-    assert verdict(30.0, 13.0)[0] is None
+    assert verdict(30.0, 9.5)[0] is None
+    assert verdict(60.0, 20.0)[0] is False  # a third of zero field's, but 20° is no "prevented"
     passed, detail = verdict(30.0, None)
     assert passed is None and detail == "no state at 100 %: 10 B0"
 
@@ -899,12 +900,15 @@ def test_fig04_checks_follow_the_caption(monkeypatch):
     assert run({**good, "free": attached}, 1.5)[:2] == [True, False]
 
 
-def test_fig04_rotations_do_not_minimise_the_magnetic_energy(monkeypatch):
-    """The share of the dipole energy the rotations gain: measured, and judged.
+def test_fig04_rotations_not_magnetic_against_the_unmagnetised_ones(monkeypatch):
+    """The dipole energy the cov rotations gain, against the unmagnetised sample's rotations.
 
-    Six moments in a row along x, unstretched side by side (along y, the costly order):
-    turned 10° towards the head-to-tail minimum they gain a little of the way (PASS), turned
-    onto it all of it (FAIL), half-way in between a share the check cannot place (SKIP).
+    Six moments in a row along x, unstretched side by side (along y, the costly order),
+    turned about z towards the head-to-tail minimum. Turned fully (90°), they gain 3 |E|
+    and all of the way to the minimum. The unmagnetised sample not rotating: the gain is
+    the cov rotations' own, far above 0.1 |E| (FAIL); the unmagnetised sample rotating the
+    same way: the stiffness explains it all (PASS); a slight turn (2°) of cov alone: PASS; a
+    turn whose gain lies within the margins of 0.1: SKIP.
     """
     import importlib
 
@@ -914,25 +918,33 @@ def test_fig04_rotations_do_not_minimise_the_magnetic_energy(monkeypatch):
     x = np.column_stack([2.5 * np.arange(6), np.zeros(6), np.zeros(6)])
 
     def state(deg):
-        a = np.radians(deg)
-        m = 10.0 * np.tile([np.sin(a), np.cos(a), 0.0], (6, 1))
-        return {"centers": x, "U": np.zeros_like(x), "moments": m,
-                "rot": np.tile([0.0, 0.0, a], (6, 1))}
+        a = np.radians(deg)  # turned by a about -z: from +y towards +x
+        return {"centers": x, "U": np.zeros_like(x),
+                "moments": 10.0 * np.tile([np.sin(a), np.cos(a), 0.0], (6, 1)),
+                "rot": np.tile([0.0, 0.0, -a], (6, 1))}
 
-    start = state(0.0)
-    gain = {d: module.magnetic_gain(start, state(d)) for d in (10.0, 50.0, 90.0)}
-    assert gain[90.0] == pytest.approx(1.0, abs=1e-6)  # the row head to tail is the minimum
-    assert 0.0 < gain[10.0] < 0.2 and 0.4 < gain[50.0] < 0.9, gain
+    full = module.magnetic_gains(state(0.0), state(90.0), state(0.0), state(0.0))
+    assert full["own"] == pytest.approx(3.0, rel=1e-9) and full["matrix"] == 0.0
+    assert full["share"] == pytest.approx(1.0, abs=1e-6)
+    same = module.magnetic_gains(state(0.0), state(90.0), state(0.0), state(90.0))
+    assert same["matrix"] == pytest.approx(3.0, rel=1e-9)
     states = {s: [state(30.0)] for s in ("free", "cov-aligned", "cov-alternating", "unmag")}
 
-    def verdict(deg, top=1.5):
-        g = [gain[deg] * (1 + 0.01 * k) for k in range(3)]
+    def verdict(cov_deg, unmag_deg, top=1.5):
+        g = [module.magnetic_gains(state(0.0), state(cov_deg), state(0.0), state(unmag_deg))
+             for _ in range(3)]
+        for k, gk in enumerate(g):  # three seeds, slightly apart
+            gk["own"] += 0.002 * k
         return run(states, top, {"cov-aligned": g, "cov-alternating": g})[-1]
 
-    assert verdict(10.0) is True
-    assert verdict(90.0) is False
-    assert verdict(50.0) is None
-    assert verdict(10.0, top=0.6) is None  # the protocol ends before 100 %
+    assert verdict(90.0, 0.0) is False
+    assert verdict(90.0, 90.0) is True
+    assert verdict(2.0, 0.0) is True
+    tenth = next(d for d in np.arange(1.0, 30.0, 0.05)
+                 if module.magnetic_gains(state(0.0), state(d), state(0.0),
+                                          state(0.0))["own"] > 0.1)
+    assert verdict(tenth, 0.0) is None  # the seeds' spread straddles 0.1
+    assert verdict(90.0, 0.0, top=0.6) is None  # the protocol ends before 100 %
     assert run(states, 1.5)[-1] is None  # not measured
 
 
@@ -1128,12 +1140,17 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     # strain) is no linear decay: FAIL; with too little strain after the onsets: SKIP
     levelling = 1.0 - 0.5 * (1.0 - np.exp(-np.maximum(strain - 0.3, 0.0) / 0.05))
     assert run(*tables(0.3, s_m={"unmag": levelling}), 1.5)[12] is False
+    # cov⇆'s S_m falling 0.06 and recovering after it: its fitted line rises, no decay
+    dip = 0.88 - 0.06 * np.exp(-((strain - 0.55) / 0.1) ** 2) + 0.2 * np.maximum(strain - 0.7, 0)
+    assert run(*tables(0.3, s_m={"cov-alternating": dip}), 1.5)[12] is False
     assert run(*tables(0.3), 0.5)[12] is None
     # (f) free recovering to 0.8 of 0.9 (not low), or still rising by 0.25 over 100–150 %
     # (not constant): FAIL; a protocol that ends before 150 %: SKIP
     high = np.where(strain < 0.4, 0.9 - 2 * strain, np.minimum(0.1 + 2 * (strain - 0.4), 0.8))
     assert run(*tables(0.3, s_m={"free": high}), 1.5)[13] is False
-    rising = np.where(strain < 0.4, 0.9 - 2 * strain, 0.1 + 0.5 * (strain - 0.4))
+    # low (0.25–0.4 of 0.9) but rising by 0.15 over 100–150 %: FAILs "constant" alone
+    rising = np.where(strain < 0.4, 0.9 - 2 * strain,
+                      np.minimum(0.1 + 0.5 * (strain - 0.4), 0.25 + 0.3 * (strain - 1.0)))
     assert run(*tables(0.3, s_m={"free": rising}), 1.5)[13] is False
     assert run(*tables(0.3), 1.2)[13] is None
     # a system's members not computed: its own statements and those that compare it with
@@ -1247,8 +1264,8 @@ def test_fig12_particles_rotated_but_chains_along_the_axis(monkeypatch):
     """Panel b's text: rotated by > 10° on average, the neighbours still along x.
 
     Two chains along x (PASS); the same particles barely rotated (3°: FAIL); rotated but
-    rearranged into pairs across the axis (FAIL); 9.5° (within the one-seed margin of
-    10°): SKIP; no unstretched state: SKIP.
+    rearranged into chains across the axis, or with the chains turned by 34° (FAIL); 9.5°
+    (within the one-seed margin of 10°): SKIP; no unstretched state: SKIP.
     """
     along = np.array([[2.0 * i, 6.0 * j, 0.0] for j in range(2) for i in range(8)])
     across = along[:, [1, 0, 2]]
@@ -1274,6 +1291,9 @@ def test_fig12_particles_rotated_but_chains_along_the_axis(monkeypatch):
     assert verdict() is True
     assert verdict(deg=3.0) is False
     assert verdict(x=across) is False
+    # the two chains turned as wholes by 34° about z: a clear axis, but off x: FAIL
+    c, s_ = np.cos(np.radians(34.0)), np.sin(np.radians(34.0))
+    assert verdict(x=along @ np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])) is False
     assert verdict(deg=9.5) is None
     assert verdict(x=None) is None
 
