@@ -4,13 +4,17 @@
 # The quick sample (`scenes/quick_sample.toml`: P1 tetrahedra of 0.35 R, the paper's own
 # discretisation, inverted cells tolerated) against the same sample in the locking-free
 # discretisation (`scenes/quick_sample_converged.toml`: P2 with a condensed cell pressure,
-# 0.5 R at the particles, 0.15 R in the gaps; inverted cells refused). For every system it
+# 0.5 R at the particles, 0.15 R in the gaps; inverted cells refused), and in its cheaper
+# variant without gap refinement (`scenes/quick_sample_mixed.toml`: the same formulation at
+# 0.35 R; within a few per cent of the gap-resolved forces where both were run). For every
+# system it
 # prints the clamp force at 2, 10, 30 and 50 % strain, the initial slope (over the first
 # 2 %), the plateau ratio (the mean slope over 10–50 % over the initial one; the paper's
 # superelastic plateau is a ratio well below 1, the figure demo's check takes < 1/3) and the
 # hysteresis area of the first cycle, and draws both sets of curves side by side.
 #
-# Run: `python demos/converged_fig03.py [--systems unmag,cov-aligned]`; runs go to
+# Run: `python demos/converged_fig03.py [--systems unmag,cov-aligned] [--kinds
+# paper,mixed]`; runs go to
 # `out/fig03_converged/<discretisation>/<system>` and are reused when complete (a stopped
 # run is shown up to where it got). `--plot-only` draws what exists.
 
@@ -29,16 +33,21 @@ from figures_common import COLOURS, LABELS
 
 TOP = Path(__file__).resolve().parents[1]
 SCENES = {"paper": TOP / "scenes" / "quick_sample.toml",
-          "converged": TOP / "scenes" / "quick_sample_converged.toml"}
+          "converged": TOP / "scenes" / "quick_sample_converged.toml",
+          "mixed": TOP / "scenes" / "quick_sample_mixed.toml"}
+NAMES = {"paper": "paper's discretisation (P1, 0.35 R)",
+         "converged": "converged (P2 mixed, gaps 0.15 R)",
+         "mixed": "P2 mixed, 0.35 R, no gap refinement"}
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 
 
 def run_member(kind: str, system: str, out: Path, allow_inverted: bool = True) -> Path:
     """Run (or reuse) one member: the scene of `kind` with the coupling `system`.
 
-    The converged scene refuses inverted cells; with `allow_inverted` its runs tolerate them
-    as the paper's discretisation does (`solver.allow_inverted`), so that they go on past the
-    strain where the first gap cell degenerates (docs/accuracy.md, "The locking-free end").
+    The locking-free scenes refuse inverted cells; with `allow_inverted` their runs tolerate
+    them as the paper's discretisation does (`solver.allow_inverted`), so that they go on
+    past the strain where the first gap cell degenerates (docs/accuracy.md, "The
+    locking-free end").
     """
     d = out / kind / system
     summary = d / "summary.json"
@@ -46,7 +55,7 @@ def run_member(kind: str, system: str, out: Path, allow_inverted: bool = True) -
         return d
     d.parent.mkdir(parents=True, exist_ok=True)
     text = SCENES[kind].read_text().replace('coupling = "free"', f'coupling = "{system}"')
-    if kind == "converged" and allow_inverted:
+    if kind != "paper" and allow_inverted:
         text += "\n[solver]\nallow_inverted = true\n"
     scene = d.parent / f"{system}.toml"
     scene.write_text(text)
@@ -102,6 +111,8 @@ def main(argv=None) -> int:
     """Run (or reuse) the members, print the measures, draw the figure."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--systems", default=",".join(SYSTEMS))
+    ap.add_argument("--kinds", default=",".join(SCENES),
+                    help=f"discretisations, one panel each (of {', '.join(SCENES)})")
     ap.add_argument("--out", type=Path, default=TOP / "out" / "fig03_converged")
     ap.add_argument("--figure", type=Path, default=None,
                     help="image written (default OUT/fig03_converged.png)")
@@ -110,8 +121,12 @@ def main(argv=None) -> int:
                     help="converged runs refuse inverted cells (they stop where one appears)")
     args = ap.parse_args(argv)
     systems = [s for s in args.systems.split(",") if s]
+    kinds = [k for k in args.kinds.split(",") if k]
+    unknown = [k for k in kinds if k not in SCENES]
+    if unknown:
+        ap.error(f"--kinds: unknown {', '.join(unknown)} (known: {', '.join(SCENES)})")
     table = {}
-    for kind in SCENES:
+    for kind in kinds:
         for s in systems:
             d = args.out / kind / s
             if not args.plot_only:
@@ -123,12 +138,12 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.8), sharey=True)
-    names = {"paper": "paper's discretisation (P1, 0.35 R)",
-             "converged": "converged (P2 mixed, gaps 0.15 R)"}
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.75 * len(kinds), 3.8), sharey=True,
+                             squeeze=False)
+    axes = axes[0]
     print(f"{'discretisation':14s} {'system':16s} {'status':12s} {'F2':>7s} {'F10':>7s} "
           f"{'F30':>7s} {'F50':>7s} {'slope0':>8s} {'plateau':>8s} {'hyst':>8s}")
-    for ax, kind in zip(axes, SCENES, strict=True):
+    for ax, kind in zip(axes, kinds, strict=True):
         for s in systems:
             load, unload, status = table[kind, s]
             if len(load):
@@ -141,7 +156,7 @@ def main(argv=None) -> int:
                 f"{m.get(k, np.nan):7.3f}" for k in ("F2", "F10", "F30", "F50")) +
                 f" {m.get('initial slope', np.nan):8.2f} {m.get('plateau ratio', np.nan):8.3f}"
                 f" {m.get('hysteresis', np.nan):8.4f}")
-        ax.set_title(names[kind], fontsize=10)
+        ax.set_title(NAMES[kind], fontsize=10)
         ax.set_xlabel("strain ΔL/L0")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("clamp force F (F0)")
