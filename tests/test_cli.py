@@ -433,3 +433,11 @@ def test_a_petsc_option_petsc_refuses_stops_before_meshing(tmp_path, capsys, whe
     assert "Unable to find requested KSP type cgg" in err, err
     assert "were not used" not in err  # one message: no solver ran
     assert (sorted(cache.glob("*.msh")) if cache.exists() else []) == before
+
+
+@pytest.mark.parametrize("scene", sorted((Path(__file__).resolve().parents[1] / "scenes")
+                                         .glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_scene_validates(scene, capsys):
+    """`ferrofem check` accepts each scene in scenes/ (a broken key or value exits 2)."""
+    assert main(["check", str(scene)]) == 0
+    assert "# ferrofem scene, resolved" in capsys.readouterr().out
