@@ -32,8 +32,9 @@ import sys
 import numpy as np
 from figures_common import LABELS, Demo, detached_share, parser, pyplot, snapshot
 
-from ferrofem import curves
+from ferrofem import curves, magnetics
 from ferrofem.curves import Estimate
+from ferrofem.rotations import expm_many
 
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")
 
@@ -69,9 +70,6 @@ def magnetic_gains(start, stretched, unmag_start, unmag_stretched) -> dict[str, 
 
     NaN throughout without moments.
     """
-    from ferrofem import magnetics
-    from ferrofem.rotations import expm_many
-
     x = np.asarray(stretched["centers"]) + np.asarray(stretched["U"])
     m, m0 = np.asarray(stretched["moments"]), np.asarray(start["moments"])
     size = float(np.linalg.norm(m, axis=1).mean())
@@ -145,6 +143,7 @@ def checks(demo, states, top: float, gains=None) -> None:
                f"sample's rotations by under {MAGNETIC:g} of |E|)",
                (False if False in ok else (True if all(ok) else None)) if top >= 1.0 else None,
                shown + ("" if top >= 1.0 else f"; the protocol ends at {top:.0%}"))
+
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
