@@ -30,7 +30,16 @@
 import sys
 
 import numpy as np
-from figures_common import LABELS, Demo, detached_share, parser, pyplot, snapshot
+from figures_common import (
+    LABELS,
+    SIGNIFICANT_DEG,
+    Demo,
+    detached_share,
+    mean_rotation_deg,
+    parser,
+    pyplot,
+    snapshot,
+)
 
 from ferrofem import curves, magnetics
 from ferrofem.curves import Estimate
@@ -46,7 +55,6 @@ FLIPPED_NX = 0.7
 HALF = (0.3, 0.7)
 #: "significant particle rotations" at 100 %: a mean rotation angle above 10°; unmag's
 #: "similar pattern": its mean angle within a factor 1.5 of the cov systems'.
-SIGNIFICANT_DEG = 10.0
 SIMILAR = 1.5
 #: "the primary reason for these rotations is not the magnetic interaction": the cov
 #: rotations' dipole-energy gain above unmag's rotations' by under this share of |E|.
@@ -87,10 +95,6 @@ def magnetic_gains(start, stretched, unmag_start, unmag_stretched) -> dict[str, 
             "share": float((e0 - e) / room) if room > 0 else float("nan")}
 
 
-def _mean_angle(st) -> float:
-    return float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())
-
-
 def checks(demo, states, top: float, gains=None) -> None:
     """The caption's statements, for `demo.check`, over the seeds' states.
 
@@ -115,13 +119,13 @@ def checks(demo, states, top: float, gains=None) -> None:
                f"the chain axis, |r̂_x| < cos 45°: {HALF[0]:.0%}–{HALF[1]:.0%} of them)",
                curves.inside(d, *HALF) if top >= 0.35 else None,
                f"fraction {d:.3g} over {d.n} seed(s)")
-    angle = {s: Estimate([_mean_angle(st) for st in states[s]]) for s in SYSTEMS[1:]}
+    angle = {s: Estimate([mean_rotation_deg(st) for st in states[s]]) for s in SYSTEMS[1:]}
     for s in ("cov-aligned", "cov-alternating"):
         demo.check(f"{LABELS[s]} at 100 %: significant particle rotations (mean angle > "
                    f"{SIGNIFICANT_DEG:g}°)",
                    curves.above(angle[s], SIGNIFICANT_DEG) if top >= 1.0 else None,
                    f"mean {angle[s]:.3g}°" if top >= 1.0 else f"the protocol ends at {top:.0%}")
-    cov = Estimate([_mean_angle(st) for s in ("cov-aligned", "cov-alternating")
+    cov = Estimate([mean_rotation_deg(st) for s in ("cov-aligned", "cov-alternating")
                     for st in states[s]])
     r = curves.quotient(angle["unmag"], cov)
     ok = curves.inside(r, 1 / SIMILAR, SIMILAR) if top >= 1.0 else None

@@ -36,6 +36,7 @@ import numpy as np
 from figures_common import (
     BEYOND,
     FIELDS_COV,
+    SIGNIFICANT_DEG,
     by_field,
     every,
     field_figure,
@@ -51,7 +52,6 @@ BARELY = 0.05
 #: "effectively prevent the particle rotations": the axes' mean tilt at 100 % under this
 #: share of zero field's, and under `SIGNIFICANT_DEG` (Fig. 4's significant rotation).
 PREVENTED = 0.5
-SIGNIFICANT_DEG = 10.0
 
 
 def tilt(st) -> float:

@@ -39,10 +39,12 @@ import sys
 import numpy as np
 from figures_common import (
     FIELDS_COV,
+    SIGNIFICANT_DEG,
     by_field,
     every,
     field_figure,
     gradually_removed,
+    mean_rotation_deg,
     no_stiffening,
     plateau_removed,
 )
@@ -127,7 +129,6 @@ def checks(demo, table, fields):
 #: x, and their Q_xx ahead of the y–z block's largest eigenvalue by more than `AHEAD` (an
 #: axis, not a tie). Unstretched at 10 B0 on the full sample cov⇆'s axis lies along x
 #: (ahead by 0.60), cov⇉'s 34° off it (its chain segments turned; zero field: 1.49).
-SIGNIFICANT_DEG = 10.0
 AXIS_DEG = 15.0
 AHEAD = 0.1
 
@@ -142,7 +143,7 @@ def check_chains_kept(demo, b):
     if st is None:
         demo.check(statement, None, "no unstretched state")
         return
-    angle = Estimate([float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())])
+    angle = Estimate([mean_rotation_deg(st)])
     x = np.asarray(st["centers"]) + np.asarray(st["U"])
     q = observables.nematic_tensor(observables.nearest_neighbour_vectors(x))
     ahead = float(q[0, 0] - np.linalg.eigvalsh(q[1:, 1:])[-1])

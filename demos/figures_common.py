@@ -533,6 +533,15 @@ def seed_spread(loading, floor: float) -> float:
     return max(float(np.nanmean(std)) if ok else 0.0, floor)
 
 
+#: A mean particle rotation above this is "significant" (Figs. 4, 8, 12).
+SIGNIFICANT_DEG = 10.0
+
+
+def mean_rotation_deg(st) -> float:
+    """The mean angle of the particles' rotations in a state, in degrees."""
+    return float(np.degrees(np.linalg.norm(np.asarray(st["rot"]), axis=1)).mean())
+
+
 #: A particle counts as detached from its chain when its nearest neighbour lies more than
 #: 45° off the chain axis (unstretched every neighbour lies along it).
 OFF_AXIS = np.sqrt(0.5)

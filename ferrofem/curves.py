@@ -64,13 +64,24 @@ def hysteresis_area(loading, unloading) -> float:
     Returns:
         The area, in F0 (times unit strain).
     """
+    ok = _closed_loop(loading, unloading)
+    if ok is None:
+        return float("nan")
+    return float(np.trapz(loading.mean[ok] - unloading.mean[ok], loading.strain[ok]))
+
+
+def _closed_loop(loading, unloading):
+    """The strains of a complete loop (a mask), or None.
+
+    Complete: the unloading branch covers every strain the loading branch has, with the same
+    members, on at least two strains.
+    """
     ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
     loaded = np.isfinite(loading.mean)
     if (ok.sum() < 2 or (loaded & ~np.isfinite(unloading.mean)).any()
             or (loading.count[loaded] != unloading.count[loaded]).any()):
-        return float("nan")
-    e = loading.strain[ok]
-    return float(np.trapz(loading.mean[ok] - unloading.mean[ok], e))
+        return None
+    return ok
 
 
 def loop_gap(loading, unloading) -> float:
@@ -80,10 +91,8 @@ def loop_gap(loading, unloading) -> float:
     hysteresis is the mean distance between the branches. NaN under the same conditions as
     `hysteresis_area`: the unloading branch covering every strain loaded, same members.
     """
-    ok = np.isfinite(loading.mean) & np.isfinite(unloading.mean)
-    loaded = np.isfinite(loading.mean)
-    if (ok.sum() < 2 or (loaded & ~np.isfinite(unloading.mean)).any()
-            or (loading.count[loaded] != unloading.count[loaded]).any()):
+    ok = _closed_loop(loading, unloading)
+    if ok is None:
         return float("nan")
     return float(np.mean(np.abs(loading.mean[ok] - unloading.mean[ok])))
 
