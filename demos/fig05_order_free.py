@@ -24,7 +24,13 @@
 # 7. "the hysteretic behavior observed for the stress-strain curves … shows up as well in
 #    the order parameters": for S̃_m and S̃_r the mean distance between the loading and
 #    unloading branches (`ferrofem.curves.loop_gap`, the seeds' estimate) above 0.02; the
-#    reversible systems' S̃ loops on the full sample stay under 0.017 per seed.
+#    reversible systems' S̃ loops on the full sample stay under 0.017 per seed;
+# 8. "the strain regime where the order parameters change significantly coincides with the
+#    position of the superelastic plateau": the minima of S̃_m and S̃_r (the middle of that
+#    regime) lie inside the plateau's span (`ferrofem.curves.plateau_extent`: the longest
+#    run of 5 % windows of the loading curve up to 100 % softer than the gel over
+#    100–150 %), beyond the seeds' margins on each side; a FAIL where a seed has no
+#    plateau, a SKIP without curves to 150 %.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 
@@ -87,12 +93,14 @@ def preferences(states) -> dict[str, list[float]]:
 
 
 def checks(demo, table, members, top: float, starts=None) -> None:
-    """Statements 1–7 of the module docstring, for `demo.check`.
+    """Statements 1–8 of the module docstring, for `demo.check`.
 
     Args:
         demo: has ``check(statement, passed, detail)``.
         table: {column: (loading, unloading)} averaged over the members.
-        members: {column: [(loading, unloading), ...]} one pair per member.
+        members: {column: [(loading, unloading), ...]} one pair per member, for the columns
+            of `COLUMNS` and (statement 8) ``"force"``; without ``"force"`` statement 8 is a
+            SKIP.
         top: the largest strain of the protocol.
         starts: `preferences` of the members' unstretched states (None: none saved).
     """
@@ -155,6 +163,33 @@ def checks(demo, table, members, top: float, starts=None) -> None:
                f"loading and unloading > {OPEN_LOOP}, S̃_m and S̃_r)",
                False if False in ok else (True if all(ok) else None),
                f"S̃_m {gap['S_m_tilde']:.3g}, S̃_r {gap['S_r_tilde']:.3g}")
+    coincide(demo, members)
+
+
+def coincide(demo, members) -> None:
+    """Statement 8: the minima of S̃_m and S̃_r inside each seed's plateau."""
+    statement = ("the order changes where the superelastic plateau lies (the minima of S̃_m "
+                 "and S̃_r inside the span of the plateau, `plateau_extent`)")
+    extents = [curves.plateau_extent(lo) for lo, _ in members.get("force", [])]
+    seeds = [k for k, x in enumerate(extents) if np.isfinite(x[0])]
+    if not seeds:
+        demo.check(statement, None, "no force curve to 150 %")
+        return
+    flat = [k for k in seeds if extents[k][0] == 0]
+    if flat:
+        demo.check(statement, False, f"no plateau on {len(flat)} of {len(seeds)} seeds")
+        return
+    ok, shown = [], []
+    for c in COLUMNS:
+        at = {k: curves.minimum_at(members[c][k][0]) for k in seeds}
+        after = Estimate([at[k] - extents[k][1] for k in seeds], tolerance=0.0)
+        before = Estimate([extents[k][2] - at[k] for k in seeds], tolerance=0.0)
+        ok += [curves.above(after, 0.0), curves.above(before, 0.0)]
+        shown.append(f"{c.replace('_tilde', '~')} {after:.2g} after its start, {before:.2g} "
+                     "before its end")
+    span = Estimate([extents[k][1] for k in seeds]), Estimate([extents[k][2] for k in seeds])
+    demo.check(statement, False if False in ok else (True if all(ok) else None),
+               f"plateau {span[0]:.2g} to {span[1]:.2g}; " + "; ".join(shown))
 
 
 def main(argv=None) -> int:
@@ -181,7 +216,7 @@ def main(argv=None) -> int:
     fig.tight_layout()
     demo.save_figure(fig, "fig05_order_free")
 
-    members = {c: demo.member_curves("free", c, grid=grid) for c in COLUMNS}
+    members = {c: demo.member_curves("free", c, grid=grid) for c in (*COLUMNS, "force")}
     states = [demo.state("free", 0.0, seed=s) for s in demo.mode.seeds]
     checks(demo, table, members, demo.mode.scene.load.max_strain,
            preferences([st for st in states if st is not None]))

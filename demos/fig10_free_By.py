@@ -28,7 +28,11 @@
 # beyond the one-seed margins (a SKIP within them or while a field is missing, a FAIL
 # where one is steeper beyond them). The detachment of (10) is read from the neighbours:
 # a particle detached along its chain keeps its neighbour on the axis, so the share is a
-# lower bound.
+# lower bound. (12) "it influences the superelasticity, causing the plateau to be confined to
+# a smaller strain interval": at each field between zero and the largest, the plateau's
+# width (`ferrofem.curves.plateau_extent`: the longest run of 5 % windows of the loading
+# curve up to 100 % whose slopes lie below the gel's over 100–150 %) below zero field's
+# beyond the one-seed margins (a SKIP within them, or without the strains to 150 %).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -50,6 +54,7 @@ from ferrofem.curves import (
     mean_slope,
     minimum_at,
     order_drop,
+    plateau_extent,
     plateau_ratio,
     relative_hysteresis,
 )
@@ -140,6 +145,19 @@ def checks(demo, table, fields):
     told = [bool(v > 0.5) for v in r.values() if np.isfinite(v)]
     demo.check("S̃_m and S̃_r strongly correlated at the fields below the largest (r > 0.5)",
                every(told, len(told) < len(r)), "r at " + by_field(r))
+    ext = {b: plateau_extent(table[(b, "force")][0]) for b in demo.paper_fields}
+    mids = demo.paper_fields[1:-1]
+    w0 = Estimate([ext[fields[0]][0]])
+    told = [below(Estimate([ext[b][0]]), w0) for b in mids if np.isfinite(ext[b][0])]
+    demo.check("the plateau confined to a smaller strain interval at the fields below the "
+               "largest (its width, `plateau_extent`, below zero field's beyond the "
+               "one-seed margins)",
+               every(told, len(told) < len(mids)),
+               "width at " + by_field({b: ext[b][0] for b in demo.paper_fields[:-1]})
+               + "; spans " + ", ".join(f"{b:g} B0: {100 * ext[b][1]:.0f}–"
+                                        f"{100 * ext[b][2]:.0f} %"
+                                        for b in demo.paper_fields[:-1]
+                                        if np.isfinite(ext[b][1])))
 
 
 #: (10) "a significant portion": at least this share.

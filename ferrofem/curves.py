@@ -49,6 +49,47 @@ def plateau_ratio(loading, window=(0.1, 0.5), initial=(0.0, 0.02)) -> float:
     return mean_slope(loading, window[0], b) / mean_slope(loading, *initial)
 
 
+#: The plateau's extent (`plateau_extent`): windows of PLATEAU_WINDOW strain over the
+#: loading branch up to PLATEAU_END, compared with the mean slope over LATE_GEL, where the
+#: superelastic features are over and the gel stretches as an ordinary solid. On the full
+#: sample a window of 5 % resolves free's plateau (from 10–20 % to 45 % on the four seeds at
+#: zero field) without being dominated by single snaps (benchmarks/RESULTS.md, "The
+#: plateau's extent").
+PLATEAU_WINDOW = 0.05
+PLATEAU_END = 1.0
+LATE_GEL = (1.0, 1.5)
+
+
+def plateau_extent(loading) -> tuple[float, float, float]:
+    """(width, first, last): where the loading curve is softer than the late gel.
+
+    The branch is cut into windows of `PLATEAU_WINDOW` strain from 0 to `PLATEAU_END`; a
+    window is soft when its secant slope is below the mean slope over `LATE_GEL`. The
+    plateau is the run of soft windows with the most of them, a single stiffer window
+    inside it bridged (a snap-back within the plateau), so that a soft window far beyond
+    it (a late snap) does not stretch it. width: the total strain of its soft windows;
+    first, last: where it starts and ends (NaN with no soft window, the width then 0). All
+    three NaN where the branch does not reach the end of `LATE_GEL` (the late slope is
+    unknown).
+    """
+    nan = float("nan")
+    late = mean_slope(loading, *LATE_GEL)
+    if not np.isfinite(late):
+        return nan, nan, nan
+    ok = np.isfinite(loading.mean)
+    e, F = loading.strain[ok], loading.mean[ok]
+    starts = np.arange(0.0, PLATEAU_END - PLATEAU_WINDOW + 1e-9, PLATEAU_WINDOW)
+    slopes = (np.interp(starts + PLATEAU_WINDOW, e, F) - np.interp(starts, e, F)) \
+        / PLATEAU_WINDOW
+    soft = np.flatnonzero(slopes < late - 1e-9 * abs(late))  # (a straight line has none)
+    if soft.size == 0:
+        return 0.0, nan, nan
+    runs = np.split(soft, np.flatnonzero(np.diff(soft) > 2) + 1)  # gaps of one bridged
+    run = max(runs, key=len)  # (the first of the longest)
+    return (float(run.size * PLATEAU_WINDOW), float(starts[run[0]]),
+            float(starts[run[-1]] + PLATEAU_WINDOW))
+
+
 def hysteresis_area(loading, unloading) -> float:
     """∫F dε on loading minus ∫F dε on unloading (averaged curves, common grid).
 

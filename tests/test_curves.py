@@ -42,6 +42,23 @@ def test_plateau_ratio_of_a_curve_with_a_plateau_and_without():
     assert np.isnan(curves.plateau_ratio(short))  # below 30 % the window says nothing
 
 
+def test_plateau_extent_is_where_the_curve_is_softer_than_the_late_gel():
+    e = np.linspace(0.0, 1.5, 151)
+    # steep to 10 %, flat to 40 %, then steeper than the late slope (100 from 100 % on)
+    F = piecewise(e, [0.0, 0.1, 0.4, 0.6, 1.0, 1.5], [1000.0, 0.0, 400.0, 150.0, 100.0])
+    assert curves.plateau_extent(branch(e, F)) == pytest.approx((0.3, 0.1, 0.4), abs=1e-12)
+    # a stiffer window inside the plateau (a snap-back at 25–30 %) is bridged; a soft
+    # window alone at 80–85 %, beyond a gap of several, is not part of it
+    G = F + 2000.0 * np.clip(e - 0.25, 0.0, 0.05) - 1000.0 * np.clip(e - 0.8, 0.0, 0.05)
+    assert curves.plateau_extent(branch(e, G)) == pytest.approx((0.25, 0.1, 0.4), abs=1e-12)
+    # two stiffer windows in a row split it: the longer part is the plateau
+    H = F + 2000.0 * np.clip(e - 0.15, 0.0, 0.1)
+    assert curves.plateau_extent(branch(e, H)) == pytest.approx((0.15, 0.25, 0.4), abs=1e-12)
+    # a curve never softer than its end: no plateau; one that stops at 120 %: unknown
+    assert curves.plateau_extent(branch(e, 100.0 * e))[0] == 0.0
+    assert np.isnan(curves.plateau_extent(branch(e, np.where(e <= 1.2, F, np.nan)))).all()
+
+
 def test_hysteresis_area_between_two_branches_and_nan_when_incomplete():
     lo = branch(GRID, 10.0 * GRID + 1.0)
     un = branch(GRID, 10.0 * GRID)  # one F0 lower everywhere: the area is 1 × 0.6

@@ -948,6 +948,45 @@ def test_fig04_rotations_not_magnetic_against_the_unmagnetised_ones(monkeypatch)
     assert run(states, 1.5)[-1] is None  # not measured
 
 
+def test_fig10_plateau_confined_to_a_smaller_strain_interval(monkeypatch):
+    """Fig. 10 (12): the plateau's width at the fields between 0 and 3 B0 below zero field's.
+
+    Curves to 150 %, flat from 10 % to `end`, then 400 F0 per unit strain to 80 % and 100
+    (the late gel) beyond. Zero field flat to 50 % (width 0.4): at 1 and 2 B0 flat to 30
+    and 20 % PASS; at 1 B0 wider (flat to 70 %) FAILs, as wide or slightly narrower (inside
+    the one-seed margins) is a SKIP, and so is a field not computed; a protocol that ends
+    at 60 % cannot tell.
+    """
+    run = _field_checks(monkeypatch, "fig10_free_By")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def force(end):
+        knots = [0.0, 0.1, end, 0.8, 1.5]
+        slopes = [1000.0, 0.0, 400.0, 100.0]
+        F = np.zeros_like(strain)
+        for (a, b), k in zip(zip(knots[:-1], knots[1:], strict=True), slopes, strict=True):
+            F += k * (np.clip(strain, a, b) - a)
+        return _cycle(strain, F, F)
+
+    fields = (0.0, 1.0, 2.0, 3.0)
+    table = {(0.0, "force"): force(0.5), (1.0, "force"): force(0.3),
+             (2.0, "force"): force(0.2), (3.0, "force"): _cycle(strain, 300 * strain,
+                                                                300 * strain)}
+    result = run(table, fields)[11]
+    assert result == (True, "width at 0: 0.400, 1: 0.200, 2: 0.100; spans 0 B0: 10–50 %, "
+                            "1 B0: 10–30 %, 2 B0: 10–20 %"), result
+    table[(1.0, "force")] = force(0.7)
+    assert run(table, fields)[11][0] is False
+    for end in (0.5, 0.45):
+        table[(1.0, "force")] = force(end)
+        assert run(table, fields)[11][0] is None, end
+    del table[(1.0, "force")]
+    assert run(table, fields)[11][0] is None
+    short = {k: _cycle(strain[:61], v[0].mean[:61], v[1].mean[:61])
+             for k, v in table.items()}
+    assert run(short, fields)[11][0] is None
+
+
 def test_fig05_checks_follow_the_paper(monkeypatch):
     """Fig. 5: axis preferred at 0, joint minimum near 35 %, both rising again, r > 0.5.
 
@@ -963,10 +1002,17 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
                      depth + (end - depth) * (strain - at) / (1.5 - at))
         return v + 0.005 * seed - late * np.clip((strain - 1.4) / 0.1, 0, 1)
 
+    def plateau(a, b, n):  # steep to a, flat to b, 400 to 80 %, the late gel's 100 beyond
+        knots, slopes = [0.0, a, b, 0.8, 1.5], [1000.0, 0.0, 400.0, 100.0]
+        F = sum(k * (np.clip(strain, lo, hi) - lo)
+                for (lo, hi), k in zip(zip(knots[:-1], knots[1:], strict=True), slopes,
+                                       strict=True))
+        return [_cycle(strain[:n], F[:n] + seed, F[:n] + seed) for seed in range(3)]
+
     def case(at, depth, end, top=1.5, at_r=None, end_r=None, starts=along, late=0.1,
-             loop=0.06, unloaded=True):
+             loop=0.06, unloaded=True, flat=(0.1, 0.5)):
         # `loop`: the unloading branch lies up to this far below the loading one (each
-        # seed's, or one for all)
+        # seed's, or one for all); `flat`: the force's plateau (None: no force curves)
         n = int(round(top / 0.01)) + 1
         bump = np.sin(np.pi * strain[:n] / top)  # mean 2/π
         loops = np.broadcast_to(loop, (3,))
@@ -979,9 +1025,18 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
         m = {"S_m_tilde": members(at, end),
              "S_r_tilde": members(at if at_r is None else at_r, end if end_r is None else end_r)}
         table = {c: m[c][0] for c in m}
+        if flat is not None:
+            m["force"] = plateau(*flat, n)
         return run(table, m, top, starts)
 
-    assert case(0.35, 0.05, 0.6) == [True] * 8
+    assert case(0.35, 0.05, 0.6) == [True] * 9
+    # the order's minima at 35 % and the plateau over 10–30 % (or 40–70 %): they do not
+    # coincide, FAIL; no force curves, or none to 150 %: SKIP
+    assert case(0.35, 0.05, 0.6, flat=(0.1, 0.3))[8] is False
+    assert case(0.35, 0.05, 0.6, flat=(0.4, 0.7))[8] is False
+    assert case(0.35, 0.05, 0.6, flat=(0.1, 0.1))[8] is False  # no plateau at all
+    assert case(0.35, 0.05, 0.6, flat=None)[8] is None
+    assert case(0.35, 0.05, 0.6, top=1.2)[8] is None
     # (no rise, no late fall: "increase again" and "decrease slightly" FAIL)
     assert case(0.8, 0.4, 0.41, late=0.0)[:7] == [True, False, True, False, False, False,
                                                    True]
