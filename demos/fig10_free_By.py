@@ -149,15 +149,13 @@ def checks(demo, table, fields):
     mids = demo.paper_fields[1:-1]
     w0 = Estimate([ext[fields[0]][0]])
     told = [below(Estimate([ext[b][0]]), w0) for b in mids if np.isfinite(ext[b][0])]
+    spans = ", ".join(f"{b:g} B0: {100 * ext[b][1]:.0f}–{100 * ext[b][2]:.0f} %"
+                      for b in demo.paper_fields[:-1] if np.isfinite(ext[b][1]))
     demo.check("the plateau confined to a smaller strain interval at the fields below the "
                "largest (its width, `plateau_extent`, below zero field's beyond the "
-               "one-seed margins)",
-               every(told, len(told) < len(mids)),
+               "one-seed margins)", every(told, len(told) < len(mids)),
                "width at " + by_field({b: ext[b][0] for b in demo.paper_fields[:-1]})
-               + "; spans " + ", ".join(f"{b:g} B0: {100 * ext[b][1]:.0f}–"
-                                        f"{100 * ext[b][2]:.0f} %"
-                                        for b in demo.paper_fields[:-1]
-                                        if np.isfinite(ext[b][1])))
+               + f"; spans {spans}" if np.isfinite(w0.value) else "no force curve to 150 %")
 
 
 #: (10) "a significant portion": at least this share.
