@@ -107,19 +107,24 @@ def _output_problem(out: Path, resume: bool, log_file: str | None,
                     overwrite: bool = False) -> str | None:
     """What is wrong with the output paths, or None: checked on rank 0 before any work.
 
-    `out` must be a directory (made if missing, unless resuming) that can be written; with
-    `resume` it must hold a checkpoint; without it (and without `overwrite`) it must not
+    `out` must be a directory (made if missing, unless resuming) that can be written and
+    that no live run holds (`ferrofem.rundir.RunLock`); with `resume` it must hold a
+    checkpoint; without it (and without `overwrite`) it must not
     hold an earlier run's outputs (one run per directory: files of two runs are never
     mixed); the log file must be writable. Nothing is created where a problem is found.
     """
     import os
 
-    from .rundir import holds_run
+    from .rundir import LOCK_NAME, holds_run, lock_holder
 
     for parent in [out, *out.parents]:
         if parent.exists() and not parent.is_dir():
             return (f"--out {out}: {parent} is a file, not a directory" if parent != out
                     else f"--out {out}: is a file, not a directory")
+    holder = lock_holder(out) if out.is_dir() else None
+    if holder is not None:
+        return (f"--out {out}: in use by {holder} (its lock {out / LOCK_NAME}); wait for "
+                "that run to end, or choose another directory")
     if resume and not (out / "checkpoint" / "meta.json").is_file():
         again = ("start it again with --overwrite" if out.is_dir() and holds_run(out)
                  else "start without --resume")

@@ -37,12 +37,13 @@ from mpi4py import MPI
 import numpy as np
 
 from .checkpoints import CheckpointError, ResumeError
+from .rundir import RunDirInUse
 from .scene import Scene
 
 log = logging.getLogger(__name__)
 
 #: The errors a member run raises on all its ranks alike (`run_members` goes on after them).
-COLLECTIVE_ERRORS = (ResumeError, CheckpointError)
+COLLECTIVE_ERRORS = (ResumeError, CheckpointError, RunDirInUse)
 
 #: The paper's four systems (each is the scene's `magnetics.coupling` of that name).
 SYSTEMS = ("free", "cov-aligned", "cov-alternating", "unmag")

@@ -60,6 +60,7 @@ from .ferrogel import Ferrogel
 from .options import SolverOptions
 from .records import ATTEMPT_COLUMNS, STEP_COLUMNS, RunRecords
 from .run import held_faces, write_state
+from .rundir import hold
 
 __all__ = ["ATTEMPT_COLUMNS", "STEP_COLUMNS", "Progress", "ResumeError", "StretchRun",
            "run_stretch"]
@@ -177,7 +178,18 @@ class StretchRun:
 
     # ------------------------------------------------------------------ the protocol
     def run(self) -> dict:
-        """Run (or resume) the protocol; return the summary (also in summary.json)."""
+        """Run (or resume) the protocol; return the summary (also in summary.json).
+
+        Raises:
+            RunDirInUse: another live process runs in the directory (nothing written).
+        """
+        lock = hold(self.out, self.comm)
+        try:
+            return self._run()
+        finally:
+            lock.release()
+
+    def _run(self) -> dict:
         sc, comm = self.scene, self.comm
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)

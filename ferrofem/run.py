@@ -15,6 +15,7 @@ from . import io, stability
 from .errors import SolveError
 from .ferrogel import Ferrogel
 from .records import RunRecords
+from .rundir import hold
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +100,16 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = 
         SolveError: if the equilibrium could not be reached, or is not a verified minimum
             (summary.json says why).
         ResumeError: `resume` without a checkpoint that fits (before any mesh is built).
+        RunDirInUse: another live process runs in `out` (nothing written).
     """
+    lock = hold(out, comm)
+    try:
+        return _relax(scene, out, comm, resume, options, stop_in_setup)
+    finally:
+        lock.release()
+
+
+def _relax(scene, out, comm, resume, options, stop_in_setup) -> dict:
     from .checkpoints import Checkpoints, SetupInterrupted, setup_line
     from .options import SolverOptions
 

@@ -16,6 +16,8 @@ import pytest
 from ferrofem import io
 from ferrofem.cli import main
 
+ROOT = Path(__file__).resolve().parents[1]
+
 PUSHED = """
 [matrix]
 size = [8.0, 8.0, 8.0]
@@ -234,6 +236,50 @@ def test_bad_output_paths_stop_before_any_work(tmp_path, capsys, case):
         assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
+HOLDER = """
+import sys, time
+from ferrofem.rundir import RunLock
+assert RunLock(sys.argv[1]).acquire() is None
+print("held", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_directory_another_run_holds_is_refused_until_that_run_dies(tmp_path, capsys):
+    """Two runs never write one directory: the second stops before writing, naming the first.
+
+    A process holds the run lock of `out` (as a run does while it writes). `ferrofem run`
+    into it, with or without --resume, exits 2 naming the holder's pid, and a direct
+    `run_relax` (the path past the command line's check, where two jobs race) raises
+    RunDirInUse; `out` keeps only the lock file. Once the holder is killed (SIGKILL, as at a
+    wall-time limit: no clean-up) the kernel drops its lock and the run goes on.
+    """
+    from ferrofem.run import run_relax
+    from ferrofem.rundir import LOCK_NAME, RunDirInUse
+    from ferrofem.scene import load_scene_string
+
+    path = tmp_path / "pushed.toml"
+    path.write_text(PUSHED)
+    out = tmp_path / "out"
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out)], stdout=subprocess.PIPE,
+                              text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for extra in ([], ["--resume"]):
+            assert main(["run", str(path), "--out", str(out), "--quiet", *extra]) == 2
+            err = capsys.readouterr().err
+            assert f"in use by host {os.uname().nodename} pid {holder.pid} " in err, err
+        with pytest.raises(RunDirInUse, match=f"pid {holder.pid} "):
+            run_relax(load_scene_string(PUSHED), out, MPI.COMM_SELF)
+        assert [p.name for p in out.iterdir()] == [LOCK_NAME]
+    finally:
+        holder.kill()
+        holder.wait()
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["status"] == "converged"
+    assert f"pid {os.getpid()} " in (out / LOCK_NAME).read_text()  # its last holder
+
+
 def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
     """--overwrite: the earlier run's files go (also those the new run would not write).
 
@@ -252,7 +298,8 @@ def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
     # (mesh/: the mesh the set-up's checkpoints were written on, linked; the checkpoint
     # itself is gone once the relax ended in a verified minimum)
     assert names == sorted(["scene.toml", "summary.json", "particles.csv", "particles.vtk",
-                            "matrix.xdmf", "matrix.h5", "mesh", "notes.txt"]), names
+                            "matrix.xdmf", "matrix.h5", "mesh", "notes.txt",
+                            ".ferrofem.lock"]), names
     assert json.loads((out / "summary.json").read_text())["status"] == "converged"
     assert main(["run", str(scene), "--out", str(out), "--resume", "--overwrite"]) == 2
     assert "exclude each other" in capsys.readouterr().err
@@ -312,6 +359,7 @@ def test_an_empty_scene_is_refused_by_check(tmp_path, capsys):
     ("out is a file", "is a file, not a directory"),
     ("out holds a run", "holds an earlier run"),
     ("empty scene", "nothing to simulate"),
+    ("out in use", "in use by host"),
     ("resume of another scene", "the scene differs")])
 def test_a_bad_output_path_ends_every_rank(tmp_path, case, words):
     """`mpirun -n 2 ferrofem run …` with a problem rank 0 finds exits 2 at once, no hang.
@@ -333,6 +381,11 @@ def test_a_bad_output_path_ends_every_rank(tmp_path, case, words):
         (out / "summary.json").write_text("{}")
     elif case == "empty scene":
         scene.write_text("")
+    elif case == "out in use":  # another run holds its lock (killed at the end)
+        holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out)], text=True,
+                                  stdout=subprocess.PIPE, env={**os.environ,
+                                                               "PYTHONPATH": str(ROOT)})
+        assert holder.stdout.readline().strip() == "held"
     else:  # a checkpoint of another scene: refused before meshing, on both ranks
         stretch = STRETCH.replace("max_strain = 0.02", "max_strain = 0.04")
         scene.write_text(STRETCH)
@@ -347,8 +400,13 @@ def test_a_bad_output_path_ends_every_rank(tmp_path, case, words):
     cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-m",
            "ferrofem", "run", str(scene), "--out", str(out), *extra]
     t0 = time.perf_counter()
-    run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
-                         text=True, timeout=120)
+    try:
+        run = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
+                             text=True, timeout=120)
+    finally:
+        if case == "out in use":
+            holder.kill()
+            holder.wait()
     assert run.returncode == 2, run.stderr[-3000:]
     assert run.stderr.count(words) == 1, run.stderr[-3000:]
     assert time.perf_counter() - t0 < 60
