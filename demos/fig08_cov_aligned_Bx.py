@@ -21,7 +21,11 @@
 # rotations" at 100 %: the particle axes' mean tilt from the x axis (arccos |n_x|) at the
 # largest field under half of zero field's and under 10° (Fig. 4's "significant"), beyond
 # the one-seed margins (seed 1). The tilt, not the whole rotation angle: the snapshot shows
-# the axes, and a field along x exerts no torque on a roll about x.
+# the axes, and a field along x exerts no torque on a roll about x. Panel a again: "only at
+# very high strain, the slopes for all different field strengths become similar again": the
+# mean slopes over 100–150 % of every field within 25 % of their mean (Fig. 3's rule for
+# "relatively constant"), each with the one-seed margin (a SKIP within it, or while a field
+# is missing, unless the computed ones already differ beyond it).
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -44,7 +48,7 @@ from figures_common import (
     stiffening,
 )
 
-from ferrofem.curves import Estimate, below, onset, plateau_ratio
+from ferrofem.curves import Estimate, below, mean_slope, onset, plateau_ratio, within
 
 #: "barely sensitive": S_r's mean difference from zero field's within 2σ, σ the seeds'
 #: spread of S_r and at least this (its range on loading is 0.2–1).
@@ -52,6 +56,9 @@ BARELY = 0.05
 #: "effectively prevent the particle rotations": the axes' mean tilt at 100 % under this
 #: share of zero field's, and under `SIGNIFICANT_DEG` (Fig. 4's significant rotation).
 PREVENTED = 0.5
+#: "the slopes … become similar again": within this share of their mean (Fig. 3's rule for
+#: "relatively constant" slopes).
+SIMILAR = 0.25
 
 
 def tilt(st) -> float:
@@ -152,6 +159,19 @@ def checks(demo, table, fields):
                f"{t1:.3g}° against {t0:.3g}°" if t0.n and t1.n else
                "no state at 100 %: " + ", ".join(f"{b:g} B0" for b, st in
                                             ((fields[0], st0), (fields[-1], st1)) if st is None))
+    # "only at very high strain, the slopes for all different field strengths become
+    # similar again": the slopes over 100–150 % of every field within SIMILAR of their mean
+    late = {b: mean_slope(table[(b, "force")][0], 1.0, 1.5) for b in demo.paper_fields}
+    have = {f"{b:g} B0": Estimate([k]) for b, k in late.items() if np.isfinite(k)}
+    similar, detail = within(have, SIMILAR) if len(have) > 1 else (None, "one field or none")
+    lacking = [b for b, k in late.items() if not np.isfinite(k)]
+    if lacking and similar is not False:  # a contradiction decides already; agreement not
+        similar = None
+        detail += f" ({', '.join(f'{b:g}' for b in lacking)} B0 not computed)"
+    demo.check(f"at very high strains the slopes of every field similar again (over "
+               f"100–150 %, within {SIMILAR:.0%} of their mean)", similar,
+               detail if have else "no field reaches 150 %")
+
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""

@@ -381,7 +381,7 @@ def test_fig08_strong_field_prevents_the_rotations(monkeypatch):
         run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx",
                             state=lambda system, strain, field: (
                                 None if tilts[field[0]] is None else state(tilts[field[0]])))
-        return run(table, (0.0, 10.0))[-1]
+        return run(table, (0.0, 10.0))[6]
 
     assert verdict(30.0, 5.0)[0] is True
     assert verdict(30.0, 25.0)[0] is False
@@ -389,6 +389,38 @@ def test_fig08_strong_field_prevents_the_rotations(monkeypatch):
     assert verdict(60.0, 20.0)[0] is False  # a third of zero field's, but 20° is no "prevented"
     passed, detail = verdict(30.0, None)
     assert passed is None and detail == "no state at 100 %: 10 B0"
+
+
+def test_fig08_slopes_similar_again_at_very_high_strains(monkeypatch):
+    """Fig. 8a: the slopes over 100–150 % of every field within 25 % of their mean.
+
+    Slopes 150, 160, 170 (6 % apart): PASS; 150, 160, 300 (300 is 48 % from their mean,
+    more than its one-seed margin beyond 25 %): FAIL, and 150 against 500 with a field
+    missing too; 200 instead of 300 (within the margins): SKIP; with a field missing and
+    the others alike: SKIP; on a protocol that ends at 60 %: SKIP.
+    """
+    run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def late(k):  # the plateau, then slope k from 100 % on
+        return _branch(strain, _plateau(strain) + (k - 10) * np.maximum(strain - 1.0, 0))
+
+    fields = (0.0, 6.0, 10.0)
+    table = {(0.0, "force"): late(150), (6.0, "force"): late(160), (10.0, "force"): late(170)}
+    result = run(table, fields)[7]
+    assert result[0] is True and "largest deviation 6.2% from the mean 160" in result[1], result
+    table[(10.0, "force")] = late(300)
+    assert run(table, fields)[7][0] is False
+    table[(10.0, "force")] = late(200)
+    assert run(table, fields)[7][0] is None
+    table[(10.0, "force")] = late(500)
+    del table[(6.0, "force")]
+    assert run(table, fields)[7][0] is False  # differ already (54 % from their mean)
+    table[(10.0, "force")] = late(150)
+    assert "6 B0 not computed" in run(table, fields)[7][1]
+    assert run(table, fields)[7][0] is None
+    short = {k: [type(v[0])(strain=strain[:61], mean=v[0].mean[:61])] for k, v in table.items()}
+    assert run(short, fields)[7] == (None, "no field reaches 150 %")
 
 
 def test_fig07_checks_follow_the_paper(monkeypatch):
