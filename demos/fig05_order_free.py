@@ -40,7 +40,7 @@
 import sys
 
 import numpy as np
-from figures_common import Demo, parser, pyplot
+from figures_common import Demo, inside_plateau, parser, pyplot
 
 from ferrofem import curves, observables
 from ferrofem.curves import Estimate
@@ -168,28 +168,12 @@ def checks(demo, table, members, top: float, starts=None) -> None:
 
 def coincide(demo, members) -> None:
     """Statement 8: the minima of S̃_m and S̃_r inside each seed's plateau."""
-    statement = ("the order changes where the superelastic plateau lies (the minima of S̃_m "
-                 "and S̃_r inside the span of the plateau, `plateau_extent`)")
-    extents = [curves.plateau_extent(lo) for lo, _ in members.get("force", [])]
-    seeds = [k for k, x in enumerate(extents) if np.isfinite(x[0])]
-    if not seeds:
-        demo.check(statement, None, "no force curve to 150 %")
-        return
-    flat = [k for k in seeds if extents[k][0] == 0]
-    if flat:
-        demo.check(statement, False, f"no plateau on {len(flat)} of {len(seeds)} seeds")
-        return
-    ok, shown = [], []
-    for c in COLUMNS:
-        at = {k: curves.minimum_at(members[c][k][0]) for k in seeds}
-        after = Estimate([at[k] - extents[k][1] for k in seeds], tolerance=0.0)
-        before = Estimate([extents[k][2] - at[k] for k in seeds], tolerance=0.0)
-        ok += [curves.above(after, 0.0), curves.above(before, 0.0)]
-        shown.append(f"{c.replace('_tilde', '~')} {after:.2g} after its start, {before:.2g} "
-                     "before its end")
-    span = Estimate([extents[k][1] for k in seeds]), Estimate([extents[k][2] for k in seeds])
-    demo.check(statement, False if False in ok else (True if all(ok) else None),
-               f"plateau {span[0]:.2g} to {span[1]:.2g}; " + "; ".join(shown))
+    forces = members.get("force", [])
+    verdict, detail = inside_plateau(forces, {
+        c.replace("_tilde", "~"): [curves.minimum_at(lo) for lo, _ in members[c][:len(forces)]]
+        for c in COLUMNS})
+    demo.check("the order changes where the superelastic plateau lies (the minima of S̃_m "
+               "and S̃_r inside the span of the plateau, `plateau_extent`)", verdict, detail)
 
 
 def main(argv=None) -> int:

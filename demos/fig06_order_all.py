@@ -26,7 +26,13 @@
 #     three systems;
 # (f) free: "S_m … afterwards recovers to reach a relatively low but constant level": over
 #     100–150 % its mean below half its start, and its range (largest minus smallest) under
-#     0.1.
+#     0.1;
+# (g) "the strain regime where S_r changes a lot due to the changes in structural order
+#     coincides with the strain interval of the superelastic plateau" (free, cov⇉, cov⇆):
+#     the strain where S_r has first fallen half-way from its start to its minimum inside
+#     the plateau's span (`ferrofem.curves.plateau_extent`), beyond the seeds' margins on
+#     both sides, in each system; a FAIL where a seed has no plateau, a SKIP without force
+#     curves to 150 %.
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -36,7 +42,7 @@
 import sys
 
 import numpy as np
-from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
+from figures_common import COLOURS, LABELS, Demo, inside_plateau, parser, plot_branches, pyplot
 
 from ferrofem import curves, observables
 from ferrofem.curves import Estimate, minimum_at
@@ -63,6 +69,11 @@ LINEAR_SPAN = 0.3
 #: start, "constant" as a range under an order parameter's 0.1.
 LEVEL = (1.0, 1.5)
 LOW, CONSTANT = 0.5, 0.1
+#: (g) the systems whose plateau the paper ties to S_r's change.
+MAGNETISED = ("free", "cov-aligned", "cov-alternating")
+STATEMENT_G = ("free, cov⇉, cov⇆: S_r changes a lot where the superelastic plateau lies (the "
+               "strain where S_r has fallen half-way to its minimum inside the plateau's "
+               "span, `plateau_extent`)")
 
 
 def linear_misfit(loading, drop: float = ONSET_DROP) -> float:
@@ -229,6 +240,27 @@ def checks(demo, table, members, top: float, switches=None) -> None:
                (False if False in ok else (True if all(ok) else None)) if enough else None,
                f"level {mean:.3g} ({share:.2g} of the start), range {spread:.2g}"
                if enough else f"the protocol ends at {top:.0%}")
+    # (g) S_r changes a lot on the plateau, in the magnetised systems
+    if not all((s, "force") in members for s in MAGNETISED):
+        demo.check(STATEMENT_G, None, "no force curves")
+        return
+    verdicts, details = [], []
+    for s in MAGNETISED:
+        forces = members[(s, "force")]
+        v, d = inside_plateau(forces, {"S_r": [half_fall(lo) for lo, _ in members[(s, "S_r")]]})
+        verdicts.append(v)
+        details.append(f"{LABELS[s]}: {d}")
+    demo.check(STATEMENT_G, False if False in verdicts else (
+        True if all(verdicts) else None), "; ".join(details))
+
+
+def half_fall(loading) -> float:
+    """The first strain where an order parameter has fallen half-way to its minimum."""
+    ok = np.isfinite(loading.mean)
+    if ok.sum() < 2:
+        return float("nan")
+    v, e = loading.mean[ok], loading.strain[ok]
+    return float(e[np.argmax(v < v[0] - 0.5 * (v[0] - v.min()))])
 
 def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
@@ -254,7 +286,7 @@ def main(argv=None) -> int:
     demo.save_figure(fig, "fig06_order_all")
 
     members = {(s, c): demo.member_curves(s, c, grid=grid) for s in SYSTEMS
-               for c in ("S_m",)}
+               for c in ("S_m", "S_r", "force")}
     top = demo.mode.scene.load.max_strain
     switches = {s: [switch_strain(demo, s, seed, top) for seed in demo.mode.seeds]
                 for s in SYSTEMS}

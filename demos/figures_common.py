@@ -27,7 +27,7 @@ from mpi4py import MPI
 import numpy as np
 
 from ferrofem import ensemble, observables, rotations
-from ferrofem.curves import Estimate, above, below, mean_slope
+from ferrofem.curves import Estimate, above, below, mean_slope, plateau_extent
 from ferrofem.scene import Scene, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -555,6 +555,38 @@ def detached_share(st) -> float:
     x = np.asarray(st["centers"]) + np.asarray(st["U"])
     r = observables.nearest_neighbour_vectors(x)
     return float(np.mean(np.abs(r[:, 0]) < OFF_AXIS))
+
+
+def inside_plateau(forces, strains: dict) -> tuple[bool | None, str]:
+    """Whether the strains of each seed lie inside that seed's plateau.
+
+    The plateau of each force curve is `ferrofem.curves.plateau_extent`'s span; each entry
+    of `strains` ({label: [one strain per seed]}) is compared with it on both sides, the
+    seeds' distances from its start and from its end each an `Estimate` (no margin for one
+    seed beyond the plateau's own 5 % resolution): True if every one lies above 0 beyond
+    its margin, False if one lies below it or a seed has no plateau, None otherwise (or
+    without force curves to 150 %). Also the detail.
+
+    Args:
+        forces: [(loading, unloading)] of the force, one pair per seed.
+        strains: {label: [strain per seed]}, in the order of `forces`.
+    """
+    ext = [plateau_extent(lo) for lo, _ in forces]
+    seeds = [k for k, x in enumerate(ext) if np.isfinite(x[0])]
+    if not seeds:
+        return None, "no force curve to 150 %"
+    flat = [k for k in seeds if ext[k][0] == 0]
+    if flat:
+        return False, f"no plateau on {len(flat)} of {len(seeds)} seeds"
+    ok, shown = [], []
+    for label, at in strains.items():
+        after = Estimate([at[k] - ext[k][1] for k in seeds], tolerance=0.0)
+        before = Estimate([ext[k][2] - at[k] for k in seeds], tolerance=0.0)
+        ok += [above(after, 0.0), above(before, 0.0)]
+        shown.append(f"{label} {after:.2g} after its start, {before:.2g} before its end")
+    span = Estimate([ext[k][1] for k in seeds]), Estimate([ext[k][2] for k in seeds])
+    return (False if False in ok else (True if all(ok) else None),
+            f"plateau {span[0]:.2g} to {span[1]:.2g}; " + "; ".join(shown))
 
 
 def every(verdicts, missing: bool) -> bool | None:

@@ -1173,7 +1173,8 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
     # 35 % the others); a system whose neighbours switch later, or never, FAILs
     near = {"unmag": [0.1, 0.1, 0.11], "cov-aligned": [0.35, 0.34, 0.35],
             "cov-alternating": [0.35] * 3, "free": [0.35, 0.35, 0.36]}
-    assert run(*tables(0.3), 1.5, near) == [True] * 14
+    assert run(*tables(0.3), 1.5, near)[:14] == [True] * 14
+    assert run(*tables(0.3), 1.5, near)[14] is None  # (g) without force curves
     assert run(*tables(0.3), 1.5, {**near, "cov-aligned": [0.6, 0.65, 0.6]})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "unmag": [np.inf] * 3})[11] is False
     assert run(*tables(0.3), 1.5, {**near, "free": [0.3, 0.45, 0.2]})[11] is None  # spread
@@ -1255,6 +1256,49 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
         results = recorded(*tables(0.3, s_m={"cov-aligned": none}), 1.5)
         assert results[:11] == [True, None, True, None, True, None, True, None, None,
                                 True, True], results
+
+
+def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
+    """Fig. 6 (g): S_r's half-way fall inside the plateau's span in free, cov⇉ and cov⇆.
+
+    Three seeds each: forces flat from 10 % to 50 %; S_r falling from 1 to 0.2 between 10 %
+    and 30 %, its half-way point at 20 %: PASS. A cov⇆ whose S_r falls at 60–80 %, after
+    its plateau: FAIL; a cov⇉ without a plateau (a straight curve): FAIL; S_r's fall
+    straddling the plateau's start over the seeds: SKIP; no force curves to 150 %: SKIP.
+    """
+    run = _module_checks(monkeypatch, "fig06_order_all")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def force(flat=True):
+        if not flat:
+            return 300 * strain
+        knots, slopes = [0.0, 0.1, 0.5, 0.8, 1.5], [1000.0, 0.0, 400.0, 100.0]
+        return sum(k * (np.clip(strain, a, b) - a)
+                   for (a, b), k in zip(zip(knots[:-1], knots[1:], strict=True), slopes,
+                                        strict=True))
+
+    def fall(a, b):  # S_r from 1 to 0.2 between strains a and b
+        return 1.0 - 0.8 * np.clip((strain - a) / (b - a), 0.0, 1.0)
+
+    def verdict(s_r=(), flat=(), seeds=None, n=151):
+        s_r = {"free": (0.1, 0.3), "cov-aligned": (0.1, 0.3), "cov-alternating": (0.1, 0.3),
+               "unmag": (0.0, 0.05), **dict(s_r)}
+        members = {}
+        for s, (a, b) in s_r.items():
+            F = force(dict(flat).get(s, True))
+            shifts = seeds or (0.0, 0.0, 0.0)
+            members[(s, "S_r")] = [_cycle(strain[:n], *[fall(a + d, b + d)[:n]] * 2)
+                                   for d in shifts]
+            members[(s, "force")] = [_cycle(strain[:n], F[:n], F[:n])] * 3
+            members[(s, "S_m")] = [_cycle(strain[:n], *[0.9 + 0 * strain[:n]] * 2)] * 3
+        table = {k: v[0] for k, v in members.items()}
+        return run(table, members, strain[n - 1])[14]
+
+    assert verdict() is True
+    assert verdict(s_r={"cov-alternating": (0.6, 0.8)}) is False
+    assert verdict(flat={"cov-aligned": False}) is False
+    assert verdict(seeds=(-0.12, 0.0, 0.0)) is None  # one seed's half-way fall at 8 %
+    assert verdict(n=121) is None
 
 
 def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
