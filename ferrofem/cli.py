@@ -321,6 +321,7 @@ def _dispatch(args, comm) -> int:
     from .errors import SolveError
     from .meshing import MeshError
     from .run import run_relax
+    from .rundir import RunDirInUse
 
     args.solved = True
     try:
@@ -329,7 +330,7 @@ def _dispatch(args, comm) -> int:
 
             try:
                 s = run_relax(scene, args.out, comm, resume=args.resume)
-            except ResumeError as err:
+            except (ResumeError, RunDirInUse) as err:
                 if comm.rank == 0:
                     print(f"ferrofem: {err}", file=sys.stderr)
                 return 2
@@ -345,7 +346,7 @@ def _dispatch(args, comm) -> int:
                                 checkpoint_every=args.checkpoint_every,
                                 matrix_every=args.matrix_every,
                                 keep_hard=not args.no_keep_hard)
-            except ResumeError as err:
+            except (ResumeError, RunDirInUse) as err:
                 if comm.rank == 0:
                     print(f"ferrofem: {err}", file=sys.stderr)
                 return 2

@@ -35,7 +35,10 @@ def holds_run(out: Path) -> str | None:
 #: The lock file a run holds in its directory while it writes there (`RunLock`).
 LOCK_NAME = ".ferrofem.lock"
 
-#: errno values of a file system without POSIX record locks (the run goes on unlocked).
+#: The lock files this process holds (`lock_holder` must not probe them: see there).
+_HELD: set[Path] = set()
+
+#: errno values of a file system without file locks (the run goes on unlocked).
 _NO_LOCKS = {errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL}
 
 
@@ -44,17 +47,22 @@ class RunDirInUse(RuntimeError):
 
 
 class RunLock:
-    """An exclusive POSIX record lock (``fcntl.lockf``) on `LOCK_NAME` in a run directory.
+    """An exclusive lock (``flock(2)``) on `LOCK_NAME` in a run directory.
 
     Two processes writing the same checkpoint, steps.csv and states would corrupt both runs
     (a job submitted twice, a requeued job whose first instance still runs); the lock makes
-    the second one stop before it writes anything. The kernel (and an NFS lock manager)
-    drops the lock when its process ends in any way, SIGKILL at a wall-time limit included,
-    so a requeued job never finds a stale lock. The file stays and names its last holder
-    (host, pid, start, command line), which the refusal quotes. On a file system without
-    record locks the run goes on unlocked, with a warning.
+    the second one stop before it writes anything. The kernel drops the lock when its
+    process ends in any way, SIGKILL at a wall-time limit included; on NFS, where Linux
+    maps flock to a POSIX lock of the NFS lock manager, a crashed node's lock lasts until
+    the server reclaims it (NFSv4: its lease, about 90 s). The file stays and names its last
+    holder (host, pid, start, command line), which the refusal quotes. On a file system
+    without locks the run goes on unlocked, with a warning; a mount that keeps locks local
+    to the node (NFS ``nolock`` or ``local_lock``, Lustre ``localflock``) protects against
+    a second run on the same node only.
 
-    A process does not conflict with its own lock (POSIX record locks are per process).
+    On NFS a lock is POSIX's, per process, and closing any descriptor of the file in the
+    holding process drops it; so this process's locks are kept in `_HELD`, `lock_holder`
+    does not open a file of this process's, and a second run into it is refused.
     """
 
     def __init__(self, out: Path):
@@ -63,10 +71,12 @@ class RunLock:
 
     def acquire(self) -> str | None:
         """Take the lock; None on success (or unlockable), else who holds it."""
+        if self.path.resolve() in _HELD:  # a run inside a run of this process
+            return f"this process (pid {os.getpid()})"
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
             if err.errno in (errno.EAGAIN, errno.EACCES):
                 holder = os.pread(fd, 4096, 0).decode(errors="replace").strip()
@@ -74,7 +84,7 @@ class RunLock:
                 return holder or "another process (it has not written its name yet)"
             if err.errno in _NO_LOCKS:
                 os.close(fd)
-                log.warning("%s: this file system has no record locks (%s); make sure no "
+                log.warning("%s: this file system has no file locks (%s); make sure no "
                             "other run writes in %s", self.path, err.strerror,
                             self.path.parent)
                 return None
@@ -84,35 +94,67 @@ class RunLock:
         os.pwrite(fd, (f"host {socket.gethostname()} pid {os.getpid()} since "
                        f"{time.strftime('%Y-%m-%d %H:%M:%S')}: "
                        f"{' '.join(sys.argv)}\n").encode(), 0)
+        os.fsync(fd)  # (read by processes on other nodes)
         self._fd = fd
+        _HELD.add(self.path.resolve())
         return None
 
     def release(self) -> None:
         """Drop the lock (the file stays, naming its last holder)."""
         if self._fd is not None:
-            os.close(self._fd)  # (closing drops the process's record locks)
+            os.close(self._fd)  # (closing drops the lock)
             self._fd = None
+            _HELD.discard(self.path.resolve())
 
 
 def lock_holder(out: Path) -> str | None:
-    """Who holds the run lock of `out` now (None: nobody, or no directory yet)."""
-    if not (Path(out) / LOCK_NAME).exists():
+    """Who holds the run lock of `out` now (None: nobody, no lock file, or unreadable).
+
+    A probe that writes nothing: a shared lock tried on a read-only descriptor, which an
+    exclusive holder refuses. In the process that holds the lock it answers without opening
+    the file (closing a descriptor there would drop a POSIX lock on NFS: `RunLock`).
+    """
+    path = Path(out) / LOCK_NAME
+    if not path.exists():
         return None
-    lock = RunLock(out)
-    holder = lock.acquire()
-    lock.release()
-    return holder
+    if path.resolve() in _HELD:
+        return f"this process (pid {os.getpid()})"
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None  # (the run's own checks name an unreadable directory)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return None
+    except OSError as err:
+        if err.errno in (errno.EAGAIN, errno.EACCES):
+            return os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+        return None
+    finally:
+        os.close(fd)
 
 
 def hold(out: Path, comm) -> RunLock:
     """Take the run lock of `out` for all ranks of `comm` (collective; rank 0 holds it).
 
+    An error of rank 0 (a directory it cannot create, a full disk) is raised on every rank
+    too, so that none waits for the others.
+
     Raises:
         RunDirInUse: on every rank, where another live process holds it.
+        OSError: on every rank, where rank 0 cannot make or write the lock file.
     """
     lock = RunLock(out)
-    holder = comm.bcast(lock.acquire() if comm.rank == 0 else None, root=0)
-    if holder is not None:
-        raise RunDirInUse(f"{out} is in use by {holder} (its lock {lock.path}); wait for "
+    outcome = None
+    if comm.rank == 0:
+        try:
+            outcome = ("held", lock.acquire())
+        except OSError as err:
+            outcome = ("error", f"{lock.path}: {err}")
+    kind, what = comm.bcast(outcome, root=0)
+    if kind == "error":
+        raise OSError(f"the run lock cannot be taken: {what}")
+    if what is not None:
+        raise RunDirInUse(f"{out} is in use by {what} (its lock {lock.path}); wait for "
                           "that run to end, or choose another directory")
     return lock

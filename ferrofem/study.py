@@ -52,6 +52,7 @@ import numpy as np
 
 from . import io
 from .ensemble import branches
+from .rundir import lock_holder
 from .scene import Scene, SceneError
 
 log = logging.getLogger(__name__)
@@ -334,7 +335,11 @@ def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
     if summary_path.exists():
         s = json.loads(summary_path.read_text())
         done = s.get("scene_hash") == sc.scene_hash() and "status" in s
-    if not done:
+    holder = None if done else lock_holder(d)
+    if holder is not None:  # another study runs it: nothing is written into its directory
+        log.warning("study: %s is in use by %s: not run", v.name, holder)
+        s = {"status": f"in use: by {holder}"}
+    elif not done:
         io.atomic_write_text(d / "variant.toml", sc.to_toml())
         cmd = [sys.executable, "-m", "ferrofem", "run", str(d / "variant.toml"), "--out",
                str(d), "--quiet", "--matrix-every", "1000000", "--log", str(d / "run.log"),
@@ -346,15 +351,20 @@ def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
             code = proc.returncode
         except subprocess.TimeoutExpired:
             code = "timeout"
-        if not summary_path.exists() or code == "timeout":
+        raced = code == 2 and " in use by " in proc.stderr  # (another study took it first)
+        if raced:
+            holder = proc.stderr.strip().splitlines()[-1]
+            s = {"status": f"in use: {holder}"}
+        elif not summary_path.exists() or code == "timeout":
             status = (f"timed out after {timeout:g} s" if code == "timeout"
                       else f"failed (exit {code}): {proc.stderr.strip()[-300:]}")
             io.write_json(summary_path, {"scene_hash": sc.scene_hash(), "status": status,
                                          "wall_s": time.perf_counter() - t0})
         log.info("study: %s done in %.1f s", v.name, time.perf_counter() - t0)
-    s = json.loads(summary_path.read_text())
+    if holder is None:
+        s = json.loads(summary_path.read_text())
     rows = []
-    if (d / "steps.csv").exists():
+    if holder is None and (d / "steps.csv").exists():
         with open(d / "steps.csv") as f:
             rows = list(csv.DictReader(f))
     status = s.get("status", "?")

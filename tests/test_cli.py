@@ -280,6 +280,35 @@ def test_a_directory_another_run_holds_is_refused_until_that_run_dies(tmp_path, 
     assert f"pid {os.getpid()} " in (out / LOCK_NAME).read_text()  # its last holder
 
 
+def test_the_lock_probe_writes_nothing_and_keeps_a_held_lock(tmp_path):
+    """`lock_holder` from another process names the holder and leaves its file as it is.
+
+    Inside the holding process it answers without opening the file (closing a descriptor
+    would drop the process's POSIX lock), and a second lock there is refused.
+    """
+    from ferrofem.rundir import LOCK_NAME, RunLock, lock_holder
+
+    def probe():
+        return subprocess.run(
+            [sys.executable, "-c", "import sys\nfrom ferrofem.rundir import lock_holder\n"
+             "print(lock_holder(sys.argv[1]))", str(tmp_path)], capture_output=True,
+            text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True).stdout
+
+    def text():  # (read in another process: closing a descriptor here drops the lock)
+        return subprocess.run(["cat", str(tmp_path / LOCK_NAME)], capture_output=True,
+                              text=True, check=True).stdout
+
+    lock = RunLock(tmp_path)
+    assert lock.acquire() is None
+    before = text()
+    assert lock_holder(tmp_path) == f"this process (pid {os.getpid()})"
+    assert RunLock(tmp_path).acquire() == f"this process (pid {os.getpid()})"
+    assert f"pid {os.getpid()} " in probe()  # still held against the others
+    assert text() == before
+    lock.release()
+    assert probe().strip() == "None"
+
+
 def test_overwrite_replaces_an_earlier_run_entirely(tmp_path, capsys):
     """--overwrite: the earlier run's files go (also those the new run would not write).
 

@@ -295,3 +295,27 @@ def test_a_matrix_frame_failing_on_one_rank_stops_the_series_on_all(tmp_path_fac
         w.close()
     if writer == "MatrixSeries" and world.rank == 0:  # frame 0 only
         assert [e["step"] for e in w.entries] == [0]
+
+
+def test_a_run_lock_rank_0_cannot_take_stops_every_rank(tmp_path_factory):
+    """Rank 0 cannot make the run directory (it lies below a file): every rank raises.
+
+    The lock is taken on rank 0 alone; its error is broadcast, so no rank waits for ever in
+    the collective that follows (the run then stops everywhere with the same message).
+    """
+    from ferrofem.rundir import hold
+
+    world = MPI.COMM_WORLD
+    if world.size < 2:
+        pytest.skip("needs mpirun -n 2")
+    base = Path(world.bcast(str(tmp_path_factory.mktemp("lock")) if world.rank == 0 else None))
+    if world.rank == 0:
+        (base / "file").write_text("not a directory")
+    world.Barrier()
+    caught = None
+    try:
+        hold(base / "file" / "run", world)
+    except OSError as err:
+        caught = str(err)
+    got = world.allgather(caught)
+    assert all(g is not None and "the run lock cannot be taken" in g for g in got), got

@@ -129,3 +129,34 @@ def test_study_command_on_a_tiny_scene(tmp_path, capsys):
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/summary.json")}
     assert main(argv) == 0
     assert stamps == {p: p.stat().st_mtime_ns for p in out.glob("*/summary.json")}
+
+
+def test_a_variant_another_study_runs_is_left_alone(tmp_path):
+    """A variant whose directory another process holds is reported "in use", not run.
+
+    Nothing is written into that directory (no variant.toml, no summary.json that a later
+    pass would take for the variant's result).
+    """
+    import os
+    import subprocess
+    import sys
+
+    from ferrofem.rundir import LOCK_NAME
+
+    base = load_scene(SCENES / "detachment.toml").replace(
+        load={"kind": "stretch", "max_strain": 0.04, "step": 0.04})
+    v = study.variants(base, sizes=(0.5,), elements=["P1"])[0][0]
+    d = tmp_path / v.name
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom ferrofem.rundir import RunLock\n"
+         "assert RunLock(sys.argv[1]).acquire() is None\nprint('held', flush=True)\n"
+         "time.sleep(600)", str(d)], stdout=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        row = study.run_variant(v, base, tmp_path, timeout=60)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert row["status"] == "in use" and f"pid {holder.pid} " in row["detail"], row
+    assert [p.name for p in d.iterdir()] == [LOCK_NAME]
