@@ -27,10 +27,10 @@
 #    reversible systems' S̃ loops on the full sample stay under 0.017 per seed;
 # 8. "the strain regime where the order parameters change significantly coincides with the
 #    position of the superelastic plateau": the minima of S̃_m and S̃_r (the middle of that
-#    regime) lie inside the plateau's span (`ferrofem.curves.plateau_extent`: the longest
-#    run of 5 % windows of the loading curve up to 100 % softer than the gel over
-#    100–150 %), beyond the seeds' margins on each side; a FAIL where a seed has no
-#    plateau, a SKIP without curves to 150 %.
+#    regime) lie inside each seed's plateau span (`ferrofem.curves.plateau_extent`: the
+#    longest run of 5 % windows of the loading curve up to 100 % softer than the gel over
+#    100–150 %; `figures_common.inside_plateau`: a FAIL more than a window outside it, or
+#    where a seed has no plateau), a SKIP without curves to 150 %.
 #
 # Run: `python demos/fig05_order_free.py` (quick), `--full`, `--tiny` (tests).
 

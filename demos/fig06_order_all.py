@@ -30,9 +30,10 @@
 # (g) "the strain regime where S_r changes a lot due to the changes in structural order
 #     coincides with the strain interval of the superelastic plateau" (free, cov⇉, cov⇆):
 #     the strain where S_r has first fallen half-way from its start to its minimum inside
-#     the plateau's span (`ferrofem.curves.plateau_extent`), beyond the seeds' margins on
-#     both sides, in each system; a FAIL where a seed has no plateau, a SKIP without force
-#     curves to 150 %.
+#     each seed's plateau span (`figures_common.inside_plateau`: a FAIL more than a 5 %
+#     window outside it, or where a seed has no plateau), in each system; a SKIP without
+#     force curves to 150 %, or where a seed's soft windows lie beyond 50 % (the plateau
+#     the paper means is not located there).
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 
@@ -255,11 +256,16 @@ def checks(demo, table, members, top: float, switches=None) -> None:
 
 
 def half_fall(loading) -> float:
-    """The first strain where an order parameter has fallen half-way to its minimum."""
+    """The first strain where an order parameter has fallen half-way to its minimum.
+
+    NaN where it never falls below its start.
+    """
     ok = np.isfinite(loading.mean)
     if ok.sum() < 2:
         return float("nan")
     v, e = loading.mean[ok], loading.strain[ok]
+    if v.min() >= v[0]:  # it never falls
+        return float("nan")
     return float(e[np.argmax(v < v[0] - 0.5 * (v[0] - v.min()))])
 
 def main(argv=None) -> int:

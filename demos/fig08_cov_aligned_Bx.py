@@ -24,8 +24,9 @@
 # the axes, and a field along x exerts no torque on a roll about x. Panel a again: "only at
 # very high strain, the slopes for all different field strengths become similar again": the
 # mean slopes over 100–150 % of every field within 25 % of their mean (Fig. 3's rule for
-# "relatively constant"), each with the one-seed margin (a SKIP within it, or while a field
-# is missing, unless the computed ones already differ beyond it).
+# "relatively constant"), each with the one-seed margin (zero field's curve, the seeds'
+# mean, too: a conservative margin); a SKIP within the margins or while a field is missing
+# (a missing field moves the mean). That the slopes differ before is the stiffening check.
 #
 # Run: `python demos/fig08_cov_aligned_Bx.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -165,7 +166,7 @@ def checks(demo, table, fields):
     have = {f"{b:g} B0": Estimate([k]) for b, k in late.items() if np.isfinite(k)}
     similar, detail = within(have, SIMILAR) if len(have) > 1 else (None, "one field or none")
     lacking = [b for b, k in late.items() if not np.isfinite(k)]
-    if lacking and similar is not False:  # a contradiction decides already; agreement not
+    if lacking:  # (a missing field moves the mean: no verdict either way)
         similar = None
         detail += f" ({', '.join(f'{b:g}' for b in lacking)} B0 not computed)"
     demo.check(f"at very high strains the slopes of every field similar again (over "

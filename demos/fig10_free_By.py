@@ -32,7 +32,8 @@
 # a smaller strain interval": at each field between zero and the largest, the plateau's
 # width (`ferrofem.curves.plateau_extent`: the longest run of 5 % windows of the loading
 # curve up to 100 % whose slopes lie below the gel's over 100–150 %) below zero field's
-# beyond the one-seed margins (a SKIP within them, or without the strains to 150 %).
+# beyond the one-seed margins (a SKIP within them, or without the strains to 150 %; a FAIL
+# where it is gone at such a field: removed, not confined).
 #
 # Run: `python demos/fig10_free_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -148,7 +149,10 @@ def checks(demo, table, fields):
     ext = {b: plateau_extent(table[(b, "force")][0]) for b in demo.paper_fields}
     mids = demo.paper_fields[1:-1]
     w0 = Estimate([ext[fields[0]][0]])
-    told = [below(Estimate([ext[b][0]]), w0) for b in mids if np.isfinite(ext[b][0])]
+    # (a plateau gone at a field between is removed, not confined: the paper removes it at
+    # the largest field only)
+    told = [False if ext[b][0] == 0 else below(Estimate([ext[b][0]]), w0)
+            for b in mids if np.isfinite(ext[b][0])]
     spans = ", ".join(f"{b:g} B0: {100 * ext[b][1]:.0f}–{100 * ext[b][2]:.0f} %"
                       for b in demo.paper_fields[:-1] if np.isfinite(ext[b][1]))
     demo.check("the plateau confined to a smaller strain interval at the fields below the "

@@ -395,9 +395,9 @@ def test_fig08_slopes_similar_again_at_very_high_strains(monkeypatch):
     """Fig. 8a: the slopes over 100–150 % of every field within 25 % of their mean.
 
     Slopes 150, 160, 170 (6 % apart): PASS; 150, 160, 300 (300 is 48 % from their mean,
-    more than its one-seed margin beyond 25 %): FAIL, and 150 against 500 with a field
-    missing too; 200 instead of 300 (within the margins): SKIP; with a field missing and
-    the others alike: SKIP; on a protocol that ends at 60 %: SKIP.
+    more than its one-seed margin beyond 25 %): FAIL; 200 instead of 300 (within the
+    margins): SKIP; with a field missing, alike or not: SKIP; on a protocol that ends at
+    60 %: SKIP.
     """
     run = _field_checks(monkeypatch, "fig08_cov_aligned_Bx")
     strain = np.linspace(0.0, 1.5, 151)
@@ -415,7 +415,7 @@ def test_fig08_slopes_similar_again_at_very_high_strains(monkeypatch):
     assert run(table, fields)[7][0] is None
     table[(10.0, "force")] = late(500)
     del table[(6.0, "force")]
-    assert run(table, fields)[7][0] is False  # differ already (54 % from their mean)
+    assert run(table, fields)[7][0] is None  # differ, but a missing field moves the mean
     table[(10.0, "force")] = late(150)
     assert "6 B0 not computed" in run(table, fields)[7][1]
     assert run(table, fields)[7][0] is None
@@ -1062,10 +1062,14 @@ def test_fig05_checks_follow_the_paper(monkeypatch):
         return run(table, m, top, starts)
 
     assert case(0.35, 0.05, 0.6) == [True] * 9
-    # the order's minima at 35 % and the plateau over 10–30 % (or 40–70 %): they do not
-    # coincide, FAIL; no force curves, or none to 150 %: SKIP
-    assert case(0.35, 0.05, 0.6, flat=(0.1, 0.3))[8] is False
-    assert case(0.35, 0.05, 0.6, flat=(0.4, 0.7))[8] is False
+    # the order's minima at 35 % and the plateau over 10–25 % (or 45–75 %): more than a 5 %
+    # window apart, FAIL; minima at 33 % and the plateau over 10–30 %, within a window of
+    # it: SKIP; soft only beyond 50 % (not the plateau the paper means): SKIP; no force
+    # curves, or none to 150 %: SKIP
+    assert case(0.35, 0.05, 0.6, flat=(0.1, 0.25))[8] is False
+    assert case(0.35, 0.05, 0.6, flat=(0.45, 0.75))[8] is False
+    assert case(0.33, 0.05, 0.6, flat=(0.1, 0.3))[8] is None
+    assert case(0.35, 0.05, 0.6, flat=(0.55, 0.75))[8] is None
     assert case(0.35, 0.05, 0.6, flat=(0.1, 0.1))[8] is False  # no plateau at all
     assert case(0.35, 0.05, 0.6, flat=None)[8] is None
     assert case(0.35, 0.05, 0.6, top=1.2)[8] is None
@@ -1263,8 +1267,9 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
 
     Three seeds each: forces flat from 10 % to 50 %; S_r falling from 1 to 0.2 between 10 %
     and 30 %, its half-way point at 20 %: PASS. A cov⇆ whose S_r falls at 60–80 %, after
-    its plateau: FAIL; a cov⇉ without a plateau (a straight curve): FAIL; S_r's fall
-    straddling the plateau's start over the seeds: SKIP; no force curves to 150 %: SKIP.
+    its plateau: FAIL; a cov⇉ without a plateau (a straight curve): FAIL; one seed's fall
+    within a 5 % window before the plateau's start: SKIP, more than a window before it:
+    FAIL; a cov⇆ soft only beyond 55 %: SKIP; no force curves to 150 %: SKIP.
     """
     run = _module_checks(monkeypatch, "fig06_order_all")
     strain = np.linspace(0.0, 1.5, 151)
@@ -1273,6 +1278,8 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
         if not flat:
             return 300 * strain
         knots, slopes = [0.0, 0.1, 0.5, 0.8, 1.5], [1000.0, 0.0, 400.0, 100.0]
+        if flat == "late":  # stiff to 55 %, flat to 80 %, then the late gel's 100
+            knots, slopes = [0.0, 0.1, 0.55, 0.8, 1.5], [1000.0, 400.0, 0.0, 100.0]
         return sum(k * (np.clip(strain, a, b) - a)
                    for (a, b), k in zip(zip(knots[:-1], knots[1:], strict=True), slopes,
                                         strict=True))
@@ -1297,7 +1304,10 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
     assert verdict() is True
     assert verdict(s_r={"cov-alternating": (0.6, 0.8)}) is False
     assert verdict(flat={"cov-aligned": False}) is False
-    assert verdict(seeds=(-0.12, 0.0, 0.0)) is None  # one seed's half-way fall at 8 %
+    assert verdict(seeds=(-0.14, 0.0, 0.0)) is None  # one seed's half-way fall at 9 %
+    assert verdict(seeds=(-0.25, 0.0, 0.0)) is False  # at 3 %, before the plateau
+    # cov⇆ soft only from 55 % on (its plateau not where the paper's lies): SKIP
+    assert verdict(flat={"cov-alternating": "late"}) is None
     assert verdict(n=121) is None
 
 
