@@ -17,7 +17,13 @@
 # field's). "A stiffening of the stress-strain behavior beyond the superelastic plateau, as in
 # the case of a parallel external magnetic field, however, cannot be observed": the largest
 # field's mean slope from 50 % on not above zero field's beyond the one-seed margins (the
-# rule of Fig. 8's stiffening, negated; SKIP on a protocol shorter than 80 %).
+# rule of Fig. 8's stiffening, negated; SKIP on a protocol shorter than 80 %). Panel a:
+# "the superelasticity … can again be deactivated by a perpendicular external magnetic
+# field, but only at significantly higher field strengths" than for free (Fig. 10): cov⇉
+# keeps its plateau (slope ratio below 1/3 beyond the one-seed margin) at a field stronger
+# than the weakest that removes free's (its ratio above 1/3), a FAIL where cov⇉'s is
+# removed at a field no stronger than that; "significantly" is not quantified (any stronger
+# field).
 #
 # Run: `python demos/fig11_cov_aligned_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -31,6 +37,7 @@ import sys
 import numpy as np
 from figures_common import (
     FIELDS_COV,
+    FIELDS_FREE,
     by_field,
     field_figure,
     gradually_removed,
@@ -38,7 +45,7 @@ from figures_common import (
     plateau_removed,
 )
 
-from ferrofem.curves import plateau_ratio
+from ferrofem.curves import Estimate, above, below, plateau_ratio
 
 
 def checks(demo, table, fields):
@@ -88,6 +95,36 @@ def checks(demo, table, fields):
     passed, detail = gradually_removed(demo, ratios)
     demo.check("the plateau removed gradually (the slope ratio larger at each stronger "
                "field, beyond the one-seed margins)", passed, detail)
+    passed, detail = later_than_free(demo, ratios, table[(fields[0], "force")][0].strain)
+    demo.check("superelasticity deactivated only at higher field strengths than for free "
+               "(cov⇉'s plateau kept at a field stronger than one that removes free's)",
+               passed, detail)
+
+
+def later_than_free(demo, ratios: dict, grid) -> tuple[bool | None, str]:
+    """cov⇉'s plateau kept at a stronger field than the weakest that removes free's.
+
+    Free's members under B_y (`FIELDS_FREE`, as Fig. 10 runs them); a plateau is removed
+    where the slope ratio lies above 1/3 and kept where below it, beyond the one-seed
+    margins. True if cov⇉ keeps its plateau at a field stronger than the weakest removing
+    free's; False if cov⇉'s is removed at a field no stronger than that; None otherwise
+    (the fields that decide not computed). Also the detail.
+    """
+    free = {b: plateau_ratio(demo.curves("free", "force", (0.0, b, 0.0), grid=grid)[0])
+            for b in FIELDS_FREE[1:]}
+    removes = [b for b, r in free.items() if np.isfinite(r) and above(Estimate([r]), 1 / 3)]
+    kept = [b for b, r in ratios.items() if np.isfinite(r) and below(Estimate([r]), 1 / 3)]
+    gone = [b for b, r in ratios.items() if np.isfinite(r) and above(Estimate([r]), 1 / 3)]
+    detail = f"free {by_field(free)}; cov⇉ {by_field(ratios)}"
+    if not removes:
+        return None, f"no field computed removes free's plateau ({detail})"
+    b_free = min(removes)
+    if any(b <= b_free for b in gone):
+        return False, f"cov⇉'s removed at {min(gone):g} B0, free's at {b_free:g} B0: {detail}"
+    if any(b > b_free for b in kept):
+        return True, (f"cov⇉'s kept at {max(kept):g} B0, free's removed at {b_free:g} B0: "
+                      f"{detail}")
+    return None, f"no cov⇉ field above {b_free:g} B0 keeps or removes it clearly: {detail}"
 
 
 def main(argv=None) -> int:

@@ -122,10 +122,11 @@ def _field_checks(monkeypatch, name, **demo):
         results = []
         # as `field_figure` gives them: the paper's fields are the ones run, no state unless
         # given, and the fields without a branch have none with data
-        attrs = {"paper_fields": tuple(fields), "state": lambda system, strain, field: None,
-                 **demo}
-        full = dict(table)
         like = next(iter(table.values()))[0]
+        nan = np.full(len(like.strain), np.nan)
+        attrs = {"paper_fields": tuple(fields), "state": lambda system, strain, field: None,
+                 "curves": lambda *args, **kwargs: _cycle(like.strain, nan, nan), **demo}
+        full = dict(table)
         for b in attrs["paper_fields"]:
             for c in ("force", "S_m", "S_r", "S_m_tilde", "S_r_tilde"):
                 nan = np.full(len(like.strain), np.nan)
@@ -235,6 +236,34 @@ def test_fig12_unstretched_order_and_stiffening_follow_the_paper(monkeypatch):
     table[(4.0, "force")] = ratio(120)
     assert run(table, (0.0, 4.0, 6.0, 10.0))[7] == (None, "0: 0.010, 4: 0.120, 10: 1.000 "
                                                         "(6 B0 not computed)")
+
+
+def test_fig11_deactivated_only_at_higher_fields_than_free(monkeypatch):
+    """Fig. 11a: cov⇉'s plateau kept at a field stronger than the weakest removing free's.
+
+    Free's plateau removed at 3 B0 (kept at 1, 2): cov⇉ kept at 4 B0 PASSes; removed at
+    2 B0 FAILs; kept only at 2 B0 and removed from 6 B0 on, or free's never removed, is a
+    SKIP (nothing above 3 B0 decides).
+    """
+    strain = np.linspace(0.0, 1.5, 151)
+    plateau, straight = _plateau(strain), 500 * strain
+    free = {1.0: plateau, 2.0: plateau, 3.0: straight}
+
+    def verdict(cov):
+        run = _field_checks(monkeypatch, "fig11_cov_aligned_By", curves=lambda system, column,
+                            field, grid=None: _cycle(strain, *[free.get(field[1], np.nan *
+                                                                        strain)] * 2))
+        table = {(b, "force"): _branch(strain, plateau if kept else straight)
+                 for b, kept in cov.items()}
+        return run(table, tuple(cov))[-1]
+
+    passed, detail = verdict({0.0: True, 4.0: True, 10.0: False})
+    assert passed is True and detail.startswith("cov⇉'s kept at 4 B0, free's removed at 3"), \
+        detail
+    assert verdict({0.0: True, 2.0: False, 10.0: False})[0] is False
+    assert verdict({0.0: True, 2.0: True, 6.0: False, 10.0: False})[0] is None
+    free[3.0] = plateau
+    assert verdict({0.0: True, 4.0: True, 10.0: False})[0] is None
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
