@@ -25,7 +25,11 @@
 # field, the particles' mean rotation above 10° (Fig. 4's "significant") beyond the
 # one-seed margin, and the neighbour vectors' nematic tensor (Eq. 4) with its principal
 # axis within 15° of x and its Q_xx above the largest eigenvalue of its y–z block by more
-# than 0.1 (a chain axis turned as a whole, as cov⇉'s at 10 B0 by 34°, FAILs).
+# than 0.1 (a chain axis turned as a whole, as cov⇉'s at 10 B0 by 34°, FAILs). Panel a:
+# "the stress-strain behavior responds to the external magnetic field in a very similar
+# way as for the cov⇉ system" (the caption names cov⇆ itself, the text's comparison is
+# with cov⇉): at every field both systems' slope ratios within 25 % of their mean, with
+# the one-seed margins (Fig. 11's cov⇉ members; SKIP while a field lacks one of them).
 #
 # Run: `python demos/fig12_cov_alternating_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -50,7 +54,7 @@ from figures_common import (
 )
 
 from ferrofem import observables
-from ferrofem.curves import Estimate, above, plateau_ratio
+from ferrofem.curves import Estimate, above, plateau_ratio, within
 
 
 def checks(demo, table, fields):
@@ -122,6 +126,38 @@ def checks(demo, table, fields):
     demo.check("the plateau removed gradually (the slope ratio larger at each stronger "
                "field, beyond the one-seed margins)", passed, detail)
     check_chains_kept(demo, fields[-1])
+    check_like_cov_aligned(demo, ratios, table[(fields[0], "force")][0].strain)
+
+
+#: "in a very similar way as for the cov⇉ system": the slope ratios within this share of
+#: their mean at each field (Fig. 3's rule for "almost identical", "does not differ much").
+SIMILAR = 0.25
+
+
+def check_like_cov_aligned(demo, ratios: dict, grid) -> None:
+    """The response to B_y "very similar" to cov⇉'s: the slope ratios alike at each field.
+
+    At every field of the paper's both systems' slope ratios (Fig. 11's members of cov⇉)
+    within `SIMILAR` of their mean, with the one-seed margins (`ferrofem.curves.within`):
+    a FAIL where they differ beyond the margins at one field, a PASS where they agree at
+    every field, a SKIP within the margins or while a field lacks one of them.
+    """
+    aligned = {b: plateau_ratio(demo.curves("cov-aligned", "force", (0.0, b, 0.0),
+                                            grid=grid)[0]) for b in demo.paper_fields}
+    told, shown, lacking = [], [], []
+    for b in demo.paper_fields:
+        r_alt, r_al = ratios.get(b, np.nan), aligned[b]
+        if not (np.isfinite(r_alt) and np.isfinite(r_al)):
+            lacking.append(b)
+            continue
+        ok, _ = within({"cov⇆": Estimate([r_alt]), "cov⇉": Estimate([r_al])}, SIMILAR)
+        told.append(ok)
+        shown.append(f"{b:g} B0: {r_alt:.3f} against {r_al:.3f}")
+    demo.check(f"the response to B_y very similar to cov⇉'s (the slope ratios within "
+               f"{SIMILAR:.0%} of their mean at every field)", every(told, bool(lacking)),
+               ("slope ratios cov⇆ against cov⇉ at " + ", ".join(shown) if shown else
+                "no field with both") + (f" ({', '.join(f'{b:g}' for b in lacking)} B0 "
+                                         "lacking one)" if lacking else ""))
 
 
 #: "rotated by a significant amount": a mean rotation above this (as Fig. 4's check);

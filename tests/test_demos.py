@@ -238,6 +238,30 @@ def test_fig12_unstretched_order_and_stiffening_follow_the_paper(monkeypatch):
                                                         "(6 B0 not computed)")
 
 
+def test_fig12_responds_like_cov_aligned(monkeypatch):
+    """Fig. 12a: cov⇆'s slope ratio within 25 % of cov⇉'s mean at every field.
+
+    Alike at 0 and 10 B0: PASS; cov⇆ keeping its plateau at 10 B0 where cov⇉ loses it:
+    FAIL; a field lacking cov⇉'s curve: SKIP.
+    """
+    strain = np.linspace(0.0, 1.5, 151)
+    plateau, straight = _plateau(strain), 500 * strain
+    aligned = {0.0: plateau, 10.0: straight}
+
+    def verdict(cov):
+        run = _field_checks(monkeypatch, "fig12_cov_alternating_By",
+                            curves=lambda system, column, field, grid=None: _cycle(
+                                strain, *[aligned.get(field[1], np.nan * strain)] * 2))
+        table = {(b, "force"): _branch(strain, f) for b, f in cov.items()}
+        return run(table, tuple(cov))[-1]
+
+    assert verdict({0.0: plateau, 10.0: straight}) == (
+        True, "slope ratios cov⇆ against cov⇉ at 0 B0: 0.010 against 0.010, 10 B0: 1.000 "
+              "against 1.000")
+    assert verdict({0.0: plateau, 10.0: plateau})[0] is False
+    assert verdict({0.0: plateau, 6.0: straight, 10.0: straight})[0] is None
+
+
 def test_fig11_deactivated_only_at_higher_fields_than_free(monkeypatch):
     """Fig. 11a: cov⇉'s plateau kept at a field stronger than the weakest removing free's.
 
@@ -1456,7 +1480,7 @@ def test_fig12_particles_rotated_but_chains_along_the_axis(monkeypatch):
 
     def verdict(**kw):
         case.update({"x": along, "deg": 40.0, **kw})
-        return run(table, (0.0, 10.0))[-1][0]
+        return run(table, (0.0, 10.0))[-2][0]  # (check_chains_kept)
 
     assert verdict() is True
     assert verdict(deg=3.0) is False
