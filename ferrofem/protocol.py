@@ -183,7 +183,7 @@ class StretchRun:
         Raises:
             RunDirInUse: another live process runs in the directory (nothing written).
         """
-        lock = hold(self.out, self.comm)
+        lock = hold(self.out, self.comm, self.resume)
         try:
             return self._run()
         finally:
@@ -192,8 +192,8 @@ class StretchRun:
     def _run(self) -> dict:
         sc, comm = self.scene, self.comm
         if self.rank == 0:
-            self.out.mkdir(parents=True, exist_ok=True)
-            if not self.resume:
+            if not self.resume:  # (a resume needs its directory: `Checkpoints.opened`)
+                self.out.mkdir(parents=True, exist_ok=True)
                 self.records.clear()
                 io.atomic_write_text(self.records.path("scene.toml"), sc.to_toml())
         # (also waits for rank 0's clean-up above)

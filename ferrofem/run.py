@@ -102,7 +102,7 @@ def run_relax(scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = 
         ResumeError: `resume` without a checkpoint that fits (before any mesh is built).
         RunDirInUse: another live process runs in `out` (nothing written).
     """
-    lock = hold(out, comm)
+    lock = hold(out, comm, resume)
     try:
         return _relax(scene, out, comm, resume, options, stop_in_setup)
     finally:
@@ -117,11 +117,10 @@ def _relax(scene, out, comm, resume, options, stop_in_setup) -> dict:
     out = Path(out)
     options = options if options is not None else SolverOptions.from_scene(scene)
     records = RunRecords(out, comm)
-    if comm.rank == 0:
+    if comm.rank == 0 and not resume:  # (a resume needs its directory: `Checkpoints.opened`)
         out.mkdir(parents=True, exist_ok=True)
-        if not resume:
-            records.clear()  # an earlier run's files (`ferrofem run --overwrite`)
-            io.atomic_write_text(out / "scene.toml", scene.to_toml())
+        records.clear()  # an earlier run's files (`ferrofem run --overwrite`)
+        io.atomic_write_text(out / "scene.toml", scene.to_toml())
     ckpt, own = Checkpoints.opened(scene, out, comm, options, records, resume)
     fg = Ferrogel(scene, comm, mesh_path=own, options=options)
     setup = fire_v = None

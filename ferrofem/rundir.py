@@ -134,11 +134,12 @@ def lock_holder(out: Path) -> str | None:
         os.close(fd)
 
 
-def hold(out: Path, comm) -> RunLock:
+def hold(out: Path, comm, resume: bool = False) -> RunLock:
     """Take the run lock of `out` for all ranks of `comm` (collective; rank 0 holds it).
 
     An error of rank 0 (a directory it cannot create, a full disk) is raised on every rank
-    too, so that none waits for the others.
+    too, so that none waits for the others. With `resume` a missing directory is not made
+    (there is nothing to continue, and the resume's own check says so).
 
     Raises:
         RunDirInUse: on every rank, where another live process holds it.
@@ -148,7 +149,7 @@ def hold(out: Path, comm) -> RunLock:
     outcome = None
     if comm.rank == 0:
         try:
-            outcome = ("held", lock.acquire())
+            outcome = ("held", None if resume and not Path(out).is_dir() else lock.acquire())
         except OSError as err:
             outcome = ("error", f"{lock.path}: {err}")
     kind, what = comm.bcast(outcome, root=0)

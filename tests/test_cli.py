@@ -278,6 +278,12 @@ def test_a_directory_another_run_holds_is_refused_until_that_run_dies(tmp_path, 
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     assert json.loads((out / "summary.json").read_text())["status"] == "converged"
     assert f"pid {os.getpid()} " in (out / LOCK_NAME).read_text()  # its last holder
+    # a resume into a missing directory (past the command line's check) makes nothing
+    from ferrofem.checkpoints import ResumeError
+
+    with pytest.raises(ResumeError):
+        run_relax(load_scene_string(PUSHED), tmp_path / "missing", MPI.COMM_SELF, resume=True)
+    assert not (tmp_path / "missing").exists()
 
 
 def test_the_lock_probe_writes_nothing_and_keeps_a_held_lock(tmp_path):
