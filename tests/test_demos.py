@@ -1623,3 +1623,20 @@ def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
     pairs = chain[:2] + other[:2]  # chain ends only
     module.free_checks(demo, state([[1.0, 0, 0]] * 2 + [[-1.0, 0, 0]] * 2, pairs))
     assert results == [None, True, True, True]
+
+
+def test_the_checks_table_lists_every_check_once(monkeypatch, tmp_path):
+    """`demos/checks_table.py`: one row per check, the counts in its header, `|` escaped."""
+    import importlib
+    import json
+
+    monkeypatch.syspath_prepend(str(DEMOS))
+    module = importlib.import_module("checks_table")
+    checks = [{"statement": "a | b", "result": "PASS", "detail": "x"},
+              {"statement": "c", "result": "SKIP", "detail": "no data"}]
+    p = tmp_path / "fig99_x.checks.json"
+    p.write_text(json.dumps({"figure": "fig99", "mode": "quick", "checks": checks}))
+    text = module.table([p, p], "T", "here")
+    rows = [line for line in text.splitlines() if line.startswith("| fig99 ")]
+    assert rows == ["| fig99 | PASS | a \\| b | x |", "| fig99 | SKIP | c | no data |"] * 2
+    assert "2 PASS, 0 FAIL, 2 SKIP." in text
