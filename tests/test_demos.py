@@ -1480,7 +1480,7 @@ def test_fig12_particles_rotated_but_chains_along_the_axis(monkeypatch):
 
     def verdict(**kw):
         case.update({"x": along, "deg": 40.0, **kw})
-        return run(table, (0.0, 10.0))[-2][0]  # (check_chains_kept)
+        return run(table, (0.0, 10.0))[-2][0]  # (check_chains_kept; the last compares cov⇉)
 
     assert verdict() is True
     assert verdict(deg=3.0) is False
