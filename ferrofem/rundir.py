@@ -90,11 +90,15 @@ class RunLock:
                 return None
             os.close(fd)
             raise
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, (f"host {socket.gethostname()} pid {os.getpid()} since "
-                       f"{time.strftime('%Y-%m-%d %H:%M:%S')}: "
-                       f"{' '.join(sys.argv)}\n").encode(), 0)
-        os.fsync(fd)  # (read by processes on other nodes)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (f"host {socket.gethostname()} pid {os.getpid()} since "
+                           f"{time.strftime('%Y-%m-%d %H:%M:%S')}: "
+                           f"{' '.join(sys.argv)}\n").encode(), 0)
+            os.fsync(fd)  # (read by processes on other nodes)
+        except OSError:  # (a full disk: the lock is not kept, the caller raises)
+            os.close(fd)
+            raise
         self._fd = fd
         _HELD.add(self.path.resolve())
         return None
