@@ -170,7 +170,7 @@ def coincide(demo, members) -> None:
     """Statement 8: the minima of S̃_m and S̃_r inside each seed's plateau."""
     forces = members.get("force", [])
     verdict, detail = inside_plateau(forces, {
-        c.replace("_tilde", "~"): [curves.minimum_at(lo) for lo, _ in members[c][:len(forces)]]
+        c.replace("_tilde", "~"): [curves.minimum_at(lo) for lo, _ in members[c]]
         for c in COLUMNS})
     demo.check("the order changes where the superelastic plateau lies (the minima of S̃_m "
                "and S̃_r inside the span of the plateau, `plateau_extent`)", verdict, detail)

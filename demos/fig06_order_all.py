@@ -43,7 +43,16 @@
 import sys
 
 import numpy as np
-from figures_common import COLOURS, LABELS, Demo, inside_plateau, parser, plot_branches, pyplot
+from figures_common import (
+    COLOURS,
+    LABELS,
+    Demo,
+    every,
+    inside_plateau,
+    parser,
+    plot_branches,
+    pyplot,
+)
 
 from ferrofem import curves, observables
 from ferrofem.curves import Estimate, minimum_at
@@ -251,8 +260,7 @@ def checks(demo, table, members, top: float, switches=None) -> None:
         v, d = inside_plateau(forces, {"S_r": [half_fall(lo) for lo, _ in members[(s, "S_r")]]})
         verdicts.append(v)
         details.append(f"{LABELS[s]}: {d}")
-    demo.check(STATEMENT_G, False if False in verdicts else (
-        True if all(verdicts) else None), "; ".join(details))
+    demo.check(STATEMENT_G, every(verdicts, False), "; ".join(details))
 
 
 def half_fall(loading) -> float:

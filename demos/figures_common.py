@@ -604,8 +604,7 @@ def inside_plateau(forces, strains: dict) -> tuple[bool | None, str]:
     elsewhere = len(seeds) - len(located)
     note = (f" ({elsewhere} of {len(seeds)} outside {100 * PLATEAU_SOFT[0]:.0f}–"
             f"{100 * PLATEAU_SOFT[1]:.0f} %: not located)" if elsewhere else "")
-    return (False if False in told else (True if all(told) else None),
-            f"plateau {spans} %{note}; " + "; ".join(shown))
+    return every(told, False), f"plateau {spans} %{note}; " + "; ".join(shown)
 
 
 def every(verdicts, missing: bool) -> bool | None:

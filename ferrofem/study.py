@@ -338,7 +338,7 @@ def run_variant(v: Variant, base: Scene, out: Path, timeout: float | None,
     holder = None if done else lock_holder(d)
     if holder is not None:  # another study runs it: nothing is written into its directory
         log.warning("study: %s is in use by %s: not run", v.name, holder)
-        s = {"status": f"in use: by {holder}"}
+        s = {"status": f"in use: {holder}"}
     elif not done:
         io.atomic_write_text(d / "variant.toml", sc.to_toml())
         cmd = [sys.executable, "-m", "ferrofem", "run", str(d / "variant.toml"), "--out",
