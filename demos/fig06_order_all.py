@@ -47,6 +47,7 @@ from figures_common import (
     COLOURS,
     LABELS,
     Demo,
+    at_plateau_end,
     every,
     inside_plateau,
     parser,
@@ -84,6 +85,11 @@ MAGNETISED = ("free", "cov-aligned", "cov-alternating")
 STATEMENT_G = ("free, cov⇉, cov⇆: S_r changes a lot where the superelastic plateau lies (the "
                "strain where S_r has fallen half-way to its minimum inside the plateau's "
                "span, `plateau_extent`)")
+#: (h) the crossover "roughly marks the end" of the plateau: within this strain of it.
+END_WITHIN = 0.1
+STATEMENT_H = (f"cov⇉, cov⇆: S_m's decline starts at the end of the superelastic plateau "
+               f"(the onset of (b) within {END_WITHIN} strain of the plateau's end, "
+               "`plateau_extent`)")
 
 
 def linear_misfit(loading, drop: float = ONSET_DROP) -> float:
@@ -139,7 +145,7 @@ def switch_strain(demo, system: str, seed: int, top: float) -> float:
 
 
 def checks(demo, table, members, top: float, switches=None) -> None:
-    """The statements (a)–(d) of the module docstring, for `demo.check`.
+    """The statements (a)–(h) of the module docstring, for `demo.check`.
 
     Args:
         demo: has ``check(statement, passed, detail)``.
@@ -253,6 +259,7 @@ def checks(demo, table, members, top: float, switches=None) -> None:
     # (g) S_r changes a lot on the plateau, in the magnetised systems
     if not all((s, "force") in members for s in MAGNETISED):
         demo.check(STATEMENT_G, None, "no force curves")
+        demo.check(STATEMENT_H, None, "no force curves")
         return
     verdicts, details = [], []
     for s in MAGNETISED:
@@ -261,6 +268,15 @@ def checks(demo, table, members, top: float, switches=None) -> None:
         verdicts.append(v)
         details.append(f"{LABELS[s]}: {d}")
     demo.check(STATEMENT_G, every(verdicts, False), "; ".join(details))
+    # (h) the cov systems' crossover at the plateau's end
+    verdicts, details = [], []
+    for s in ("cov-aligned", "cov-alternating"):
+        v, d = at_plateau_end(members[(s, "force")], {
+            "onset": [curves.onset(lo, ONSET_DROP) for lo, _ in members[(s, "S_m")]]},
+            END_WITHIN)
+        verdicts.append(v)
+        details.append(f"{LABELS[s]}: {d}")
+    demo.check(STATEMENT_H, every(verdicts, False), "; ".join(details))
 
 
 def half_fall(loading) -> float:

@@ -23,7 +23,11 @@
 # keeps its plateau (slope ratio below 1/3 beyond the one-seed margin) at a field stronger
 # than the weakest that removes free's (its ratio above 1/3), a FAIL where cov⇉'s is
 # removed at a field no stronger than that; "significantly" is not quantified (any stronger
-# field).
+# field). And "stronger fields do not significantly increase the effect" of the moderate
+# field: at every stronger field the smallest S_m on loading lies at most a quarter of the
+# moderate field's gain (its smallest S_m minus zero field's) above the moderate field's;
+# as S_m ≤ 1, a moderate field within that quarter of 1 decides it for the fields not
+# computed too.
 #
 # Run: `python demos/fig11_cov_aligned_By.py`
 # (quick: fields 0, 1, 3 B0 for free, 0, 6, 10 B0 for cov), `--full` (the paper's fields and
@@ -99,6 +103,56 @@ def checks(demo, table, fields):
     demo.check("superelasticity deactivated only at higher field strengths than for free "
                "(cov⇉'s plateau kept at a field stronger than one that removes free's)",
                passed, detail)
+    passed, detail = no_further_order(table, fields)
+    demo.check("stronger fields than a moderate one (2 or 4 B0) do not significantly raise "
+               f"S_m (its smallest value at most {FURTHER:g} of the moderate field's gain "
+               "above the moderate field's)", passed, detail)
+
+
+#: "stronger fields do not significantly increase the effect": a rise of the smallest S_m
+#: above the moderate field's by more than this share of the moderate field's own gain.
+FURTHER = 0.25
+
+
+def no_further_order(table, fields) -> tuple[bool | None, str]:
+    """Whether the fields stronger than the moderate one raise the smallest S_m no further.
+
+    The moderate field: the weaker computed of 2 and 4 B0. True if every stronger field's
+    smallest S_m on loading lies at most `FURTHER` of the moderate field's gain over zero
+    field above the moderate field's, where the stronger fields not computed are bounded by
+    S_m ≤ 1; False if a computed one lies further above; None without a moderate field,
+    where it gains nothing, or where a stronger field not computed could still decide. A
+    member short of zero field's largest strain counts as not computed. Also the detail.
+    """
+    def reach(b):  # the largest strain a field's S_m has on loading (NaN: none)
+        lo = table.get((b, "S_m"), (None,))[0]
+        ok = np.isfinite(lo.mean) if lo is not None else np.zeros(1, bool)
+        return (float(lo.strain[ok].max()), float(lo.mean[ok].min())) if ok.any() \
+            else (float("nan"), float("nan"))
+
+    # a member that has not reached zero field's largest strain counts as not computed
+    top = reach(fields[0])[0]
+    low = {b: m if e >= top - 1e-9 else float("nan")
+           for b, (e, m) in ((b, reach(b)) for b in fields)}
+    moderate = [b for b in (2.0, 4.0) if np.isfinite(low.get(b, np.nan))]
+    if not moderate or not np.isfinite(low[fields[0]]):
+        return None, f"2 and 4 B0 not computed (smallest S_m {by_field(low)})"
+    b = moderate[0]
+    gain = low[b] - low[fields[0]]
+    detail = f"smallest S_m {by_field(low)}"
+    if gain <= 0:
+        return None, f"{b:g} B0 raises no order over zero field's: {detail}"
+    tol = FURTHER * gain
+    stronger = [x for x in fields if x > b]
+    rises = {x: low[x] - low[b] for x in stronger if np.isfinite(low[x])}
+    detail += f"; a rise over {b:g} B0's above {tol:.3f} would be significant"
+    if any(r > tol for r in rises.values()):
+        return False, detail
+    if len(rises) < len(stronger) and 1.0 - low[b] > tol:
+        return None, detail
+    if len(rises) < len(stronger):
+        detail += f" (S_m ≤ 1 bounds the others' rise by {1 - low[b]:.3f})"
+    return True, detail
 
 
 def later_than_free(demo, ratios: dict, grid) -> tuple[bool | None, str]:

@@ -584,6 +584,28 @@ def inside_plateau(forces, strains: dict) -> tuple[bool | None, str]:
         forces: [(loading, unloading)] of the force, one pair per seed.
         strains: {label: [strain per seed]}, in the order of `forces` (NaN: undecided).
     """
+    def judge(a, b, x):
+        return (True if a <= x <= b else
+                False if x < a - PLATEAU_WINDOW or x > b + PLATEAU_WINDOW else None)
+    return _per_plateau(forces, strains, judge)
+
+
+def at_plateau_end(forces, strains: dict, within: float) -> tuple[bool | None, str]:
+    """Whether the strains of each seed lie within `within` of that seed's plateau's end.
+
+    As `inside_plateau`, with the end of the span in place of the span: a True within
+    `within` of it, a False more than a window (`PLATEAU_WINDOW`) further, undecided
+    between. A strain beyond the protocol (+inf) is a False: the plateau ends by 100 %
+    (`PLATEAU_END`), the protocols at 150 %.
+    """
+    def judge(a, b, x):
+        d = abs(x - b)
+        return True if d <= within else False if d > within + PLATEAU_WINDOW else None
+    return _per_plateau(forces, strains, judge)
+
+
+def _per_plateau(forces, strains: dict, judge) -> tuple[bool | None, str]:
+    """`inside_plateau`'s verdict with ``judge(first, last, strain)`` for one seed."""
     ext = [plateau_extent(lo) for lo, _ in forces]
     seeds = [k for k, x in enumerate(ext) if np.isfinite(x[0])]
     if not seeds:
@@ -595,11 +617,11 @@ def inside_plateau(forces, strains: dict) -> tuple[bool | None, str]:
     told, shown = [], []
     for label, at in strains.items():
         for k in seeds:
-            a, b, x = ext[k][1], ext[k][2], at[k]
-            told.append(None if k not in located or not np.isfinite(x) else
-                        True if a <= x <= b else
-                        False if x < a - PLATEAU_WINDOW or x > b + PLATEAU_WINDOW else None)
-        shown.append(f"{label} at " + ", ".join(f"{100 * at[k]:.0f}" for k in seeds) + " %")
+            x = at[k]
+            told.append(None if k not in located or np.isnan(x) else
+                        judge(ext[k][1], ext[k][2], x))
+        shown.append(f"{label} at " + ", ".join(
+            "beyond" if np.isinf(at[k]) else f"{100 * at[k]:.0f}" for k in seeds) + " %")
     spans = ", ".join(f"{100 * ext[k][1]:.0f}–{100 * ext[k][2]:.0f}" for k in seeds)
     elsewhere = len(seeds) - len(located)
     note = (f" ({elsewhere} of {len(seeds)} outside {100 * PLATEAU_SOFT[0]:.0f}–"

@@ -279,7 +279,7 @@ def test_fig11_deactivated_only_at_higher_fields_than_free(monkeypatch):
                                                                         strain)] * 2))
         table = {(b, "force"): _branch(strain, plateau if kept else straight)
                  for b, kept in cov.items()}
-        return run(table, tuple(cov))[-1]
+        return run(table, tuple(cov))[6]
 
     passed, detail = verdict({0.0: True, 4.0: True, 10.0: False})
     assert passed is True and detail.startswith("cov⇉'s kept at 4 B0, free's removed at 3"), \
@@ -288,6 +288,36 @@ def test_fig11_deactivated_only_at_higher_fields_than_free(monkeypatch):
     assert verdict({0.0: True, 2.0: True, 6.0: False, 10.0: False})[0] is None
     free[3.0] = plateau
     assert verdict({0.0: True, 4.0: True, 10.0: False})[0] is None
+
+
+def test_fig11_stronger_fields_do_not_raise_the_order_further(monkeypatch):
+    """Fig. 11c: "stronger fields do not significantly increase the effect" of 2–4 B0.
+
+    Smallest S_m 0.5 at zero field, 0.96 at 4 B0 (a gain of 0.46, a quarter of it 0.115):
+    10 B0 at 0.97 PASSes, and so do the fields not computed (S_m ≤ 1: at most 0.04 more);
+    4 B0 at 0.7 with 10 B0 at 0.95 FAILs (0.25 above, a quarter of the gain 0.05); 4 B0 at
+    0.7 with 10 B0 at 0.72 and 6, 8 B0 missing is a SKIP (they could rise 0.3); no moderate
+    field, or a 4 B0 member short of zero field's 150 %, is a SKIP.
+    """
+    run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def verdict(lowest, n=151):
+        """The verdict with S_m falling linearly from 1 to `lowest[field]`."""
+        table = {(0.0, "force"): _branch(strain, _plateau(strain))}
+        for b, m in lowest.items():
+            v = 1.0 - (1.0 - m) * strain / 1.5
+            table[(b, "S_m")] = _branch(strain, v if b != 4.0 else
+                                        np.where(np.arange(151) < n, v, np.nan))
+        return run(table, (0.0, 2.0, 4.0, 6.0, 8.0, 10.0))[7]
+
+    passed, detail = verdict({0.0: 0.5, 4.0: 0.96, 10.0: 0.97})
+    assert passed is True and detail.endswith("bounds the others' rise by 0.040)"), detail
+    assert verdict({0.0: 0.5, 4.0: 0.7, 10.0: 0.95})[0] is False
+    assert verdict({0.0: 0.5, 4.0: 0.7, 10.0: 0.72})[0] is None
+    assert verdict({0.0: 0.5, 4.0: 0.7, 6.0: 0.7, 8.0: 0.72, 10.0: 0.72})[0] is True
+    assert verdict({0.0: 0.5, 10.0: 0.97})[0] is None
+    assert verdict({0.0: 0.5, 4.0: 0.96, 10.0: 0.97}, n=100)[0] is None
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
@@ -1315,14 +1345,13 @@ def test_fig06_checks_follow_the_paper(monkeypatch):
                                 True, True], results
 
 
-def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
-    """Fig. 6 (g): S_r's half-way fall inside the plateau's span in free, cov⇉ and cov⇆.
+def _fig06_plateau_verdict(monkeypatch):
+    """Fig. 6's (g) and (h) on three seeds whose forces are flat from 10 % to 50 %.
 
-    Three seeds each: forces flat from 10 % to 50 %; S_r falling from 1 to 0.2 between 10 %
-    and 30 %, its half-way point at 20 %: PASS. A cov⇆ whose S_r falls at 60–80 %, after
-    its plateau: FAIL; a cov⇉ without a plateau (a straight curve): FAIL; one seed's fall
-    within a 5 % window before the plateau's start: SKIP, more than a window before it:
-    FAIL; a cov⇆ soft only beyond 55 %: SKIP; no force curves to 150 %: SKIP.
+    Returns ``verdict(s_r, flat, seeds, n, onset, index)``: S_r falling between the strains
+    ``s_r[system]`` (shifted per seed by ``seeds``), the forces flat (True), straight
+    (False) or soft only from 55 % ("late") per ``flat[system]``, the first ``n`` strains,
+    S_m's onsets ``onset[system]`` per seed; the verdict of check ``index``.
     """
     run = _module_checks(monkeypatch, "fig06_order_all")
     strain = np.linspace(0.0, 1.5, 151)
@@ -1340,9 +1369,10 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
     def fall(a, b):  # S_r from 1 to 0.2 between strains a and b
         return 1.0 - 0.8 * np.clip((strain - a) / (b - a), 0.0, 1.0)
 
-    def verdict(s_r=(), flat=(), seeds=None, n=151):
+    def verdict(s_r=(), flat=(), seeds=None, n=151, onset=None, index=14):
         s_r = {"free": (0.1, 0.3), "cov-aligned": (0.1, 0.3), "cov-alternating": (0.1, 0.3),
                "unmag": (0.0, 0.05), **dict(s_r)}
+        onset = {"cov-aligned": (0.5,) * 3, "cov-alternating": (0.5,) * 3, **(onset or {})}
         members = {}
         for s, (a, b) in s_r.items():
             F = force(dict(flat).get(s, True))
@@ -1350,10 +1380,25 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
             members[(s, "S_r")] = [_cycle(strain[:n], *[fall(a + d, b + d)[:n]] * 2)
                                    for d in shifts]
             members[(s, "force")] = [_cycle(strain[:n], F[:n], F[:n])] * 3
-            members[(s, "S_m")] = [_cycle(strain[:n], *[0.9 + 0 * strain[:n]] * 2)] * 3
+            members[(s, "S_m")] = [  # 0.9, falling from its onset (0.06 below by 0.01 on)
+                _cycle(strain[:n], *[0.9 - 6 * np.maximum(strain[:n] - at + 0.01, 0)] * 2)
+                for at in onset.get(s, (np.inf,) * 3)]
         table = {k: v[0] for k, v in members.items()}
-        return run(table, members, strain[n - 1])[14]
+        return run(table, members, strain[n - 1])[index]
 
+    return verdict
+
+
+def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
+    """Fig. 6 (g): S_r's half-way fall inside the plateau's span in free, cov⇉ and cov⇆.
+
+    Three seeds each: forces flat from 10 % to 50 %; S_r falling from 1 to 0.2 between 10 %
+    and 30 %, its half-way point at 20 %: PASS. A cov⇆ whose S_r falls at 60–80 %, after
+    its plateau: FAIL; a cov⇉ without a plateau (a straight curve): FAIL; one seed's fall
+    within a 5 % window before the plateau's start: SKIP, more than a window before it:
+    FAIL; a cov⇆ soft only beyond 55 %: SKIP; no force curves to 150 %: SKIP.
+    """
+    verdict = _fig06_plateau_verdict(monkeypatch)
     assert verdict() is True
     assert verdict(s_r={"cov-alternating": (0.6, 0.8)}) is False
     assert verdict(flat={"cov-aligned": False}) is False
@@ -1362,6 +1407,24 @@ def test_fig06_s_r_changes_on_the_plateau(monkeypatch):
     # cov⇆ soft only from 55 % on (its plateau not where the paper's lies): SKIP
     assert verdict(flat={"cov-alternating": "late"}) is None
     assert verdict(n=121) is None
+
+
+def test_fig06_decline_starts_at_the_plateau_end(monkeypatch):
+    """Fig. 6 (h): cov⇉'s and cov⇆'s S_m onset within 0.1 strain of their plateau's end.
+
+    The forces of (g)'s test, flat from 10 % to 50 %: onsets at 50 % PASS, at 45 and 58 %
+    too; one seed's at 33 % FAILs (0.17 before it), one at 63 % (within a 5 % window of
+    the tolerance) is undecided, S_m not falling up to 150 % (onset +inf) FAILs; cov⇆ soft
+    only beyond 55 % or force curves short of 150 %: SKIP.
+    """
+    verdict = _fig06_plateau_verdict(monkeypatch)
+    assert verdict(index=15) is True
+    assert verdict(onset={"cov-aligned": (0.45, 0.5, 0.58)}, index=15) is True
+    assert verdict(onset={"cov-aligned": (0.33, 0.5, 0.5)}, index=15) is False
+    assert verdict(onset={"cov-alternating": (0.5, 0.63, 0.5)}, index=15) is None
+    assert verdict(onset={"cov-alternating": (np.inf,) * 3}, index=15) is False
+    assert verdict(flat={"cov-alternating": "late"}, index=15) is None
+    assert verdict(n=121, index=15) is None
 
 
 def test_fig12_order_changes_need_more_than_the_resolution(monkeypatch):
