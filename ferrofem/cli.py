@@ -103,6 +103,13 @@ def _positive(text: str) -> int:
     return value
 
 
+def _minutes(text: str) -> float:
+    value = float(text)
+    if not value >= 0:  # (NaN too)
+        raise argparse.ArgumentTypeError(f"must be >= 0, not {text}")
+    return value
+
+
 def _output_problem(out: Path, resume: bool, log_file: str | None,
                     overwrite: bool = False) -> str | None:
     """What is wrong with the output paths, or None: checked on rank 0 before any work.
@@ -199,6 +206,9 @@ def main(argv: list[str] | None = None) -> int:
                        "a directory holding a run is refused)")
     p_run.add_argument("--checkpoint-every", type=_positive, default=5, metavar="N",
                        help="stretch: accepted steps between checkpoints (default 5)")
+    p_run.add_argument("--checkpoint-minutes", type=_minutes, default=10.0, metavar="M",
+                       help="stretch: also a checkpoint after the first step M minutes of "
+                       "wall time after the last one (default 10; 0: after every step)")
     p_run.add_argument("--matrix-every", type=_positive, default=10, metavar="N",
                        help="stretch: accepted steps between matrix snapshots (default 10)")
     p_run.add_argument("--no-keep-hard", action="store_true",
@@ -344,6 +354,7 @@ def _dispatch(args, comm) -> int:
             try:
                 s = run_stretch(scene, args.out, comm, resume=args.resume,
                                 checkpoint_every=args.checkpoint_every,
+                                checkpoint_minutes=args.checkpoint_minutes,
                                 matrix_every=args.matrix_every,
                                 keep_hard=not args.no_keep_hard)
             except (ResumeError, RunDirInUse) as err:

@@ -25,7 +25,8 @@
    attempts.csv (one row per failed attempt), states/ (particle state per step, npz),
    particles_series/ + particles.pvd and matrix_series/ + matrix_series.xdmf (ParaView time
    series; `io.MatrixSeries`: a kill loses at most one frame), checkpoint/ (every
-   `checkpoint_every` steps, and in the set-up at each point it can go on from:
+   `checkpoint_every` steps or `checkpoint_minutes` of wall time, whichever comes first,
+   and in the set-up at each point it can go on from:
    `Checkpoints.setup_saver`; atomic), summary.json, and mesh/: the `.msh` file (and its
    sidecar) the checkpoints were written on, a hard link to the cache's file where the file
    system allows it, else a copy.
@@ -77,6 +78,9 @@ class StretchRun:
         comm: MPI communicator.
         resume: continue from ``out/checkpoint`` (the scene must be the same).
         checkpoint_every: accepted steps between checkpoints.
+        checkpoint_minutes: also a checkpoint after the first accepted step this much wall
+            time after the last one (None: by steps only), so that a kill loses at most
+            this much beside the step under way, however slow the steps are.
         matrix_every: accepted steps between matrix snapshots in matrix_series.xdmf.
         stop_after: stop (as if interrupted) after this many accepted steps (tests).
         stop_in_setup: stop (as if interrupted) after this many checkpoints of the set-up
@@ -88,7 +92,8 @@ class StretchRun:
 
     def __init__(self, scene, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, resume: bool = False,
                  checkpoint_every: int = 5, matrix_every: int = 10,
-                 stop_after: int | None = None, check_stability: bool = True,
+                 checkpoint_minutes: float | None = 10.0, stop_after: int | None = None,
+                 check_stability: bool = True,
                  keep_hard: bool = True, options: SolverOptions | None = None,
                  stop_in_setup: int | None = None):
         if scene.load.kind != "stretch":
@@ -96,6 +101,7 @@ class StretchRun:
         self.scene, self.comm, self.out = scene, comm, Path(out)
         self.resume = resume
         self.checkpoint_every = max(1, int(checkpoint_every))
+        self.checkpoint_minutes = checkpoint_minutes
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after
         self.stop_in_setup = stop_in_setup
@@ -364,6 +370,19 @@ class StretchRun:
         fg.restore(before)
         return None, None
 
+    def _checkpoint_due(self, since: int, t_last: float, prog: Progress) -> bool:
+        """Collective: whether to write a checkpoint after this accepted step.
+
+        After `checkpoint_every` steps, at the end, or `checkpoint_minutes` after the last
+        checkpoint by rank 0's clock (broadcast: every rank writes its part together).
+        """
+        if since >= self.checkpoint_every or prog.phase == "done":
+            return True
+        if self.checkpoint_minutes is None:
+            return False
+        late = time.perf_counter() - t_last >= 60.0 * self.checkpoint_minutes
+        return bool(self.comm.bcast(late if self.rank == 0 else None, root=0))
+
     def _loop(self, fg: Ferrogel, prog: Progress) -> str:
         load = self.scene.load
         self._prog = prog
@@ -373,7 +392,7 @@ class StretchRun:
         # FIRE's step counts say nothing about the load step: it is cut on failure only
         control = StepController(prog, h_nom, o.easy_its, o.hard_its, o.grow_after,
                                  grow=o.method != "fire")
-        since_ckpt = 0
+        since_ckpt, t_ckpt = 0, time.perf_counter()
         failed = 0  # failed attempts since the last accepted step
         while prog.phase != "done":
             if self.stop_after is not None and prog.step >= self.stop_after:
@@ -446,9 +465,9 @@ class StretchRun:
                 else:
                     prog.phase = "done"
             since_ckpt += 1
-            if since_ckpt >= self.checkpoint_every or prog.phase == "done":
+            if self._checkpoint_due(since_ckpt, t_ckpt, prog):
                 self.checkpoints.write(fg, prog, self.t0)
-                since_ckpt = 0
+                since_ckpt, t_ckpt = 0, time.perf_counter()
         return "completed"
 
 

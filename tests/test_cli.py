@@ -382,6 +382,17 @@ def test_step_counts_below_one_are_refused(tmp_path, capsys, option):
     assert "must be >= 1" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("value", ["-1", "nan"])
+def test_negative_checkpoint_minutes_are_refused(tmp_path, capsys, value):
+    scene = tmp_path / "pushed.toml"
+    scene.write_text(PUSHED)
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(scene), "--out", str(tmp_path / "out"), "--checkpoint-minutes",
+              value])
+    assert exc.value.code == 2
+    assert "--checkpoint-minutes: must be >= 0" in capsys.readouterr().err
+
+
 def test_an_empty_scene_is_refused_by_check(tmp_path, capsys):
     empty = tmp_path / "empty.toml"
     empty.write_text("")

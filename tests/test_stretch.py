@@ -147,6 +147,35 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     _same_rows(a[3], gone[0])
 
 
+def test_slow_steps_are_checkpointed_by_wall_time(tmp_path):
+    """`checkpoint_minutes`: a checkpoint after the first step that long after the last.
+
+    With `checkpoint_every` = 100 a run stopped after 3 steps has its checkpoint at step 0
+    by steps alone; with `checkpoint_minutes` = 0 (every step is late) at step 3, and its
+    resume recomputes nothing and ends with the uninterrupted run's steps.
+    """
+    sc = small_stretch()
+    full, out_full = run(tmp_path, "full", sc)
+
+    def checkpoint_step(out):
+        meta = json.loads((out / "checkpoint" / "meta.json").read_text())
+        return meta["progress"]["step"]
+
+    _, out = run(tmp_path, "steps", sc, checkpoint_every=100, checkpoint_minutes=None,
+                 stop_after=3)
+    assert checkpoint_step(out) == 0
+    part, out = run(tmp_path, "timed", sc, checkpoint_every=100, checkpoint_minutes=0.0,
+                    stop_after=3)
+    assert part["status"].startswith("interrupted") and checkpoint_step(out) == 3
+    again, _ = run(tmp_path, "timed", sc, checkpoint_every=100, checkpoint_minutes=0.0,
+                   resume=True)
+    assert again["status"] == "completed" and again["superseded_steps"] == 0
+    a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        _same_rows(ra, rb)
+
+
 def _setup_case(kind):
     """A stretch of one step whose set-up makes several checkpoints (`kind`: ramp or fire)."""
     sc = small_stretch(max_strain=0.025, step=0.025)
