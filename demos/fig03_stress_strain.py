@@ -44,7 +44,7 @@
 import sys
 
 import numpy as np
-from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot
+from figures_common import COLOURS, LABELS, Demo, parser, plot_branches, pyplot, seed_spread
 
 from ferrofem import curves
 from ferrofem.curves import CONSIDERABLE_HYSTERESIS, Estimate, above, below, mean_slope, within
@@ -184,24 +184,48 @@ def returned(loading, unloading) -> float:
     return abs(float(end)) / float(np.nanmax(np.abs(loading.mean)))
 
 
-def cycle_checks(demo, cycles: dict) -> None:
+#: Loops 2 and 3 coincide: their mean force difference within the seeds' spread of the first
+#: loading (one member's two loops against different samples' curves: the issue's "within
+#: the seed spread"), a FAIL beyond twice it; with one seed, within this share of the peak.
+LOOPS_ONE_SEED = 0.02
+
+
+def cycle_checks(demo, cycles: dict, spread: dict | None = None) -> None:
     """With several cycles: the later loops coincide; is the first loop the steady one?
 
     Args:
-        demo: has ``check(statement, passed, detail)``.
-        cycles: {system: [(loading, unloading) of cycle 1, 2, ...]} of one member (seed 1).
+        demo: has ``check(statement, passed, detail)`` and ``say``.
+        cycles: {system: [(loading, unloading) of cycle 1, 2, ...]} of one member (the
+            first seed computed: `Demo.cycle_curves`).
+        spread: {system: σ}, the seeds' standard deviation of the first loading's force
+            averaged over its strains (`Demo.first_cycle_curves`); NaN or missing with one
+            seed, where `LOOPS_ONE_SEED` of the peak is the tolerance.
     """
+    spread = spread or {}
     for s, loops in cycles.items():
-        if len(loops) < 3:
-            demo.check(f"{LABELS[s]}: loops 2 and 3 coincide", None,
-                       f"{len(loops)} cycle(s) computed")
+        statement = f"{LABELS[s]}: loops 2 and 3 coincide (the mean force difference"
+        sigma = spread.get(s, float("nan"))
+        statement += (" within the seeds' spread of the first loading)" if np.isfinite(sigma)
+                      else f" under {LOOPS_ONE_SEED:.0%} of the peak)")
+        if len(loops) < 3 or not np.isfinite(returned(*loops[2])):
+            demo.check(statement, None, f"{len(loops)} cycle(s) computed"
+                       + (", the third under way" if len(loops) >= 3 else ""))
             continue
         peak = max(np.nanmax(np.abs(lo.mean), initial=0.0) for lo, _ in loops)
-        gap = max(np.nanmax(np.abs(a.mean - b.mean), initial=np.nan)
-                  for a, b in zip(loops[1], loops[2], strict=True))
-        demo.check(f"{LABELS[s]}: loops 2 and 3 coincide (force difference < 2 % of the "
-                   "peak)", bool(gap < 0.02 * peak) if np.isfinite(gap) else None,
-                   f"largest difference {gap:.3g} F0, peak {peak:.3g} F0")
+        diffs = np.concatenate([np.abs(a.mean - b.mean) for a, b in
+                                zip(loops[1], loops[2], strict=True)])
+        diffs = diffs[np.isfinite(diffs)]
+        gap = float(diffs.mean()) if diffs.size else float("nan")
+        worst = float(diffs.max()) if diffs.size else float("nan")
+        detail = f"mean difference {gap:.3g} F0 (largest {worst:.3g}), peak {peak:.3g} F0"
+        if not np.isfinite(gap):
+            passed = None
+        elif np.isfinite(sigma):
+            passed = True if gap <= sigma else False if gap > 2 * sigma else None
+            detail += f", the seeds' spread σ = {sigma:.3g} F0"
+        else:
+            passed = bool(gap < LOOPS_ONE_SEED * peak)
+        demo.check(statement, passed, detail)
         h = [curves.relative_hysteresis(lo, un) for lo, un in loops]
         steady = abs(h[0] - h[-1]) <= 0.2 * abs(h[-1]) + 1e-3
         demo.say(f"    {LABELS[s]}: loop areas {', '.join(f'{x:.3g}' for x in h)} of the "
@@ -249,7 +273,10 @@ def main(argv=None) -> int:
     # %% checks
     checks(demo, table, members, demo.mode.scene.load.max_strain)
     if loops:
-        cycle_checks(demo, loops)
+        spread = {s: seed_spread(demo.first_cycle_curves(s, "force", grid)[0], 0.0)
+                  for s in SYSTEMS}
+        cycle_checks(demo, loops, {s: v if v > 0 else float("nan")
+                                   for s, v in spread.items()})
     return demo.finish()
 
 

@@ -145,6 +145,7 @@ class Demo:
         """
         load = self.mode.scene.to_dict()["load"]
         load["cycles"] = n
+        self.one_cycle = (self.mode, self.runs, self.archive)
         self.mode = Mode(self.mode.name, self.mode.scene.replace(load=load), self.mode.seeds,
                          f"{self.mode.note}, {n} cycles")
         self.runs = self.runs.with_name(f"{self.runs.name}_cycles{n}")
@@ -208,12 +209,29 @@ class Demo:
                 else (none, none) for d in self.dirs(system, field)]
 
     def cycle_curves(self, system: str, column: str, grid=None, field=(0.0, 0.0, 0.0)):
-        """[(loading, unloading)] of `column` for each cycle of the first seed's member."""
-        d = self.dirs(system, field)[0]
-        if not (d / "steps.csv").exists():
+        """[(loading, unloading)] of `column` for each cycle of the first seed's member.
+
+        The first seed with steps: a cycles ensemble may hold another seed than the first
+        (the full sample's three-cycle member is seed 3). [] where none has.
+        """
+        done = [d for d in self.dirs(system, field) if (d / "steps.csv").exists()]
+        if not done:
             return []
+        d = done[0]
         n = max(int(r["cycle"]) for r in ensemble.read_steps(d))
         return [ensemble.average([d], column, grid, cycle=k) for k in range(1, n + 1)]
+
+    def first_cycle_curves(self, system: str, column: str, grid=None,
+                           field=(0.0, 0.0, 0.0)):
+        """Averaged (loading, unloading) of `column` over the one-cycle members.
+
+        After `with_cycles` those of the one-cycle folders (the seeds' spread of the first
+        loading); without it the same as `curves`.
+        """
+        mode, runs, archive = getattr(self, "one_cycle", (self.mode, self.runs, self.archive))
+        dirs = [ensemble.locate(m.name, [runs, archive])
+                for m in ensemble.members([system], [field], mode.seeds)]
+        return ensemble.average(dirs, column, grid)
 
     def grid(self) -> np.ndarray:
         """The common strain grid: the load step up to the mode's maximum strain."""

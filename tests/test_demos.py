@@ -912,7 +912,12 @@ def test_fig03_checks_follow_the_paper(monkeypatch):
 
 
 def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
-    """Loops 2 and 3 coinciding PASS, apart FAIL, one cycle SKIP; cycle 2 starts where 1 ended."""
+    """Loops 2 and 3 coinciding PASS, apart FAIL, one cycle SKIP; cycle 2 starts where 1 ended.
+
+    The mean force difference of loops 2 and 3 against the seeds' spread σ of the first
+    loading (PASS within σ, FAIL beyond 2σ, SKIP between), with one seed against 2 % of
+    the peak; a third cycle still unloading is a SKIP.
+    """
     import importlib
     from types import SimpleNamespace
 
@@ -930,6 +935,16 @@ def test_fig03_cycle_checks_and_the_branches_of_a_later_cycle(monkeypatch):
     module.cycle_checks(demo, {"free": [first, steady, steady], "unmag": [first, steady, moved],
                                "cov-aligned": [first]})
     assert results == [True, False, None]
+    # `moved` differs by 3 F0 on loading, 0 on unloading: a mean difference of 1.5 F0
+    for sigma, verdict in ((2.0, True), (1.0, None), (0.5, False)):
+        results.clear()
+        module.cycle_checks(demo, {"unmag": [first, steady, moved]}, {"unmag": sigma})
+        assert results == [verdict], sigma
+    results.clear()
+    under_way = _cycle(strain, 100 * strain + 1, np.where(strain > 0.3, 100 * strain - 1,
+                                                         np.nan))
+    module.cycle_checks(demo, {"free": [first, steady, under_way]}, {"free": 2.0})
+    assert results == [None]
     rows = [{"cycle": c, "phase": p, "strain": e, "force": f} for c, p, e, f in (
         (1, "equilibrate", 0.0, 0.0), (1, "load", 0.1, 1.0), (1, "unload", 0.0, -0.5),
         (2, "load", 0.1, 0.8), (2, "unload", 0.0, -0.4))]
