@@ -158,6 +158,8 @@ class SolverOptions:
                 "volume_tol": sc.volume_tol}
         if sc.lbfgs_max_it is not None:
             base["lbfgs_max_it"] = sc.lbfgs_max_it
+        if sc.switch_fire_rtol is not None:
+            base["switch_fire_rtol"] = sc.switch_fire_rtol
         unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise TypeError(f"unknown solver options: {', '.join(sorted(unknown))}")

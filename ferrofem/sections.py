@@ -476,6 +476,9 @@ class Solver:
             positive definite; no chord refreshes then); each costs a triangular solve and a
             residual. Also in the saddle escape. Unset: the default of `SolverOptions.lbfgs_max_it`;
             0: chord refreshes and Newton, as before.
+        switch_fire_rtol: Where the field is switched on at once (``magnetics.apply_field =
+            "fire"``), FIRE stops at this residual relative to its first and Newton polishes
+            to rtol/atol. Unset: FIRE to rtol (the paper's way; `SolverOptions.switch_fire_rtol`).
         volume_tol: At ν = 0.5 (mixed form), the largest cell volume change |δ̄_e| a solve
             accepts: the cell pressures are updated and the state re-minimised until it holds
             (docs/theory.md, "Incompressible: ν = 0.5").
@@ -493,6 +496,7 @@ class Solver:
     chord_max_it: int = 50
     lbfgs_max_it: int | None = None  # (None: not in the scene hash; the default applies)
     volume_tol: float = 1e-10
+    switch_fire_rtol: float | None = None  # (None: not in the scene hash)
 
     def __post_init__(self) -> None:
         _coerce(self, "solver")
@@ -504,6 +508,8 @@ class Solver:
         check(self.lbfgs_max_it is None or self.lbfgs_max_it >= 0, "solver.lbfgs_max_it",
                self.lbfgs_max_it, "must be >= 0")
         check(self.volume_tol > 0, "solver.volume_tol", self.volume_tol, "must be > 0")
+        check(self.switch_fire_rtol is None or 0 < self.switch_fire_rtol < 1,
+               "solver.switch_fire_rtol", self.switch_fire_rtol, "must lie in (0, 1)")
         check(self.fire_max_steps >= 1, "solver.fire_max_steps", self.fire_max_steps,
                "must be >= 1")
         check(
@@ -558,7 +564,8 @@ _SCHEMAS: dict[type, dict[str, Callable[[Any, str], Any]]] = {
     Solver: {"petsc": _petsc, "linear": _choice("direct", "iterative"), "max_it": _int,
              "rtol": _float, "atol": _float, "method": _choice("newton", "fire"),
              "fire_dt_max": _float, "fire_max_steps": _int, "allow_inverted": _bool,
-             "chord_max_it": _int, "lbfgs_max_it": _optional(_int), "volume_tol": _float},
+             "chord_max_it": _int, "lbfgs_max_it": _optional(_int), "volume_tol": _float,
+             "switch_fire_rtol": _optional(_float)},
 }
 # fmt: on
 

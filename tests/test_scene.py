@@ -418,7 +418,7 @@ def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
     assert d["matrix"].pop("energy") == "paper"
     assert d["mesh"].pop("formulation") == "displacement"
     assert d["solver"].pop("volume_tol") == 1e-10
-    assert "gap_size" not in d["mesh"]
+    assert "gap_size" not in d["mesh"] and "switch_fire_rtol" not in d["solver"]
     assert scene.scene_hash() == _hash(d)
     mixed = scene.replace(mesh={**scene.to_dict()["mesh"], "degree": 2,
                                 "formulation": "mixed"})
@@ -431,6 +431,21 @@ def test_apply_field_default_keeps_the_hash_of_runs_made_before_it():
     assert load_scene_string(fire.to_toml()).magnetics.apply_field == "fire"
     with pytest.raises(SceneError, match="magnetics.apply_field"):
         load_scene_string('[magnetics]\napply_field = "jump"\n')
+
+
+def test_switch_fire_rtol_reaches_the_solver_options():
+    """`solver.switch_fire_rtol`: into `SolverOptions`, the hash, and refused outside (0, 1)."""
+    from ferrofem.options import SolverOptions
+
+    scene = load_scene_string(chain_toml(3))
+    assert SolverOptions.from_scene(scene).switch_fire_rtol is None
+    early = load_scene_string(chain_toml(3) + "\n[solver]\nswitch_fire_rtol = 1e-5\n")
+    assert SolverOptions.from_scene(early).switch_fire_rtol == 1e-5
+    assert early.scene_hash() != scene.scene_hash()
+    assert load_scene_string(early.to_toml()).solver.switch_fire_rtol == 1e-5
+    for bad in ("0.0", "1.0", "-1e-3"):
+        with pytest.raises(SceneError, match="solver.switch_fire_rtol"):
+            load_scene_string(f"[solver]\nswitch_fire_rtol = {bad}\n")
 
 
 def test_replace_revalidates_and_regenerates():
