@@ -31,9 +31,12 @@
 # 9. "[the slope] becomes relatively constant": for each system the slopes over 60–100 % and
 #    over 100–150 % within 25 % of their mean (needs 150 %).
 #
-# With `--cycles N` (quick mode) each member loads and unloads N times; then also: the
-# loops after the first coincide (their force difference below 2 % of the peak force), and
-# the first loop's hysteresis is or is not the steady one (reported).
+# With `--cycles N` each member loads and unloads N times (in folders of their own); then
+# also: loops 2 and 3 of the first seed computed coincide (their mean force difference
+# within the seeds' spread of the one-cycle members' loading, a FAIL beyond twice it; with
+# one seed, as in the quick mode, under 2 % of the peak force; a SKIP while the third
+# cycle is under way), and the first loop's hysteresis is or is not the steady one
+# (reported).
 #
 # Run: `python demos/fig03_stress_strain.py` (quick, a few minutes here),
 # `--full` for the paper's ensemble (a cluster job), `--tiny` for the tests.
@@ -236,7 +239,7 @@ def main(argv=None) -> int:
     """Compute (or reuse) the runs, write data and figure, check; the exit code."""
     ap = parser(__doc__)
     ap.add_argument("--cycles", type=int, default=1,
-                    help="loading cycles of each member (default 1; quick mode)")
+                    help="loading cycles of each member (default 1)")
     args = ap.parse_args(argv)
     demo = Demo("fig03", args)
     if args.cycles > 1:
