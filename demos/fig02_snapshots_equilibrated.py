@@ -74,11 +74,21 @@ def main(argv=None) -> int:
     if states["free"] is not None:
         free_checks(demo, states["free"])
     if states["cov-aligned"] is not None:
-        mc = np.asarray(states["cov-aligned"]["moments"])
-        n_x = (mc[:, 0] / np.linalg.norm(mc, axis=1)).min()
-        demo.check("cov⇉: every moment along +x (n_x > 0.9)", bool(n_x > 0.9),
-                   f"smallest n_x {n_x:.3f}")
+        cov_checks(demo, states["cov-aligned"])
     return demo.finish()
+
+
+def cov_checks(demo, st) -> None:
+    """cov⇉'s equilibrated state: every moment along +x (anchored along the chains)."""
+    mc = np.asarray(st["moments"])
+    size = np.linalg.norm(mc, axis=1)
+    if not (size > 0).all():
+        demo.check("cov⇉: every moment along +x (n_x > 0.9)", None,
+                   f"{int((size == 0).sum())} of {len(size)} moments zero")
+        return
+    n_x = (mc[:, 0] / size).min()
+    demo.check("cov⇉: every moment along +x (n_x > 0.9)", bool(n_x > 0.9),
+               f"smallest n_x {n_x:.3f}")
 
 
 def free_checks(demo, st) -> None:
@@ -92,7 +102,8 @@ def free_checks(demo, st) -> None:
     _, gm, *_ = dipole_derivatives(x, mf)
     b = -gm
     bn = np.linalg.norm(b, axis=1)
-    cos = np.einsum("ij,ij->i", mf, b) / (np.linalg.norm(mf, axis=1) * bn)
+    with np.errstate(invalid="ignore", divide="ignore"):  # (a particle alone: NaN, below)
+        cos = np.einsum("ij,ij->i", mf, b) / (np.linalg.norm(mf, axis=1) * bn)
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     # The paper (Sec. III): "within the particles constituting one chain, the magnetic moments
     # tend to align parallel to the chain axis". Checked on the chains' interior; a chain-end
@@ -115,8 +126,11 @@ def free_checks(demo, st) -> None:
                bool(nx[inner].min() > 0.9) if inner.any() else None, detail)
     # the equilibrium condition itself: 1e-3° is far below any tilt a figure shows and far
     # above the solver's tolerance (a residual torque of 1e-10 m B gives 1e-8 rad)
+    alone = int((bn == 0).sum())  # no other particle's field: no direction to lie along
     demo.check("free: every moment along its local dipole field (within 1e-3°)",
-               bool(angle.max() < 1e-3), f"largest angle {angle.max():.1e}°")
+               None if alone else bool(angle.max() < 1e-3),
+               f"{alone} particle(s) without a dipole field" if alone
+               else f"largest angle {angle.max():.1e}°")
     signs = chain_signs(st)
     uniform = all(abs(sg.sum()) == len(sg) for sg in signs)
     demo.check("free: head to tail within each chain (one sign of m_x per chain)", uniform,

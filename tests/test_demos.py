@@ -222,6 +222,8 @@ def test_fig12_unstretched_order_and_stiffening_follow_the_paper(monkeypatch):
                                      * (strain - 0.5))  # slope 15 against 10
     assert run(table, fields)[6] == (False, "15 against 10 F0 per unit strain over "
                                              "50%–150%")
+    short = {k: _branch(strain[:61], v[0].mean[:61]) for k, v in table.items()}
+    assert run(short, fields)[6] == (None, "the protocol ends at 60%")
     # "gradually removes": the slope ratio larger at each stronger field (0.01, 0.12, 1.0)
     def ratio(k):  # slope 1000 to 10 %, then k: a slope ratio of k / 1000
         return _branch(strain, np.where(strain < 0.1, 1000 * strain, 100 + k * (strain - 0.1)))
@@ -318,6 +320,32 @@ def test_fig11_stronger_fields_do_not_raise_the_order_further(monkeypatch):
     assert verdict({0.0: 0.5, 4.0: 0.7, 6.0: 0.7, 8.0: 0.72, 10.0: 0.72})[0] is True
     assert verdict({0.0: 0.5, 10.0: 0.97})[0] is None
     assert verdict({0.0: 0.5, 4.0: 0.96, 10.0: 0.97}, n=100)[0] is None
+
+
+def test_fig11_plateau_removed_gradually(monkeypatch):
+    """Fig. 11a: "again a gradual removal": the slope ratio larger at each stronger field.
+
+    Ratios 0.01 … 0.8 rising at every one of the paper's fields PASS; 6 B0 flatter than
+    4 B0 FAILs; 8 B0 not computed is a SKIP; 6 B0 within the one-seed margins of 4 B0 too.
+    """
+    run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
+    strain = np.linspace(0.0, 1.5, 151)
+
+    def ratio(k):  # slope 1000 to 10 %, then k: a slope ratio of k / 1000
+        return _branch(strain, np.where(strain < 0.1, 1000 * strain, 100 + k * (strain - 0.1)))
+
+    fields = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+    slopes = dict(zip(fields, (10, 50, 100, 200, 400, 800), strict=True))
+
+    def verdict(changes=(), without=None):
+        table = {(b, "force"): ratio(k) for b, k in {**slopes, **dict(changes)}.items()
+                 if b != without}
+        return run(table, fields)[5][0]
+
+    assert verdict() is True
+    assert verdict({6.0: 50}) is False  # 6 B0 at 0.05, below 4 B0's 0.1
+    assert verdict(without=8.0) is None
+    assert verdict({6.0: 105}) is None  # 0.105 against 0.1: within the margins
 
 
 def test_fig11_order_checks_follow_the_paper(monkeypatch):
@@ -734,6 +762,7 @@ def test_fig10_checks_follow_the_paper(monkeypatch):
     results = run(table, (0.0, 3.0))
     assert results[4] == (None, "no field between 0 and 3 B0 computed")
     assert results[5] == (None, "no unstretched state")
+    assert results[8] == (None, "no unstretched state at 2 B0")
     # at 3 B0 twice as steep as at zero field, a plateau and S̃_m's minimum: FAIL
     table[(3.0, "force")] = _cycle(strain, 2 * plateau, 2 * plateau)
     table[(3.0, "S_m_tilde")] = _branch(strain, dip(0.35))
@@ -1701,6 +1730,30 @@ def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
     pairs = chain[:2] + other[:2]  # chain ends only
     module.free_checks(demo, state([[1.0, 0, 0]] * 2 + [[-1.0, 0, 0]] * 2, pairs))
     assert results == [None, True, True, True]
+    results.clear()
+    module.free_checks(demo, state([[1.0, 0, 0]], chain[:1]))  # alone: no local field
+    assert results[1] is None
+    # cov⇉: every moment along +x; one at 30° from it FAILs (n_x 0.866); zero moments SKIP
+    results.clear()
+    module.cov_checks(demo, state([[1.0, 0, 0]] * 4, chain))
+    module.cov_checks(demo, state([[1.0, 0, 0]] * 3 + [[0.866, 0.5, 0]], chain))
+    module.cov_checks(demo, state([[0.0, 0, 0]] * 4, chain))
+    assert results == [True, False, None]
+
+
+def test_missing_states_fail_after_runs_and_skip_when_only_plotting():
+    """`Demo.missing`: states not there FAIL once the members ran, SKIP with --plot-only."""
+    from types import SimpleNamespace
+
+    from figures_common import Demo
+
+    for plot_only, verdict in ((False, "FAIL"), (True, "SKIP")):
+        stub = SimpleNamespace(checks=[], say=lambda text: None,
+                               args=SimpleNamespace(plot_only=plot_only))
+        stub.check = lambda *a, stub=stub: Demo.check(stub, *a)
+        Demo.missing(stub, "stretched states", ["free", "unmag"])
+        assert [(c["result"], c["detail"]) for c in stub.checks] == [
+            (verdict, "not computed: free, unmag")]
 
 
 def test_the_checks_table_lists_every_check_once(monkeypatch, tmp_path):
