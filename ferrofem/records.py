@@ -8,6 +8,7 @@ interrupted run loses nothing it recorded. The columns are `STEP_COLUMNS` and
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import shutil
 import time
@@ -18,6 +19,8 @@ import numpy as np
 
 from . import io
 from .rundir import RUN_FILES, RUN_FOLDERS
+
+log = logging.getLogger(__name__)
 
 STEP_COLUMNS = ("step,cycle,phase,strain,force,energy_elastic,energy_dipole,energy_zeeman,"
                 "energy_wca,S_m,S_r,S_m_tilde,S_r_tilde,newton_its,stable,min_J,wall_s,"
@@ -180,15 +183,27 @@ class RunRecords:
             f.write(buf.getvalue())
 
     def drop_beyond(self, step: int) -> None:
-        """Rank 0: move the rows of steps after `step` to NAME_superseded.csv (a resume)."""
+        """Rank 0: move the rows of steps after `step` to NAME_superseded.csv (a resume).
+
+        A row torn by a crash while it was written (fewer fields than the header, or no
+        step number: only the last row can be, each is synced as it is written) is set
+        aside with them, so that the resumed run's rows do not continue it.
+        """
         for name in ("steps.csv", "attempts.csv", "face_reactions.csv"):
             path = self.path(name)
             if not path.exists():
                 continue
             with open(path, newline="") as f:
                 rows = list(csv.reader(f))
-            keep = rows[:1] + [r for r in rows[1:] if int(r[0]) <= step]
-            dropped = [r for r in rows[1:] if int(r[0]) > step]
+            if not rows:
+                continue
+            keep, dropped, width = rows[:1], [], len(rows[0])
+            for r in rows[1:]:
+                whole = len(r) == width and r[0].isdigit()
+                if not whole:
+                    log.warning("%s: a torn row set aside (%d of %d fields): %s", name,
+                                len(r), width, ",".join(r)[:80])
+                (keep if whole and int(r[0]) <= step else dropped).append(r)
             if not dropped:
                 continue
             self.set_aside(name, rows[0], dropped)

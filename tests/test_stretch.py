@@ -147,6 +147,31 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
     _same_rows(a[3], gone[0])
 
 
+def test_a_row_torn_by_a_crash_is_set_aside_on_resume(tmp_path, caplog):
+    """A crash while steps.csv's row was written leaves a torn last row, no line end.
+
+    The resume sets it aside in steps_superseded.csv with the rows after the checkpoint, so
+    that its own rows do not continue the torn line: steps.csv ends as the uninterrupted
+    run's (checked on every column but the wall time).
+    """
+    sc = small_stretch()
+    full, out_full = run(tmp_path, "full", sc)
+    _, out = run(tmp_path, "part", sc, checkpoint_every=2, stop_after=3)
+    with open(out / "steps.csv", "a") as f:
+        f.write("4,1,load,0.1,12.3")  # step 4's row, cut by the crash
+    with caplog.at_level(logging.WARNING, logger="ferrofem.records"):
+        again, _ = run(tmp_path, "part", sc, checkpoint_every=2, resume=True)
+    assert again["status"] == "completed"
+    assert any("torn row" in r.getMessage() for r in caplog.records)
+    a, b = read_steps(out_full / "steps.csv"), read_steps(out / "steps.csv")
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        _same_rows(ra, rb)
+    with open(out / "steps_superseded.csv") as f:
+        gone = [line.split(",")[:2] for line in f.read().splitlines()[1:]]
+    assert gone == [["3", "1"], ["4", "1"]]
+
+
 def test_slow_steps_are_checkpointed_by_wall_time(tmp_path):
     """`checkpoint_minutes`: a checkpoint after the first step that long after the last.
 
