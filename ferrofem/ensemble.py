@@ -383,12 +383,19 @@ def archive(runs: Path, dest: Path, every: float = ARCHIVE_EVERY) -> dict[str, i
 
 # ------------------------------------------------------------------ curves
 def read_steps(out: Path) -> list[dict]:
-    """The rows of ``out/steps.csv`` (empty when there is none)."""
+    """The whole rows of ``out/steps.csv`` (empty when there is none).
+
+    A last row without its line end (being written by the run, or torn by a crash) or
+    with fields missing is left out: figures and ``--status`` read runs under way.
+    """
     p = out / "steps.csv"
     if not p.exists():
         return []
-    with open(p) as f:
-        return list(csv.DictReader(f))
+    text = p.read_text()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]
+    return [r for r in csv.DictReader(lines) if None not in r.values()]
 
 
 def branches(rows: list[dict], column: str = "force", cycle: int = 1):

@@ -261,3 +261,14 @@ def test_members_on_sub_communicators_match_serial(tmp_path_factory):
     for ra, rb in zip(a, b, strict=True):
         assert float(ra["force"]) == pytest.approx(float(rb["force"]), rel=1e-8, abs=1e-10)
     world.barrier()
+
+
+def test_read_steps_leaves_out_a_row_being_written(tmp_path):
+    """A last row without its line end, or with fields missing, is not read (a run under way)."""
+    (tmp_path / "steps.csv").write_text("step,cycle,phase,strain,force\n"
+                                        "0,1,equilibrate,0.0,0.0\n1,1,load,0.02,1.5\n2,1,lo")
+    rows = ensemble.read_steps(tmp_path)
+    assert [r["step"] for r in rows] == ["0", "1"]
+    (tmp_path / "steps.csv").write_text("step,cycle,phase,strain,force\n"
+                                        "0,1,equilibrate,0.0,0.0\n1,1,load\n")
+    assert [r["step"] for r in ensemble.read_steps(tmp_path)] == ["0"]
