@@ -82,13 +82,17 @@ def cov_checks(demo, st) -> None:
     """cov⇉'s equilibrated state: every moment along +x (anchored along the chains)."""
     mc = np.asarray(st["moments"])
     size = np.linalg.norm(mc, axis=1)
-    if not (size > 0).all():
-        demo.check("cov⇉: every moment along +x (n_x > 0.9)", None,
-                   f"{int((size == 0).sum())} of {len(size)} moments zero")
+    some = size > 0  # (not NaN, not zero: a moment with a direction)
+    statement = "cov⇉: every moment along +x (n_x > 0.9)"
+    if not some.any():
+        demo.check(statement, None, f"no moment with a direction (of {len(size)})")
         return
-    n_x = (mc[:, 0] / size).min()
-    demo.check("cov⇉: every moment along +x (n_x > 0.9)", bool(n_x > 0.9),
-               f"smallest n_x {n_x:.3f}")
+    n_x = (mc[some, 0] / size[some]).min()
+    without = int((~some).sum())
+    # the others may still contradict it; they cannot confirm it for the ones without
+    demo.check(statement, False if n_x <= 0.9 else None if without else True,
+               f"smallest n_x {n_x:.3f}"
+               + (f"; {without} of {len(size)} without a direction" if without else ""))
 
 
 def free_checks(demo, st) -> None:
@@ -126,11 +130,13 @@ def free_checks(demo, st) -> None:
                bool(nx[inner].min() > 0.9) if inner.any() else None, detail)
     # the equilibrium condition itself: 1e-3° is far below any tilt a figure shows and far
     # above the solver's tolerance (a residual torque of 1e-10 m B gives 1e-8 rad)
-    alone = int((bn == 0).sum())  # no other particle's field: no direction to lie along
+    felt = np.isfinite(angle)  # (a particle alone feels no field: no direction to lie along)
+    alone = int((~felt).sum())
+    worst = float(angle[felt].max()) if felt.any() else float("nan")
     demo.check("free: every moment along its local dipole field (within 1e-3°)",
-               None if alone else bool(angle.max() < 1e-3),
-               f"{alone} particle(s) without a dipole field" if alone
-               else f"largest angle {angle.max():.1e}°")
+               False if worst >= 1e-3 else None if alone else True,
+               (f"largest angle {worst:.1e}°" if felt.any() else "no particle feels a field")
+               + (f"; {alone} without a dipole field" if alone else ""))
     signs = chain_signs(st)
     uniform = all(abs(sg.sum()) == len(sg) for sg in signs)
     demo.check("free: head to tail within each chain (one sign of m_x per chain)", uniform,

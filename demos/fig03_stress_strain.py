@@ -276,7 +276,7 @@ def main(argv=None) -> int:
     # %% checks
     checks(demo, table, members, demo.mode.scene.load.max_strain)
     if loops:
-        spread = {s: seed_spread(demo.first_cycle_curves(s, "force", grid)[0], 0.0)
+        spread = {s: seed_spread(demo.first_cycle_curves(s, "force", grid=grid)[0], 0.0)
                   for s in SYSTEMS}
         cycle_checks(demo, loops, {s: v if v > 0 else float("nan")
                                    for s, v in spread.items()})

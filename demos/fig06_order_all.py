@@ -33,7 +33,13 @@
 #     each seed's plateau span (`figures_common.inside_plateau`: a FAIL more than a 5 %
 #     window outside it, or where a seed has no plateau), in each system; a SKIP without
 #     force curves to 150 %, or where a seed's soft windows lie beyond 50 % (the plateau
-#     the paper means is not located there).
+#     the paper means is not located there);
+# (h) cov⇉ and cov⇆: the crossover of (b) "also roughly marks the end of the superelastic
+#     plateau" (and Fig. 8's caption: "in the absence of an external magnetic field, the
+#     crossover between both regimes occurs at the end of the superelastic plateau"): each
+#     seed's onset within 0.1 strain (the paper's "≈", as in (b)) of its plateau's end
+#     (`figures_common.at_plateau_end`: a FAIL more than a 5 % window further; undecided,
+#     as in (g), where the soft windows lie beyond 50 %).
 #
 # Run: `python demos/fig06_order_all.py` (quick), `--full`, `--tiny` (tests).
 

@@ -122,18 +122,22 @@ def no_further_order(table, fields) -> tuple[bool | None, str]:
     field above the moderate field's, where the stronger fields not computed are bounded by
     S_m ≤ 1; False if a computed one lies further above; None without a moderate field,
     where it gains nothing, or where a stronger field not computed could still decide. A
-    member short of zero field's largest strain counts as not computed. Also the detail.
+    member short of zero field's largest strain counts as not computed, and every minimum
+    is taken up to that strain. Also the detail.
     """
-    def reach(b):  # the largest strain a field's S_m has on loading (NaN: none)
+    def branch(b):  # a field's S_m on loading and the largest strain it has (NaN: none)
         lo = table.get((b, "S_m"), (None,))[0]
         ok = np.isfinite(lo.mean) if lo is not None else np.zeros(1, bool)
-        return (float(lo.strain[ok].max()), float(lo.mean[ok].min())) if ok.any() \
-            else (float("nan"), float("nan"))
+        return lo, (float(lo.strain[ok].max()) if ok.any() else float("nan"))
 
-    # a member that has not reached zero field's largest strain counts as not computed
-    top = reach(fields[0])[0]
-    low = {b: m if e >= top - 1e-9 else float("nan")
-           for b, (e, m) in ((b, reach(b)) for b in fields)}
+    # a member that has not reached zero field's largest strain counts as not computed;
+    # every minimum is taken up to that strain, so that all compare the same range
+    top = branch(fields[0])[1]
+    low = {}
+    for b in fields:
+        lo, reach = branch(b)
+        sel = np.isfinite(lo.mean) & (lo.strain <= top + 1e-9) if reach >= top - 1e-9 else None
+        low[b] = float(lo.mean[sel].min()) if sel is not None and sel.any() else float("nan")
     moderate = [b for b in (2.0, 4.0) if np.isfinite(low.get(b, np.nan))]
     if not moderate or not np.isfinite(low[fields[0]]):
         return None, f"2 and 4 B0 not computed (smallest S_m {by_field(low)})"

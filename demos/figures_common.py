@@ -145,7 +145,8 @@ class Demo:
         """
         load = self.mode.scene.to_dict()["load"]
         load["cycles"] = n
-        self.one_cycle = (self.mode, self.runs, self.archive)
+        if not hasattr(self, "one_cycle"):  # (a second call keeps the one-cycle folders)
+            self.one_cycle = (self.mode, self.runs, self.archive)
         self.mode = Mode(self.mode.name, self.mode.scene.replace(load=load), self.mode.seeds,
                          f"{self.mode.note}, {n} cycles")
         self.runs = self.runs.with_name(f"{self.runs.name}_cycles{n}")
@@ -211,18 +212,20 @@ class Demo:
     def cycle_curves(self, system: str, column: str, grid=None, field=(0.0, 0.0, 0.0)):
         """[(loading, unloading)] of `column` for each cycle of the first seed's member.
 
-        The first seed with steps: a cycles ensemble may hold another seed than the first
-        (the full sample's three-cycle member is seed 3). [] where none has.
+        The first seed with steps, a completed member before one under way: a cycles
+        ensemble may hold another seed than the first (the full sample's three-cycle member
+        is seed 3). [] where none has.
         """
-        done = [d for d in self.dirs(system, field) if (d / "steps.csv").exists()]
+        ms = [(m, self.member_dir(m)) for m in self.members([system], [field])]
+        done = [(m, d) for m, d in ms if (d / "steps.csv").exists()]
         if not done:
             return []
-        d = done[0]
+        d = next((d for m, d in done if ensemble.is_done(d, m.scene(self.mode.scene))),
+                 done[0][1])
         n = max(int(r["cycle"]) for r in ensemble.read_steps(d))
         return [ensemble.average([d], column, grid, cycle=k) for k in range(1, n + 1)]
 
-    def first_cycle_curves(self, system: str, column: str, grid=None,
-                           field=(0.0, 0.0, 0.0)):
+    def first_cycle_curves(self, system: str, column: str, field=(0.0, 0.0, 0.0), grid=None):
         """Averaged (loading, unloading) of `column` over the one-cycle members.
 
         After `with_cycles` those of the one-cycle folders (the seeds' spread of the first
@@ -554,6 +557,9 @@ def seed_spread(loading, floor: float) -> float:
     At least `floor` (one seed has no spread to measure; `Demo.curves` gives ``std``).
     """
     std = getattr(loading, "std", None)
+    if std is not None:  # only where two members or more have a value (one has std 0)
+        count = getattr(loading, "count", None)
+        std = np.where(np.asarray(count) >= 2, std, np.nan) if count is not None else std
     ok = std is not None and np.isfinite(std).any()
     return max(float(np.nanmean(std)) if ok else 0.0, floor)
 

@@ -101,6 +101,9 @@ class StretchRun:
         self.scene, self.comm, self.out = scene, comm, Path(out)
         self.resume = resume
         self.checkpoint_every = max(1, int(checkpoint_every))
+        if checkpoint_minutes is not None and not checkpoint_minutes >= 0:
+            raise ValueError(f"checkpoint_minutes must be >= 0 or None, not "
+                             f"{checkpoint_minutes}")
         self.checkpoint_minutes = checkpoint_minutes
         self.matrix_every = max(1, int(matrix_every))
         self.stop_after = stop_after

@@ -30,6 +30,14 @@ ATTEMPT_COLUMNS = ("step,cycle,phase,strain_from,target,step_size,wall_s_lost,re
                    "jacobians,reason").split(",")
 
 
+def _seconds(text) -> float:
+    """A wall time from a CSV field; 0 where it is empty or not a number (a torn row)."""
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return 0.0
+
+
 class RunRecords:
     """The files of one stretch run in `out` (written by rank 0 of `comm`)."""
 
@@ -119,7 +127,8 @@ class RunRecords:
             return 0, 0.0
         with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
-        return len(rows), float(sum(float(r["wall_s_lost"]) for r in rows))
+        # (a torn row, set aside by a resume, has its cost unknown: counted, at no cost)
+        return len(rows), float(sum(_seconds(r.get("wall_s_lost")) for r in rows))
 
     def rows(self, name: str) -> int:
         """The number of data rows of the CSV file `name` (0 if there is none)."""
@@ -178,7 +187,8 @@ class RunRecords:
         w = csv.writer(buf, lineterminator="\n")
         if not path.exists():
             w.writerow([*header, "resumed_at"])
-        w.writerows([*r, when] for r in rows)
+        # a torn row (`drop_beyond`) padded with empty fields: resumed_at stays in its column
+        w.writerows([*r[:len(header)], *[""] * (len(header) - len(r)), when] for r in rows)
         with open(path, "a", newline="") as f:
             f.write(buf.getvalue())
 
@@ -198,8 +208,11 @@ class RunRecords:
             if not rows:
                 continue
             keep, dropped, width = rows[:1], [], len(rows[0])
+            if len(rows) == 1 and not path.read_text().endswith("\n"):
+                path.unlink()  # the header itself torn: the resumed run writes it anew
+                continue
             for r in rows[1:]:
-                whole = len(r) == width and r[0].isdigit()
+                whole = len(r) == width and r[0].isascii() and r[0].isdigit()
                 if not whole:
                     log.warning("%s: a torn row set aside (%d of %d fields): %s", name,
                                 len(r), width, ",".join(r)[:80])

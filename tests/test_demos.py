@@ -299,17 +299,21 @@ def test_fig11_stronger_fields_do_not_raise_the_order_further(monkeypatch):
     10 B0 at 0.97 PASSes, and so do the fields not computed (S_m ≤ 1: at most 0.04 more);
     4 B0 at 0.7 with 10 B0 at 0.95 FAILs (0.25 above, a quarter of the gain 0.05); 4 B0 at
     0.7 with 10 B0 at 0.72 and 6, 8 B0 missing is a SKIP (they could rise 0.3); no moderate
-    field, or a 4 B0 member short of zero field's 150 %, is a SKIP.
+    field, or a 4 B0 member short of zero field's 150 %, is a SKIP; with zero field short
+    too, every minimum is taken up to its end.
     """
     run = _field_checks(monkeypatch, "fig11_cov_aligned_By")
     strain = np.linspace(0.0, 1.5, 151)
 
-    def verdict(lowest, n=151):
-        """The verdict with S_m falling linearly from 1 to `lowest[field]`."""
+    def verdict(lowest, n=151, short=(4.0,)):
+        """The verdict with S_m falling linearly from 1 to `lowest[field]` at 150 %.
+
+        The fields `short` end after `n` strains.
+        """
         table = {(0.0, "force"): _branch(strain, _plateau(strain))}
         for b, m in lowest.items():
             v = 1.0 - (1.0 - m) * strain / 1.5
-            table[(b, "S_m")] = _branch(strain, v if b != 4.0 else
+            table[(b, "S_m")] = _branch(strain, v if b not in short else
                                         np.where(np.arange(151) < n, v, np.nan))
         return run(table, (0.0, 2.0, 4.0, 6.0, 8.0, 10.0))[7]
 
@@ -320,6 +324,10 @@ def test_fig11_stronger_fields_do_not_raise_the_order_further(monkeypatch):
     assert verdict({0.0: 0.5, 4.0: 0.7, 6.0: 0.7, 8.0: 0.72, 10.0: 0.72})[0] is True
     assert verdict({0.0: 0.5, 10.0: 0.97})[0] is None
     assert verdict({0.0: 0.5, 4.0: 0.96, 10.0: 0.97}, n=100)[0] is None
+    # zero field and 10 B0 ended at 75 %: all compared up to 75 % (0.65, 0.85, … 0.86), PASS;
+    # 4 B0's minimum over its whole 150 % (0.7) would make 10 B0 rise by 0.16, a FAIL
+    assert verdict({0.0: 0.3, 4.0: 0.7, 6.0: 0.7, 8.0: 0.71, 10.0: 0.72}, n=76,
+                   short=(0.0, 10.0))[0] is True
 
 
 def test_fig11_plateau_removed_gradually(monkeypatch):
@@ -1738,7 +1746,10 @@ def test_fig02_free_checks_pass_fail_and_skip(monkeypatch):
     module.cov_checks(demo, state([[1.0, 0, 0]] * 4, chain))
     module.cov_checks(demo, state([[1.0, 0, 0]] * 3 + [[0.866, 0.5, 0]], chain))
     module.cov_checks(demo, state([[0.0, 0, 0]] * 4, chain))
-    assert results == [True, False, None]
+    # one moment without a direction: the others still FAIL it, but cannot PASS it
+    module.cov_checks(demo, state([[0.0, 0, 0], [0.5, 0.866, 0]] + [[1.0, 0, 0]] * 2, chain))
+    module.cov_checks(demo, state([[0.0, 0, 0]] + [[1.0, 0, 0]] * 3, chain))
+    assert results == [True, False, None, False, None]
 
 
 def test_missing_states_fail_after_runs_and_skip_when_only_plotting():

@@ -172,6 +172,35 @@ def test_a_row_torn_by_a_crash_is_set_aside_on_resume(tmp_path, caplog):
     assert gone == [["3", "1"], ["4", "1"]]
 
 
+def test_drop_beyond_sets_aside_a_torn_prefix_that_reads_as_an_early_step(tmp_path):
+    """Step 12's row cut after its "1" reads as step 1, before the checkpoint at 10.
+
+    By its step number it would be kept; by its width it is set aside, padded so that the
+    resume's time stays in its column, and the attempts' total still counts it (its cost
+    unknown). A torn header alone is removed (the resumed run writes it anew).
+    """
+    from ferrofem.records import ATTEMPT_COLUMNS, RunRecords
+
+    rec = RunRecords(tmp_path, MPI.COMM_SELF)
+    steps = "".join(f"{k}," + ",".join(["0"] * (len(STEP_COLUMNS) - 1)) + "\n"
+                    for k in range(12))
+    (tmp_path / "steps.csv").write_text(",".join(STEP_COLUMNS) + "\n" + steps + "1")
+    (tmp_path / "attempts.csv").write_text(",".join(ATTEMPT_COLUMNS) + "\r\n"
+                                           + "11,1,load,0.1,0.11,0.01,2.5,3,1,x\r\n4,1,lo")
+    rec.drop_beyond(10)
+    kept = read_steps(tmp_path / "steps.csv")
+    assert [r["step"] for r in kept] == [str(k) for k in range(11)]
+    with open(tmp_path / "steps_superseded.csv", newline="") as f:
+        gone = list(csv.DictReader(f))
+    assert [r["step"] for r in gone] == ["11", "1"]
+    assert gone[1]["resumed_at"] and gone[1]["force"] == ""
+    assert rec.attempts_total("attempts_superseded.csv") == (2, 2.5)
+    assert rec.rows("attempts.csv") == 0
+    (tmp_path / "face_reactions.csv").write_text("step,x0_fx")  # torn header
+    rec.drop_beyond(0)
+    assert not (tmp_path / "face_reactions.csv").exists()
+
+
 def test_slow_steps_are_checkpointed_by_wall_time(tmp_path):
     """`checkpoint_minutes`: a checkpoint after the first step that long after the last.
 
