@@ -147,7 +147,9 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
     """Stopped after 2 steps on 2 ranks, resumed with an empty mesh cache: the same rows.
 
     The resume reads the run's mesh/ copy (no cache, no mesh build: a rebuilt mesh would
-    differ) and its steps agree with an uninterrupted 2-rank run to 1e-8 relative.
+    differ) and its steps agree with an uninterrupted 2-rank run to 1e-8 relative. The
+    stopped run checkpoints by wall time (`checkpoint_minutes` = 0, rank 0's clock
+    broadcast): both ranks write step 2's checkpoint together, and nothing is recomputed.
     """
     from ferrofem.protocol import run_stretch
 
@@ -155,11 +157,13 @@ def test_resume_on_2_ranks_reads_the_runs_own_mesh(tmp_path_factory, monkeypatch
         tmp_path_factory, "resume", magnetics={"coupling": "cov-aligned", "moment": 2.0},
         load={"kind": "stretch", "max_strain": 0.05, "step": 0.025})
     run_stretch(sc, base / "full", world, checkpoint_every=1)
-    part = run_stretch(sc, base / "part", world, checkpoint_every=1, stop_after=2)
+    part = run_stretch(sc, base / "part", world, checkpoint_every=100, checkpoint_minutes=0.0,
+                       stop_after=2)
     assert part["status"].startswith("interrupted")
     monkeypatch.setenv("FERROFEM_MESH_DIR", str(base / "empty_cache"))
     again = run_stretch(sc, base / "part", world, checkpoint_every=1, resume=True)
     assert again["status"] == "completed"
+    assert not (base / "part" / "steps_superseded.csv").exists()  # nothing recomputed
     assert not (base / "empty_cache").exists()
     _steps_agree(_steps(base / "full"), _steps(base / "part"), 5)
 
