@@ -27,6 +27,9 @@ resuming checks):
 - `newton=N`: `SolverOptions.step_newton_it` (a load step's Newton budget).
 - `fold=N`: `SolverOptions.fold_descent_after` (the failed attempt in a row at which a
   step is re-minimised by descent; 0: at the smallest step only).
+- `descent=N`: `SolverOptions.descent_lbfgs_it` (the descent's L-BFGS iterations in all);
+- `drefresh=N`: `SolverOptions.descent_refresh_it` (the descent's iterations between
+  fresh factorisations of H₀).
 
 The equilibria the variants reach can differ after an instability (another basin); the force
 and energy columns show where.
@@ -52,7 +55,8 @@ from ferrofem.scene import load_scene
 #: the variants' knobs: fields of `SolverOptions`
 KNOBS = {"lbfgs": "lbfgs_max_it", "grow": "grow_after", "refresh": "chord_refreshes",
          "extend": "lbfgs_extend", "restart": "lbfgs_restarts", "newton": "step_newton_it",
-         "fold": "fold_descent_after"}
+         "fold": "fold_descent_after", "descent": "descent_lbfgs_it",
+         "drefresh": "descent_refresh_it"}
 
 
 def read(path: Path) -> list[dict]:
