@@ -204,11 +204,12 @@ class RunRecords:
             if not path.exists():
                 continue
             with open(path, newline="") as f:
-                rows = list(csv.reader(f))
+                text = f.read()
+            rows = list(csv.reader(StringIO(text)))
             if not rows:
                 continue
             keep, dropped, width = rows[:1], [], len(rows[0])
-            if len(rows) == 1 and not path.read_text().endswith("\n"):
+            if len(rows) == 1 and not text.endswith("\n"):
                 path.unlink()  # the header itself torn: the resumed run writes it anew
                 continue
             for r in rows[1:]:
